@@ -1,0 +1,316 @@
+"""Fixed-step closed-loop simulation of the 2-axis stage, the paper's references, metrics.
+
+One period ``k`` (time ``t_k = k dt``) of the loop:
+
+1. the sensor reads ``y_k = x(t_k) + noise``;
+2. the controller's step turns ``y_k`` and the reference into voltages;
+3. the computation delay holds them back ``delay_samples`` periods;
+4. the amplifier limits the slew rate and the range;
+5. the true hysteresis and creep turn the applied voltage into a displacement-equivalent
+   input, to which the perturbation and the nonlinear part of the coupling are added;
+6. the linear dynamics (with the linear part of the coupling) advance one period by the
+   exact zero-order-hold discretisation.
+
+Numerics only: plotting lives in :mod:`piezodesign.plotting`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .errors import ConfigError, SimulationError
+from .hysteresis import pi_step
+
+__all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
+           "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "step_reference"]
+
+
+# ---------------------------------------------------------------- references
+@dataclass(frozen=True)
+class Reference:
+    """A reference for both axes.
+
+    ``position``, ``velocity`` and ``acceleration`` map a time array (N,) to (N, 2)
+    arrays in um, um/s and um/s^2.  ``voltage`` (optional) maps time to (N, 2) voltages
+    for axes driven open loop, NaN where the controller acts (the paper drives Y by a
+    voltage in Section 4.1).
+    """
+
+    name: str
+    position: object
+    velocity: object
+    acceleration: object
+    voltage: object = None
+    description: str = ""
+
+    def sample(self, t):
+        """``(ref (N, 2, 3), v_override (N, 2))`` at times ``t``."""
+        ref = np.stack([self.position(t), self.velocity(t), self.acceleration(t)], axis=2)
+        v = np.full((t.size, 2), np.nan) if self.voltage is None else self.voltage(t)
+        return np.ascontiguousarray(ref, dtype=float), np.ascontiguousarray(v, dtype=float)
+
+
+def _pair(fx, fy):
+    return lambda t: np.stack([fx(t), fy(t)], axis=1)
+
+
+def _const(c):
+    return lambda t: np.full(np.shape(t), float(c))
+
+
+def sine_with_y_drive(offset_um=40.0, amp_um=30.0, w_rad_s=1.0, y_drive=(50.0, 30.0, 10.0)):
+    """Section 4.1: ``x_d = 40 + 30 sin t`` um, Y driven by ``V_y = 50 + 30 sin 10t`` V."""
+    v0, va, vw = y_drive
+    return Reference(
+        "sine_y_driven",
+        _pair(lambda t: offset_um + amp_um * np.sin(w_rad_s * t), _const(0.0)),
+        _pair(lambda t: amp_um * w_rad_s * np.cos(w_rad_s * t), _const(0.0)),
+        _pair(lambda t: -amp_um * w_rad_s ** 2 * np.sin(w_rad_s * t), _const(0.0)),
+        _pair(_const(np.nan), lambda t: v0 + va * np.sin(vw * t)),
+        f"x_d = {offset_um:g} + {amp_um:g} sin({w_rad_s:g} t) um; V_y = {v0:g} + {va:g} sin({vw:g} t) V")
+
+
+def multisine(offset_um=70.0, amp_um=10.5, w_rad_s=(5.0, 7.0, 10.0), y_voltage_V=0.0):
+    """Section 4.1: ``x_d = 70 + 10.5 [sin 5t + sin 7t + sin 10t]`` um; Y held at a voltage."""
+    w = np.asarray(w_rad_s, float)
+    return Reference(
+        "multisine",
+        _pair(lambda t: offset_um + amp_um * np.sin(np.outer(t, w)).sum(1), _const(0.0)),
+        _pair(lambda t: amp_um * (w * np.cos(np.outer(t, w))).sum(1), _const(0.0)),
+        _pair(lambda t: -amp_um * (w ** 2 * np.sin(np.outer(t, w))).sum(1), _const(0.0)),
+        _pair(_const(np.nan), _const(y_voltage_V)),
+        f"x_d = {offset_um:g} + {amp_um:g} [sin 5t + sin 7t + sin 10t] um; V_y = {y_voltage_V:g} V")
+
+
+def circle(offset_um=40.0, amp_um=30.0, w_rad_s=1.0):
+    """Section 4.3: ``x_d = 40 + 30 sin t``, ``y_d = 40 + 30 cos t`` um, both axes controlled."""
+    a, w = amp_um, w_rad_s
+    return Reference(
+        "circle",
+        _pair(lambda t: offset_um + a * np.sin(w * t), lambda t: offset_um + a * np.cos(w * t)),
+        _pair(lambda t: a * w * np.cos(w * t), lambda t: -a * w * np.sin(w * t)),
+        _pair(lambda t: -a * w * w * np.sin(w * t), lambda t: -a * w * w * np.cos(w * t)),
+        None,
+        f"x_d = {offset_um:g} + {a:g} sin t, y_d = {offset_um:g} + {a:g} cos t um")
+
+
+def triangle_voltage(amplitude_V=100.0, freq_Hz=0.125, axes=(True, False)):
+    """Fig. 9: triangular voltage 0 to ``amplitude_V`` at ``freq_Hz``, open loop."""
+    def tri(t):
+        ph = (t * freq_Hz) % 1.0
+        return amplitude_V * np.where(ph < 0.5, 2 * ph, 2 - 2 * ph)
+    volt = _pair(*(tri if on else _const(0.0) for on in axes))
+    zero = _pair(_const(0.0), _const(0.0))
+    return Reference("triangle", zero, zero, zero, volt,
+                     f"triangular voltage 0-{amplitude_V:g} V at {freq_Hz:g} Hz")
+
+
+def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
+    """A position step at ``t_step_s`` (both axes controlled)."""
+    x = np.asarray(x_um, float)
+    zero = _pair(_const(0.0), _const(0.0))
+    return Reference("step", lambda t: np.outer(t >= t_step_s, x), zero, zero, None,
+                     f"step to {x.tolist()} um at {t_step_s:g} s")
+
+
+# ---------------------------------------------------------------- the loop
+@njit(cache=True)
+def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
+          Ad, Bd, X0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
+          out_x, out_y, out_vc, out_va, out_log):
+    """Run the loop; return the number of completed periods (less than N if unhealthy)."""
+    N = ref.shape[0]
+    X = X0.copy()
+    nc = creep_w.shape[0]
+    creep = np.zeros((2, nc))
+    v_amp = np.zeros(2)
+    queue = np.zeros((delay + 1, 2))
+    y_meas = np.empty(2)
+    v_cmd = np.empty(2)
+    u = np.empty(2)
+    log = np.zeros(out_log.shape[1])
+    first = True
+    for k in range(N):
+        t = k * dt
+        y_meas[0] = X[0] + noise[k, 0]
+        y_meas[1] = X[2] + noise[k, 1]
+        step(cp, cs, t, y_meas, ref[k], v_cmd, log)
+        for i in range(2):
+            if not np.isnan(v_override[k, i]):
+                v_cmd[i] = v_override[k, i]
+        if first:
+            for i in range(2):
+                v_amp[i] = min(v_hi, max(v_lo, v_cmd[i]))
+                for j in range(delay + 1):
+                    queue[j, i] = v_amp[i]
+            first = False
+        # computation delay: the command computed now is applied `delay` periods later
+        for j in range(delay):
+            queue[j, 0] = queue[j + 1, 0]
+            queue[j, 1] = queue[j + 1, 1]
+        queue[delay, 0] = v_cmd[0]
+        queue[delay, 1] = v_cmd[1]
+        for i in range(2):
+            dv = min(dv_max, max(-dv_max, queue[0, i] - v_amp[i]))
+            v_amp[i] = min(v_hi, max(v_lo, v_amp[i] + dv))
+        uh0 = pi_step(hp0, hs0, v_amp[0], dt)
+        uh1 = pi_step(hp1, hs1, v_amp[1], dt)
+        for i in range(2):
+            uh = uh0 if i == 0 else uh1
+            acc = (1.0 - nc * creep_w[0]) * uh if nc > 0 else uh
+            for c in range(nc):
+                creep[i, c] += creep_a[c] * (uh - creep[i, c])
+                acc += creep_w[c] * creep[i, c]
+            # nonlinear part of the coupling (the linear part is in Ad)
+            xo = X[2 * (1 - i)] / travel
+            cnl = 0.0
+            pw = xo
+            for p in range(coup_nl.shape[1]):
+                pw *= xo
+                cnl += coup_nl[i, p] * pw
+            u[i] = acc + pert[k, i] + travel * cnl
+        out_x[k, 0] = X[0]
+        out_x[k, 1] = X[2]
+        out_y[k, 0] = y_meas[0]
+        out_y[k, 1] = y_meas[1]
+        out_vc[k, 0] = v_cmd[0]
+        out_vc[k, 1] = v_cmd[1]
+        out_va[k, 0] = v_amp[0]
+        out_va[k, 1] = v_amp[1]
+        for j in range(log.shape[0]):
+            out_log[k, j] = log[j]
+        Xn = Ad @ X + Bd @ u
+        for j in range(4):
+            if not np.isfinite(Xn[j]):
+                return k + 1
+        X = Xn
+    return N
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What one run recorded, sample by sample (positions um, voltages V)."""
+
+    t_s: np.ndarray
+    x_um: np.ndarray          # true positions (N, 2)
+    y_meas_um: np.ndarray     # measured positions (N, 2)
+    ref_um: np.ndarray        # reference position, velocity, acceleration (N, 2, 3)
+    v_cmd_V: np.ndarray       # controller output (N, 2)
+    v_applied_V: np.ndarray   # amplifier output (N, 2)
+    log: np.ndarray           # controller's internal signals (N, L)
+    log_names: tuple
+    controlled: tuple         # which axes the controller drives
+    reference: str = ""
+    controller: str = ""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def error_um(self):
+        """Tracking error ``x - x_d`` (N, 2) on the true position."""
+        return self.x_um - self.ref_um[:, :, 0]
+
+    def signal(self, name):
+        """One of the controller's logged signals by name."""
+        return self.log[:, self.log_names.index(name)]
+
+    def metrics(self, settle_s=0.0):
+        """:func:`tracking_metrics` of this run."""
+        return tracking_metrics(self, settle_s)
+
+
+def tracking_metrics(result, settle_s=0.0):
+    """RMS and max tracking error and chattering per controlled axis, after ``settle_s``.
+
+    Chattering is the total variation of the commanded voltage per second (V/s);
+    ``max_dv_V`` is its largest change in one period.
+    """
+    sel = result.t_s >= settle_s
+    if not np.any(sel):
+        raise ConfigError(f"settle_s = {settle_s} leaves no samples of a {result.t_s[-1]:g} s run")
+    dt = result.t_s[1] - result.t_s[0]
+    out = {}
+    for i, name in enumerate("xy"):
+        if not result.controlled[i]:
+            continue
+        e = result.error_um[sel, i]
+        dv = np.abs(np.diff(result.v_cmd_V[sel, i]))
+        out[name] = {
+            "rms_um": float(np.sqrt(np.mean(e ** 2))),
+            "max_um": float(np.max(np.abs(e))),
+            "chatter_v_per_s": float(dv.sum() / (dv.size * dt)) if dv.size else 0.0,
+            "max_dv_V": float(dv.max()) if dv.size else 0.0,
+        }
+    return out
+
+
+def simulate(stage, controller, reference, duration_s, *, seed=0, x0_um=None):
+    """Run ``controller`` on ``stage`` following ``reference`` for ``duration_s``.
+
+    Parameters
+    ----------
+    stage : piezodesign.plant.Stage
+    controller : piezodesign.controllers.Controller
+    reference : Reference
+    duration_s : float
+    seed : int
+        Seed of the sensor noise.
+    x0_um : array_like, optional
+        Initial positions; default at rest with 0 V applied.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    SimulationError
+        When the state becomes non-finite; ``err.partial`` holds the samples so far.
+    """
+    dt = stage.control_period_s
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"duration_s must be positive and finite, got {duration_s!r}")
+    if abs(controller.dt_s - dt) > 1e-12 * dt:
+        raise ConfigError(f"the controller runs at {controller.dt_s} s but the stage at {dt} s")
+    n = int(round(duration_s / dt))
+    t = np.arange(n) * dt
+    ref, v_override = reference.sample(t)
+    rng = np.random.default_rng(seed)
+    noise = rng.standard_normal((n, 2)) * stage.noise_rms_um
+    pert = np.stack([a * np.sin(2 * np.pi * f * t)
+                     for a, f in zip(stage.perturbation_um, stage.perturbation_freq_Hz)], axis=1)
+    hp = [ax.hysteresis.pack() for ax in stage.axes]
+    hs = [ax.hysteresis.initial_state(0.0, "virgin") for ax in stage.axes]
+    h_rest = [ax.hysteresis.evaluate(np.zeros(1), dt, state=s.copy())[0] for ax, s in zip(stage.axes, hs)]
+    X0 = np.zeros(4)
+    if x0_um is None:
+        X0[0], X0[2] = h_rest  # at rest with 0 V: the stage sits at H(0)
+    else:
+        X0[0], X0[2] = np.asarray(x0_um, float)
+    Ad, Bd = stage.zoh_matrices()
+    ncoef = max(len(c) for c in stage.coupling)
+    coup_nl = np.zeros((2, max(ncoef - 1, 0)))
+    for i, row in enumerate(stage.coupling):
+        coup_nl[i, :len(row) - 1] = row[1:]
+    taus = np.asarray(stage.creep_time_constants_s, float)
+    creep_w = stage.creep_weights() if stage.creep_pct_per_decade > 0 else np.zeros(0)
+    creep_a = 1.0 - np.exp(-dt / taus) if creep_w.size else np.zeros(0)
+    cp, cs = controller.setup(y0_um=(X0[0], X0[2]))
+    out = [np.zeros((n, 2)) for _ in range(4)]
+    log = np.zeros((n, max(len(controller.log_names), 1)))
+    done = _loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
+                 Ad, Bd, X0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
+                 stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
+    controlled = tuple(bool(np.all(np.isnan(v_override[:, i]))) for i in range(2))
+    result = SimulationResult(t[:done], *(o[:done] for o in out[:2]), ref[:done],
+                              *(o[:done] for o in out[2:]), log[:done], tuple(controller.log_names),
+                              controlled, reference.name, controller.name,
+                              {"dt_s": dt, "seed": seed, "description": reference.description})
+    if done < n:
+        raise SimulationError(
+            f"the state became non-finite at t = {done * dt:.6g} s (period {done}) with"
+            f" {controller.name} on {reference.name}; the samples so far are in .partial",
+            partial=result)
+    return result
