@@ -1,0 +1,208 @@
+"""Gain design for the sliding-mode controller from the identified plant's own scale.
+
+The paper's Table 1 and 2 gains carry the authors' unstated dSPACE scaling (reading
+note 4); :func:`paper_gains` runs them as written.  :func:`design_smc` maps an
+identified axis (natural frequency ``w``, damping ``zeta``, control period ``dt``,
+computation delay) to gains with the mapping below, and checks the result on the
+linearised discrete loop with python-control.
+
+The mapping.  In the controller's displacement-equivalent units (see :mod:`piezodesign.smc`)
+the sliding variable obeys ``(1/w^2) S' + eta S = ...`` within the boundary layer, where
+``eta = eta1 + eta2 / phi``; the networks act on ``S`` like an integrator of gain
+``K_I = 4 gamma_bias + sum_sub K_sub sum_l sigma_l^2`` (``sum_l sigma_l^2 ~ sqrt(pi)``
+for centres one width apart).  So
+
+* ``eta = w_S / w^2`` sets the bandwidth ``w_S`` of the reaching dynamics,
+* ``lambda`` is the bandwidth of the sliding surface ``e' + lambda e = 0``,
+* ``K_I`` is the adaptation bandwidth; the low-frequency rejection of ``P`` is ``K_I lambda``.
+
+:func:`design_smc` searches ``(lambda, w_S, K_I)`` on the linearised discrete loop
+(ZOH plant, delay, velocity filter, networks as one integrator) for the largest
+``K_I lambda`` with a gain margin of at least ``gm_min_dB`` and a phase margin of at
+least ``pm_min_deg``, then splits ``K_I`` between the biases and the Gaussians (keeping
+Table 1's ratios ``K_1 : K_2 : K_3 : K_4``), sets ``eta2`` from the bound
+``eta2 > |P| + delta_eps`` with a safety factor, and ``phi = 2 eta2 / eta`` so that half of
+``eta`` comes from the switching term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ConfigError, DesignError
+from .rbf import SubNetwork
+from .smc import SMCGains
+
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
+           "smc_loop", "design_smc", "SUM_SIGMA2"]
+
+#: Table 1 (Section 4.1): K_1..K_4, lambda, eta1, eta2 (units unstated).
+PAPER_TABLE1 = {"K": (100.0, 500.0, 2000.0, 500.0), "lambda": 300.0, "eta1": 200.0, "eta2": 20.0}
+#: Table 2 (Section 4.3): K_1..K_4 per axis; lambda, eta1, eta2 as in Table 1.
+PAPER_TABLE2 = {"x": (50.0, 100.0, 2500.0, 500.0), "y": (50.0, 100.0, 2000.0, 500.0)}
+#: sum_l sigma_l(z)^2 for Gaussians one width apart, away from the ends.
+SUM_SIGMA2 = float(np.sqrt(np.pi))
+
+
+@dataclass(frozen=True)
+class OperatingSet:
+    """The compact set of network inputs the references visit, per sub-network (m, c, k, co)."""
+
+    intervals: tuple  # four (lo, hi)
+
+    @classmethod
+    def from_references(cls, results_or_arrays, lam, velocity_noise_um_per_s=0.0, margin=0.1):
+        """From reference arrays: a sequence of ``(x_d, xd_dot, xd_ddot, x_other)`` arrays."""
+        lo = np.full(4, np.inf)
+        hi = np.full(4, -np.inf)
+        for xd, xdd, xddd, xo in results_or_arrays:
+            zs = [xddd, xdd, xd, xo]
+            for k, z in enumerate(zs):
+                lo[k] = min(lo[k], np.min(z))
+                hi[k] = max(hi[k], np.max(z))
+        noise = 3.0 * velocity_noise_um_per_s
+        extra = [lam * noise, noise, 0.0, 0.0]
+        iv = []
+        for k in range(4):
+            span = max(hi[k] - lo[k], 1.0)
+            iv.append((lo[k] - margin * span - extra[k], hi[k] + margin * span + extra[k]))
+        return cls(tuple(iv))
+
+    def networks(self, n_centres=30):
+        return tuple(SubNetwork.covering(a, b, n_centres) for a, b in self.intervals)
+
+
+def paper_gains(nets, table=1, axis="x"):
+    """The paper's gains as written (Table 1 or 2): ``sgn(S)``, raw velocity, no bounds."""
+    K = PAPER_TABLE1["K"] if table == 1 else PAPER_TABLE2[axis]
+    return SMCGains(PAPER_TABLE1["lambda"], PAPER_TABLE1["eta1"], PAPER_TABLE1["eta2"], K, nets,
+                    gamma_bias=1.0, notes={"source": f"paper Table {table}, as written"})
+
+
+def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s):
+    """Loop transfer function of one axis of SMC+RBF, linearised, discrete (python-control).
+
+    The networks are lumped into an integrator of gain ``K_I`` on ``S``; the boundary
+    layer is linear (``eta`` includes ``eta2 / phi``).  Negative feedback on ``y``.
+    """
+    import control
+    z = control.tf([1, 0], [1], dt_s)
+    plant = control.sample_system(control.tf([w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+    a = dt_s / (velocity_filter_s + dt_s)
+    V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
+    S = V + lam
+    C = eta * S + K_I * dt_s * z ** -1 / (1 - z ** -1) * S
+    delay = z ** -int(delay_samples) if delay_samples else 1
+    return control.minreal(C * delay * plant, verbose=False)
+
+
+def _loop_ok(L, gm_min_dB, pm_min_deg):
+    import control
+    cl = control.feedback(L, 1)
+    rho = float(np.max(np.abs(cl.poles())))
+    if rho >= 1.0:
+        return False, rho, 0.0, 0.0
+    gm, pm, _, _, _, _ = control.stability_margins(L)
+    gm_dB = 20 * np.log10(gm) if np.isfinite(gm) and gm > 0 else np.inf
+    pm = pm if np.isfinite(pm) else 180.0
+    return (gm_dB >= gm_min_dB and pm >= pm_min_deg), rho, gm_dB, pm
+
+
+@dataclass(frozen=True)
+class SMCDesign:
+    """A designed SMC+RBF axis: the gains, the loop it was checked on, and the mapping."""
+
+    gains: SMCGains
+    w_S_rad_s: float
+    K_I_per_s: float
+    gain_margin_dB: float
+    phase_margin_deg: float
+    max_pole_radius: float
+    mapping: dict = field(default_factory=dict)
+
+
+def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
+               n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
+               velocity_filter_s=None, sigma_mod_per_s=0.05, v_range_V=(-20.0, 120.0)):
+    """Design SMC+RBF gains for one axis from the plant's scale.
+
+    Parameters
+    ----------
+    w_rad_s, zeta : float
+        Identified natural frequency and damping ratio of the compensated axis.
+    dt_s : float
+        Control period.
+    delay_samples : int
+        Computation delay in periods.
+    operating_set : OperatingSet
+        Where the network inputs go (centres and widths are spread over it).
+    eta2_bound_um : float
+        ``|P| + delta_eps`` (um): ``eta2 = eta2_factor * eta2_bound_um``.
+    bias_share : float
+        Fraction of ``K_I`` carried by the four biases.
+
+    Raises
+    ------
+    DesignError
+        When no ``(lambda, w_S, K_I)`` in the search meets the margins.
+    """
+    for name, x in (("w_rad_s", w_rad_s), ("dt_s", dt_s), ("eta2_bound_um", eta2_bound_um)):
+        if not (np.isfinite(x) and x > 0):
+            raise ConfigError(f"{name} must be positive and finite, got {x!r}")
+    if not (np.isfinite(zeta) and zeta >= 0):
+        raise ConfigError(f"zeta must be finite and non-negative, got {zeta!r}")
+    if not 0.0 <= bias_share <= 1.0:
+        raise ConfigError(f"bias_share must be within [0, 1], got {bias_share!r}")
+    tau = 0.5 * dt_s if velocity_filter_s is None else float(velocity_filter_s)
+    best = None
+    for f_lam in (0.02, 0.04, 0.06, 0.1):           # lambda as a fraction of w
+        lam = f_lam * w_rad_s
+        for f_S in (0.1, 0.2, 0.35, 0.5):           # w_S as a fraction of w
+            eta = f_S * w_rad_s / w_rad_s ** 2
+            lo, hi = 0.0, 5.0                       # bisection on K_I (1/s)
+            ok_hi = None
+            for _ in range(12):
+                mid = 0.5 * (lo + hi)
+                ok, rho, gm, pm = _loop_ok(smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, mid, tau),
+                                           gm_min_dB, pm_min_deg)
+                if ok:
+                    lo, ok_hi = mid, (mid, rho, gm, pm)
+                else:
+                    hi = mid
+            if ok_hi is None:
+                continue
+            K_I, rho, gm, pm = ok_hi
+            score = K_I * lam
+            if best is None or score > best[0]:
+                best = (score, lam, eta, K_I, rho, gm, pm)
+    if best is None:
+        raise DesignError(
+            f"no sliding-mode design meets gain margin >= {gm_min_dB} dB and phase margin >="
+            f" {pm_min_deg} deg on this plant (w = {w_rad_s:.4g} rad/s, zeta = {zeta:.3g},"
+            f" dt = {dt_s:g} s, delay {delay_samples}): lower the margins or the delay")
+    _, lam, eta, K_I, rho, gm, pm = best
+    eta2 = eta2_factor * eta2_bound_um
+    phi = 2.0 * eta2 / eta
+    ratios = np.asarray(PAPER_TABLE1["K"])
+    scale = (1.0 - bias_share) * K_I / (SUM_SIGMA2 * ratios.sum())
+    K = tuple(scale * ratios)
+    gamma_bias = bias_share * K_I / 4.0
+    nets = operating_set.networks(n_centres)
+    gains = SMCGains(lam, 0.5 * eta, eta2, K, nets, gamma_bias=gamma_bias,
+                     boundary_layer_um_per_s=phi, velocity_filter_s=tau,
+                     sigma_mod_per_s=sigma_mod_per_s, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
+                     freeze_on_saturation=True, reference_inputs=True,
+                     notes={"source": "design_smc"})
+    mapping = {
+        "lambda_per_s": f"{lam / w_rad_s:.3g} w",
+        "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
+        "eta2_um": f"{eta2_factor:g} (|P| + delta_eps) = {eta2:.4g} um",
+        "boundary_layer_um_per_s": "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term",
+        "K": f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)",
+        "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
+        "K_I_per_s": f"{K_I:.4g}, the largest meeting GM >= {gm_min_dB} dB and PM >= {pm_min_deg} deg",
+        "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
+    }
+    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping)
