@@ -119,13 +119,16 @@ def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
 # ---------------------------------------------------------------- the loop
 @njit(cache=True)
 def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
-          Ad, Bd, X0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
+          Ad, Bd, X0, u0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
           out_x, out_y, out_vc, out_va, out_log):
     """Run the loop; return the number of completed periods (less than N if unhealthy)."""
     N = ref.shape[0]
     X = X0.copy()
     nc = creep_w.shape[0]
     creep = np.zeros((2, nc))
+    for i in range(2):
+        for c in range(nc):
+            creep[i, c] = u0[i]  # the creep lags start settled at the initial hysteresis output
     v_amp = np.zeros(2)
     queue = np.zeros((delay + 1, 2))
     y_meas = np.empty(2)
@@ -246,7 +249,7 @@ def tracking_metrics(result, settle_s=0.0):
     return out
 
 
-def simulate(stage, controller, reference, duration_s, *, seed=0, x0_um=None):
+def simulate(stage, controller, reference, duration_s, *, seed=0, start="reference"):
     """Run ``controller`` on ``stage`` following ``reference`` for ``duration_s``.
 
     Parameters
@@ -257,8 +260,10 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, x0_um=None):
     duration_s : float
     seed : int
         Seed of the sensor noise.
-    x0_um : array_like, optional
-        Initial positions; default at rest with 0 V applied.
+    start : {"reference", "rest"}
+        ``"reference"``: the stage starts settled at the reference's first position
+        (reached on a slow ramp from a demagnetised state, creep settled), as an
+        experiment starts after moving to its first point; ``"rest"``: settled at 0 V.
 
     Returns
     -------
@@ -281,14 +286,28 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, x0_um=None):
     noise = rng.standard_normal((n, 2)) * stage.noise_rms_um
     pert = np.stack([a * np.sin(2 * np.pi * f * t)
                      for a, f in zip(stage.perturbation_um, stage.perturbation_freq_Hz)], axis=1)
+    if start not in ("reference", "rest"):
+        raise ConfigError(f"start must be 'reference' or 'rest', got {start!r}")
     hp = [ax.hysteresis.pack() for ax in stage.axes]
     hs = [ax.hysteresis.initial_state(0.0, "virgin") for ax in stage.axes]
-    h_rest = [ax.hysteresis.evaluate(np.zeros(1), dt, state=s.copy())[0] for ax, s in zip(stage.axes, hs)]
     X0 = np.zeros(4)
-    if x0_um is None:
-        X0[0], X0[2] = h_rest  # at rest with 0 V: the stage sits at H(0)
-    else:
-        X0[0], X0[2] = np.asarray(x0_um, float)
+    u0 = np.zeros(2)
+    for i, ax in enumerate(stage.axes):
+        h = ax.hysteresis
+        if start == "rest":
+            u0[i] = pi_step(hp[i], hs[i], 0.0, dt)
+            continue
+        if np.isnan(v_override[0, i]):   # controlled: ramp the true inverse to the first position
+            y_rest = pi_step(hp[i], hs[i].copy(), 0.0, dt)
+            ramp = np.linspace(y_rest, ref[0, i, 0], 2000)
+            v_ramp = h.invert(ramp, dt=1e-3, state=hs[i].copy())
+        else:
+            v_ramp = np.linspace(0.0, v_override[0, i], 2000)
+        u0[i] = h.evaluate(v_ramp, dt=1e-3, state=hs[i])[-1]
+        # let the filtered rate settle at rest
+        for _ in range(50):
+            u0[i] = pi_step(hp[i], hs[i], v_ramp[-1], 1e-3)
+    X0[0], X0[2] = u0 + np.array([stage.coupling_um(0, u0[1]), stage.coupling_um(1, u0[0])])
     Ad, Bd = stage.zoh_matrices()
     ncoef = max(len(c) for c in stage.coupling)
     coup_nl = np.zeros((2, max(ncoef - 1, 0)))
@@ -301,7 +320,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, x0_um=None):
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
     done = _loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
-                 Ad, Bd, X0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
+                 Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
                  stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
     controlled = tuple(bool(np.all(np.isnan(v_override[:, i]))) for i in range(2))
     result = SimulationResult(t[:done], *(o[:done] for o in out[:2]), ref[:done],

@@ -51,8 +51,13 @@ _NS = len(_SCALARS)
 
 
 def smc_layout(n_centres):
-    """Sizes of the per-axis parameter and state blocks for ``n_centres`` Gaussians."""
-    return _NS + 8 + 4 * n_centres, 3 + 4 * (n_centres + 1)
+    """Sizes of the per-axis parameter and state blocks for ``n_centres`` Gaussians.
+
+    Parameters: scalars, K (4), widths (4), centres (4 L), reference weights ``W*`` (4 (L+1))
+    and the Lyapunov mass ``m/k = 1/w^2``; state: last position, velocity estimate, started
+    flag, weights (4 (L+1)).
+    """
+    return _NS + 8 + 4 * n_centres + 4 * (n_centres + 1) + 1, 3 + 4 * (n_centres + 1)
 
 
 @dataclass(frozen=True)
@@ -225,10 +230,22 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
                     elif W[j] < -p[8]:
                         W[j] = -p[8]
                 wnorm += W[j] * W[j]
+    # Lyapunov function (26) per unit stiffness: (1/2)(m/k) S^2 + (1/2) Wt' Gamma^-1 Wt
+    ws = _NS + 8 + 4 * L
+    V = 0.5 * p[ws + 4 * nb] * S * S
+    if p[4] != 0.0:
+        for k in range(4):
+            W = s[3 + k * nb:3 + (k + 1) * nb]
+            for j in range(nb):
+                g = p[18] if j == 0 else p[_NS + k]
+                if g > 0.0:
+                    wt = W[j] - p[ws + k * nb + j]
+                    V += 0.5 * wt * wt / g
     log[i] = S
     log[2 + i] = np.sqrt(wnorm)
     log[4 + i] = ghat
     log[6 + i] = u
+    log[8 + i] = V
     return v
 
 
@@ -238,7 +255,7 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po]
     L = int(p[po + 1])
-    pb = _NS + 8 + 4 * L
+    pb = _NS + 8 + 4 * L + 4 * (L + 1) + 1
     sb = 3 + 4 * (L + 1)
     a0 = po + 2
     v_out[0] = _smc_axis(p[a0:a0 + pb], s[so:so + sb], dt, L, y_meas[0], y_meas[1],
@@ -261,13 +278,19 @@ class SlidingModeController(Controller):
     name : str
     initial_weights : ndarray, shape (2, 4, L + 1), optional
         Network weights at start (zero, as in the paper, by default).
+    reference_weights : ndarray, shape (2, 4, L + 1), optional
+        The ideal weights ``W*`` of Eq. (24) (e.g. the offline fit of ``G``), used only to
+        log the Lyapunov function (26); zero by default.
+    lyapunov_mass_s2 : (float, float)
+        ``m/k = 1/w^2`` per axis for the Lyapunov function.
     """
 
     kernel = smc_step
-    log_names = ("S_x", "S_y", "W_norm_x", "W_norm_y", "G_hat_x", "G_hat_y", "u_x", "u_y")
+    log_names = ("S_x", "S_y", "W_norm_x", "W_norm_y", "G_hat_x", "G_hat_y", "u_x", "u_y",
+                 "V_x", "V_y")
 
     def __init__(self, models, gains, dt_s, v_range_V=(-20.0, 120.0), name="SMC+RBF",
-                 initial_weights=None):
+                 initial_weights=None, reference_weights=None, lyapunov_mass_s2=(0.0, 0.0)):
         super().__init__(models, dt_s)
         if len(gains) != 2 or not all(isinstance(g, SMCGains) for g in gains):
             raise ConfigError("gains must be two SMCGains (x, y)")
@@ -284,10 +307,15 @@ class SlidingModeController(Controller):
             raise ConfigError(f"initial_weights must be finite with shape (2, 4, {L + 1}),"
                               f" got {initial_weights.shape}")
         self.initial_weights = initial_weights
+        self.reference_weights = (np.zeros_like(initial_weights) if reference_weights is None
+                                  else np.asarray(reference_weights, float).reshape(initial_weights.shape))
+        self.lyapunov_mass_s2 = tuple(float(m) for m in lyapunov_mass_s2)
 
     def _own(self):
         L = self.gains[0].n_centres
-        p = np.concatenate([[L], self.gains[0].pack(self.v_range_V), self.gains[1].pack(self.v_range_V)])
+        p = np.concatenate([[L]] + [np.concatenate([g.pack(self.v_range_V), self.reference_weights[i].ravel(),
+                                                     [self.lyapunov_mass_s2[i]]])
+                                    for i, g in enumerate(self.gains)])
         sb = smc_layout(L)[1]
         s = np.zeros(2 * sb)
         for i in range(2):

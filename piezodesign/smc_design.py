@@ -98,16 +98,41 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
     return control.minreal(C * delay * plant, verbose=False)
 
 
-def _loop_ok(L, gm_min_dB, pm_min_deg):
-    import control
-    cl = control.feedback(L, 1)
-    rho = float(np.max(np.abs(cl.poles())))
-    if rho >= 1.0:
-        return False, rho, 0.0, 0.0
-    gm, pm, _, _, _, _ = control.stability_margins(L)
-    gm_dB = 20 * np.log10(gm) if np.isfinite(gm) and gm > 0 else np.inf
-    pm = pm if np.isfinite(pm) else 180.0
-    return (gm_dB >= gm_min_dB and pm >= pm_min_deg), rho, gm_dB, pm
+class _FastLoop:
+    """The loop of :func:`smc_loop` as numpy polynomials, for the design search."""
+
+    def __init__(self, w_rad_s, zeta, dt_s, delay_samples, velocity_filter_s):
+        import control
+        plant = control.sample_system(control.tf([w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+        self.Bp = np.asarray(plant.num[0][0], float)
+        self.Ap = np.asarray(plant.den[0][0], float)
+        self.dt, self.d = dt_s, int(delay_samples)
+        self.a = dt_s / (velocity_filter_s + dt_s)
+        self.w = np.geomspace(0.1, np.pi / dt_s * 0.999, 4000)
+        self.zw = np.exp(1j * self.w * dt_s)
+
+    def polys(self, lam, eta, K_I):
+        a, dt = self.a, self.dt
+        num = np.polymul(np.polymul([eta, -eta + K_I * dt], [a / dt + lam, -a / dt - lam * (1 - a)]), self.Bp)
+        den = np.polymul(np.polymul([1.0, -1.0], [1.0, -(1 - a)]), np.polymul(np.r_[1.0, np.zeros(self.d)], self.Ap))
+        return num, den
+
+    def check(self, lam, eta, K_I, gm_min_dB, pm_min_deg):
+        num, den = self.polys(lam, eta, K_I)
+        n = len(den) - len(num)
+        char = np.polyadd(den, np.r_[np.zeros(max(n, 0)), num])
+        rho = float(np.max(np.abs(np.roots(char))))
+        if rho >= 1.0:
+            return False, rho, -np.inf, -np.inf
+        L = np.polyval(num, self.zw) / np.polyval(den, self.zw)
+        mag = np.abs(L)
+        ph = np.unwrap(np.angle(L))
+        # gain margin at the first -180 deg crossing (mod 360), phase margin at |L| = 1
+        k = np.flatnonzero(np.diff(np.floor((ph + np.pi) / (2 * np.pi))) != 0)
+        gm_dB = float(-20 * np.log10(mag[k].max())) if k.size else np.inf
+        c = np.flatnonzero(np.diff(np.sign(mag - 1.0)) != 0)
+        pm = float(np.min((np.degrees(np.angle(L[c])) + 180.0) % 360.0)) if c.size else 180.0
+        return (gm_dB >= gm_min_dB and pm >= pm_min_deg), rho, gm_dB, pm
 
 
 @dataclass(frozen=True)
@@ -156,6 +181,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     if not 0.0 <= bias_share <= 1.0:
         raise ConfigError(f"bias_share must be within [0, 1], got {bias_share!r}")
     tau = 0.5 * dt_s if velocity_filter_s is None else float(velocity_filter_s)
+    loop = _FastLoop(w_rad_s, zeta, dt_s, delay_samples, tau)
     best = None
     for f_lam in (0.02, 0.04, 0.06, 0.1):           # lambda as a fraction of w
         lam = f_lam * w_rad_s
@@ -165,8 +191,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
             ok_hi = None
             for _ in range(12):
                 mid = 0.5 * (lo + hi)
-                ok, rho, gm, pm = _loop_ok(smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, mid, tau),
-                                           gm_min_dB, pm_min_deg)
+                ok, rho, gm, pm = loop.check(lam, eta, mid, gm_min_dB, pm_min_deg)
                 if ok:
                     lo, ok_hi = mid, (mid, rho, gm, pm)
                 else:
@@ -183,6 +208,12 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
             f" {pm_min_deg} deg on this plant (w = {w_rad_s:.4g} rad/s, zeta = {zeta:.3g},"
             f" dt = {dt_s:g} s, delay {delay_samples}): lower the margins or the delay")
     _, lam, eta, K_I, rho, gm, pm = best
+    # the chosen design, checked once more with python-control on the same loop
+    import control
+    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, tau)
+    rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
+    gm, pm, _, _, _, _ = control.stability_margins(L)
+    gm = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
     eta2 = eta2_factor * eta2_bound_um
     phi = 2.0 * eta2 / eta
     ratios = np.asarray(PAPER_TABLE1["K"])

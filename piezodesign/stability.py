@@ -1,0 +1,234 @@
+"""The stability bound ``eta2 > |P| + delta_eps`` (Eq. 29) and its companions, checked with numbers.
+
+* ``|P|`` (:func:`estimate_perturbation`): the identified hysteresis model's worst error on
+  held-out data (um), plus the configured perturbation amplitude, plus the creep a step
+  leaves uncompensated (um).
+* ``delta_eps`` (:func:`estimate_delta_eps`): the worst residual of the four
+  sub-networks fitted offline to the identified ``G`` over the operating set.
+* :func:`check_design`: the bound, ``lambda > 0``, ``eta1 > 0``, ``Gamma`` symmetric
+  positive definite, the centres covering the operating set, and the sampling
+  condition (the linearised discrete loop's poles inside the unit circle), each with
+  its margin.
+* :func:`lyapunov_check`: Eq. (26) along a simulated trajectory: outside a boundary of
+  the order of one control period's reach, ``V`` must not increase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ConfigError, StabilityConditionError
+from .rbf import SUBNETS, fit_offline
+
+__all__ = ["PerturbationBound", "estimate_perturbation", "NetworkFit", "estimate_delta_eps",
+           "identified_G", "Check", "BoundReport", "check_design", "LyapunovCheck", "lyapunov_check"]
+
+
+@dataclass(frozen=True)
+class PerturbationBound:
+    """``|P|`` and what it was made of (um)."""
+
+    hysteresis_um: float
+    disturbance_um: float
+    creep_um: float
+
+    @property
+    def total_um(self):
+        return self.hysteresis_um + self.disturbance_um + self.creep_um
+
+    def to_dict(self):
+        return {"hysteresis_um": self.hysteresis_um, "disturbance_um": self.disturbance_um,
+                "creep_um": self.creep_um, "total_um": self.total_um}
+
+
+def estimate_perturbation(holdout_max_pct, output_range_um, disturbance_um=0.0, creep_um=0.0):
+    """``|P|`` from the identification's held-out max error (% of its output range)."""
+    for name, x in (("holdout_max_pct", holdout_max_pct), ("output_range_um", output_range_um),
+                    ("disturbance_um", disturbance_um), ("creep_um", creep_um)):
+        if not (np.isfinite(x) and x >= 0):
+            raise ConfigError(f"{name} must be finite and non-negative, got {x!r}")
+    return PerturbationBound(holdout_max_pct / 100.0 * output_range_um, float(disturbance_um),
+                             float(creep_um))
+
+
+def identified_G(w_rad_s, zeta, coupling_um):
+    """``G(z) = z_m / w^2 + (2 zeta / w) z_c + z_k - C(z_co)`` of the identified axis (Eq. 14, note 2)."""
+    def G(zm, zc, zk, zco):
+        return zm / w_rad_s ** 2 + 2 * zeta / w_rad_s * zc + zk - coupling_um(zco)
+    return G
+
+
+@dataclass(frozen=True)
+class NetworkFit:
+    """Offline fit of the networks to ``G``: the weights ``W*`` and ``delta_eps``."""
+
+    weights: np.ndarray        # (4, L + 1)
+    delta_eps_um: float
+    rms_um: float
+    n_samples: int
+
+
+def estimate_delta_eps(nets, G, n_samples=20000, seed=0):
+    """Fit the sub-networks offline to ``G`` on points drawn over their intervals.
+
+    Returns the ideal weights and ``delta_eps = max |G - W*^T sigma|`` over the points.
+    """
+    rng = np.random.default_rng(seed)
+    zs = [rng.uniform(*n.interval, n_samples) for n in nets]
+    # the interval ends too, where the fit is worst
+    zs = [np.concatenate([z, np.linspace(*n.interval, 200)]) for z, n in zip(zs, nets)]
+    target = G(*zs)
+    W, res = fit_offline(nets, zs, target)
+    return NetworkFit(np.stack(W), float(np.max(np.abs(res))), float(np.sqrt(np.mean(res ** 2))),
+                      int(target.size))
+
+
+@dataclass(frozen=True)
+class Check:
+    """One condition: its value, the limit it must exceed (or stay below), the margin."""
+
+    name: str
+    value: float
+    limit: float
+    ok: bool
+    detail: str = ""
+
+    @property
+    def margin(self):
+        return self.value - self.limit
+
+    def to_dict(self):
+        return {"name": self.name, "value": self.value, "limit": self.limit,
+                "margin": self.margin, "ok": self.ok, "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class BoundReport:
+    """Every condition of a design, per axis."""
+
+    checks: tuple
+    perturbation: PerturbationBound
+    delta_eps_um: float
+    inputs: dict = field(default_factory=dict)
+
+    @property
+    def ok(self):
+        return all(c.ok for c in self.checks)
+
+    def failed(self):
+        return [c for c in self.checks if not c.ok]
+
+    def table(self):
+        """A plain-text table."""
+        rows = [f"{'condition':44s} {'value':>12s} {'limit':>12s} {'margin':>12s}  ok"]
+        for c in self.checks:
+            rows.append(f"{c.name:44s} {c.value:12.5g} {c.limit:12.5g} {c.margin:12.5g}  "
+                        f"{'yes' if c.ok else 'NO'}")
+        return "\n".join(rows)
+
+    def to_dict(self):
+        return {"ok": self.ok, "checks": [c.to_dict() for c in self.checks],
+                "perturbation": self.perturbation.to_dict(), "delta_eps_um": self.delta_eps_um,
+                "inputs": self.inputs}
+
+
+def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, dt_s,
+                 delay_samples, axis="x", strict=False):
+    """Check one axis' SMC+RBF design.
+
+    Parameters
+    ----------
+    gains : SMCGains
+    perturbation : PerturbationBound
+    delta_eps_um : float
+    visited : sequence of four arrays
+        The network inputs the references visit (m, c, k, co), for the coverage check.
+    w_rad_s, zeta, dt_s, delay_samples :
+        The identified axis and the loop timing, for the sampling condition.
+    strict : bool
+        Raise :class:`StabilityConditionError` (carrying the report) when a check fails.
+    """
+    from .smc_design import SUM_SIGMA2, smc_loop
+    import control
+
+    checks = []
+    bound = perturbation.total_um + delta_eps_um
+    checks.append(Check(f"{axis}: eta2 > |P| + delta_eps (um)", gains.eta2_um, bound,
+                        gains.eta2_um > bound,
+                        f"|P| = {perturbation.total_um:.4g}, delta_eps = {delta_eps_um:.4g}"))
+    checks.append(Check(f"{axis}: lambda > 0 (1/s)", gains.lambda_per_s, 0.0, gains.lambda_per_s > 0))
+    checks.append(Check(f"{axis}: eta1 > 0 (s)", gains.eta1_s, 0.0, gains.eta1_s > 0))
+    diag = np.concatenate([gains.gamma(s) for s in SUBNETS])
+    checks.append(Check(f"{axis}: Gamma symmetric positive definite (min eig)", float(diag.min()), 0.0,
+                        bool(diag.min() > 0), "Gamma is diagonal by construction (Eq. 31)"))
+    for sub, net, z in zip(SUBNETS, gains.nets, visited):
+        gap = net.coverage_gap(z)
+        checks.append(Check(f"{axis}: centres cover z_{sub} (gap in widths, <= 1)", 1.0, gap, gap <= 1.0,
+                            f"interval {net.interval[0]:.4g}..{net.interval[1]:.4g},"
+                            f" visited {np.min(z):.4g}..{np.max(z):.4g}"))
+    eta = gains.eta1_s + (gains.eta2_um / gains.boundary_layer_um_per_s
+                          if gains.boundary_layer_um_per_s > 0 else 0.0)
+    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    if gains.boundary_layer_um_per_s > 0:
+        L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
+                     gains.velocity_filter_s)
+        rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
+        checks.append(Check(f"{axis}: sampling: loop poles inside unit circle (1 - max |z|)",
+                            1.0 - rho, 0.0, rho < 1.0, f"eta = {eta:.4g} s, K_I = {K_I:.4g} 1/s"))
+    else:
+        # sgn(S): one period moves S by w^2 eta2 dt; that chatter band must stay below
+        # what the sliding surface turns into an error of at most |P| + delta_eps
+        band = w_rad_s ** 2 * gains.eta2_um * dt_s * (1 + delay_samples)
+        limit = gains.lambda_per_s * max(bound, 1e-12)
+        checks.append(Check(f"{axis}: sampling: sgn chatter band (um/s) below lambda (|P| + de)",
+                            limit, band, band < limit,
+                            f"band = w^2 eta2 dt (1 + delay) = {band:.4g} um/s"))
+    report = BoundReport(tuple(checks), perturbation, float(delta_eps_um),
+                         {"w_rad_s": w_rad_s, "zeta": zeta, "dt_s": dt_s, "delay_samples": delay_samples})
+    if strict and not report.ok:
+        bad = report.failed()
+        raise StabilityConditionError(
+            "design fails: " + "; ".join(f"{c.name}: {c.value:.4g} vs {c.limit:.4g}" for c in bad),
+            checks=report)
+    return report
+
+
+@dataclass(frozen=True)
+class LyapunovCheck:
+    """Where ``V`` increased while ``|S|`` was outside the boundary."""
+
+    boundary_um_per_s: float
+    n_outside: int
+    n_increasing: int
+    max_increase: float
+    first_failure_s: float | None
+    ok: bool
+
+    def to_dict(self):
+        return {"boundary_um_per_s": self.boundary_um_per_s, "n_outside": self.n_outside,
+                "n_increasing": self.n_increasing, "max_increase": self.max_increase,
+                "first_failure_s": self.first_failure_s, "ok": self.ok}
+
+
+def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=None, rtol=1e-9):
+    """Check that ``V`` (logged by the SMC kernel) does not increase outside a boundary on ``|S|``.
+
+    The boundary defaults to the boundary layer, or, for ``sgn(S)``, to one period's reach
+    ``w^2 (eta2 + |P|) dt`` approximated by ``2 w^2 eta2 dt``.
+    """
+    name = "xy"[axis]
+    S = result.signal(f"S_{name}")
+    V = result.signal(f"V_{name}")
+    if boundary_um_per_s is None:
+        if gains is None or w_rad_s is None:
+            raise ConfigError("give boundary_um_per_s, or gains and w_rad_s")
+        dt = result.t_s[1] - result.t_s[0]
+        boundary_um_per_s = max(gains.boundary_layer_um_per_s, 2 * w_rad_s ** 2 * gains.eta2_um * dt)
+    outside = np.abs(S[:-1]) > boundary_um_per_s
+    dV = np.diff(V)
+    inc = outside & (dV > rtol * np.maximum(np.abs(V[:-1]), 1e-300))
+    first = float(result.t_s[np.argmax(inc)]) if inc.any() else None
+    return LyapunovCheck(float(boundary_um_per_s), int(outside.sum()), int(inc.sum()),
+                         float(dV[inc].max()) if inc.any() else 0.0, first, not inc.any())
