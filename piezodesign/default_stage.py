@@ -1,9 +1,22 @@
-"""TEMPORARY synthetic default (replaced by the DBO-derived model)."""
-import numpy as np
+"""The default stage's "true" hysteresis, derived from measured data.
+
+``default_hysteresis.json`` beside this file was fitted to the DBO actuator loop
+(``shared/data/dbo``, MIT licence) by ``scripts/derive_default_hysteresis.py``, which
+says how it was rescaled; the package ships the model, not the data.
+"""
+
+from functools import lru_cache
+from pathlib import Path
+
+from .fileio import load_json
 from .hysteresis import PrandtlIshlinskii
+
+__all__ = ["default_hysteresis"]
+
+_PATH = Path(__file__).with_name("default_hysteresis.json")
+
+
+@lru_cache(maxsize=1)
 def default_hysteresis():
-    n = 40
-    r = np.linspace(0, 60, n)
-    w = np.r_[1.8, 0.5*np.exp(-np.arange(1, n)/6)/6*2]
-    return PrandtlIshlinskii(r, w*1.0, deadzone_thresholds=[50., 150., 250.], deadzone_weights=[0.05, -0.08, -0.05],
-                             offset=0.0, rate_gain_s_per_V=2e-5, rate_max_V_per_s=5000., rate_time_constant_s=5e-3)
+    """The P-615-like stage's true hysteresis (V to um): asymmetric, rate-dependent, 40 operators."""
+    return PrandtlIshlinskii.from_dict(load_json(_PATH)["model"], source=str(_PATH))

@@ -412,7 +412,8 @@ class PrandtlIshlinskii:
         """Input signal that makes the model output ``y`` (the inverse feedforward).
 
         The state starts consistent with the forward model: ``state`` if given, else
-        :meth:`initial_state` of ``v0`` (default: the input whose relaxed output is ``y[0]``).
+        :meth:`initial_state` of ``v0`` for ``history`` (default: the input at which that
+        state outputs ``y[0]``).
         """
         self.check_invertible()
         y = np.ascontiguousarray(y, dtype=float)
@@ -420,10 +421,24 @@ class PrandtlIshlinskii:
         dt = self._dt(dt)
         if state is None:
             if v0 is None:
-                probe = self.initial_state(0.0, "relaxed")
-                v0 = pi_inverse_step(hp, probe, y[0], dt)
+                v0 = self._start_input(y[0], history, hp, dt)
             state = self.initial_state(v0, history)
         return pi_invert(hp, np.array(state, dtype=float), y, dt)
+
+    def _start_input(self, y0, history, hp, dt):
+        """The input ``v0`` at which :meth:`initial_state` of ``history`` outputs ``y0``."""
+        if history == "virgin":
+            return pi_inverse_step(hp, self.initial_state(0.0, "relaxed"), y0, dt)
+        n, m = self.thresholds.size, self.deadzone_thresholds.size
+        base = _HDR + 2 * n + 2 * m
+        u = y0 - self.offset
+        z = u + float(np.sum(hp[base + m:base + 2 * m] * np.maximum(u - hp[base:base + m], 0.0)))
+        s = float(np.sum(self.weights))
+        wr = float(np.sum(self.weights * self.thresholds))
+        shift = {"relaxed": 0.0, "rising": wr, "falling": -wr}
+        if history not in shift:
+            raise ModelError(f"history must be one of {INITIAL_HISTORIES}, got {history!r}")
+        return (z + shift[history]) / s
 
     # ---- serialisation
     def to_dict(self):
