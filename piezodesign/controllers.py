@@ -44,16 +44,12 @@ def hysteresis_views(p, s):
 def pack_controller(models, own_params, own_state, y0_um):
     """Parameter and state arrays: two packed inverse models, then the controller's own.
 
-    The hysteresis states start relaxed at the input whose output is ``y0_um``, i.e.
-    consistent with where the stage is when the controller takes over.
+    The hysteresis states start as the stage does in :func:`piezodesign.simulate.simulate`
+    (:meth:`~piezodesign.hysteresis.PrandtlIshlinskii.settled_state` at ``y0_um``), so the
+    inverse starts on the same branch as the stage it compensates.
     """
     hp = [m.pack() for m in models]
-    states = []
-    for m, h, y in zip(models, hp, y0_um):
-        m.check_invertible()
-        probe = m.initial_state(0.0)
-        v0 = pi_inverse_step(h, probe, float(y), 1.0)
-        states.append(m.initial_state(v0))
+    states = [m.settled_state(y)[0] for m, y in zip(models, y0_um)]
     p = np.concatenate([[hp[0].size, hp[1].size], hp[0], hp[1], np.asarray(own_params, float)])
     s = np.concatenate([states[0], states[1], np.asarray(own_state, float)])
     return p, s

@@ -16,15 +16,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import control
 import numpy as np
 
 from .data import Measurement
 from .dynamics_fit import excite_stage, fit_dynamics
+from .hysteresis import pi_evaluate
 from .identification import fit_hysteresis
 from .simulate import circle, multisine, simulate, sine_with_y_drive, triangle_voltage
+from .pid import PID
 from .smc import SlidingModeController
 from .smc_design import OperatingSet, design_smc, paper_gains
 from .stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
+from .tuning import best_pd, tune_pi
 
 __all__ = ["TASKS", "identify_hysteresis_on_stage", "identify_dynamics_on_stage", "AxisDesign",
            "StudyDesign", "design_study", "controllers_of", "run_task"]
@@ -37,9 +41,14 @@ TASKS = {
 }
 
 
-def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operators=12, periods=3,
-                                 decimate=10, seed=1):
-    """Fig. 9 input on one axis of the stage, open loop; fit on the first periods, hold out the last."""
+def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operators=20, periods=3,
+                                 decimate=10, seed=1, min_slope_fraction=0.3):
+    """Fig. 9 input on one axis of the stage, open loop; fit on the first periods, hold out the last.
+
+    The loading slopes are kept above ``min_slope_fraction`` of the mean slope: the slope
+    right after a reversal is what a feedback loop sees, and a least-squares fit to a
+    large triangle barely weighs it (left free it came out 8x too small here).
+    """
     ref = triangle_voltage(100.0, 0.125, axes=(axis == 0, axis == 1))
     res = simulate(stage, _VoltageOnly(stage), ref, periods / 0.125, seed=seed)
     v = res.v_applied_V[::decimate, axis]
@@ -49,8 +58,9 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
                        "v_applied_V", "y_meas_um")
     n_per = int(round(rate / 0.125))
     train, hold = meas.slice(0, (periods - 1) * n_per), meas.slice((periods - 1) * n_per, None)
+    mean_slope = float(np.ptp(train.output) / np.ptp(train.input))
     return fit_hysteresis(train, hold, kind=kind, n_operators=n_operators, lag_samples=0,
-                          initial_history="virgin")
+                          initial_history="auto", min_slope=min_slope_fraction * mean_slope)
 
 
 class _VoltageOnly:
@@ -67,10 +77,17 @@ class _VoltageOnly:
 
 
 def identify_dynamics_on_stage(stage, model, axis=0, seed=2):
-    """Chirp around mid-range, input mapped through the identified model: ``u = H(v)``."""
+    """Chirp around mid-range, input mapped through the identified model: ``u = H(v)``.
+
+    The model's state follows the stage's history (cycled, back at 0 V, ramped to the
+    operating voltage), so ``u`` is what the inverse would have to produce.
+    """
     t, v, y = excite_stage(stage, "chirp", amplitude_V=0.5, duration_s=0.5, f0_Hz=10.0,
                            f1_Hz=2000.0, seed=seed, axis=axis)
-    u = model.evaluate(v, dt=stage.control_period_s, state=model.initial_state(v[0]))
+    hp = model.pack()
+    state = model.initial_state(0.0, "falling")
+    pi_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
+    u = pi_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
     return fit_dynamics(u, y, stage.control_period_s, delay_samples="auto")
 
 
@@ -134,11 +151,12 @@ def design_study(stage, *, seed=0):
         out_range = float(np.ptp(ident.model.evaluate(np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)])))
         creep_um = stage.creep_pct_per_decade / 100.0 * out_range
         P = estimate_perturbation(ident.holdout_max_pct, out_range, max(stage.perturbation_um), creep_um)
+        gain = max(1.0, dyn.gain)   # the small-signal gain through the inverse
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
-                       v_range_V=(stage.v_min_V, stage.v_max_V))
+                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
-                             delay_samples=stage.delay_samples, axis="xy"[i])
+                             delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
         axes.append(AxisDesign(ident, dyn, d, fit, bound, visited))
     return StudyDesign(stage, tuple(axes))
 
@@ -161,21 +179,18 @@ def controllers_of(design):
             models, tuple(paper_gains(x.nets) for x in g), dt, vr, "SMC+RBF paper gains",
             lyapunov_mass_s2=mass),
     }
-    try:
-        from .pid import PID
-        from .tuning import default_comparators
-        pd, pi = default_comparators(st)
-        out["PD"] = PID(models, (pd, pd), dt, v_range_V=vr, name="PD") if _pid_takes_name() else PID(models, (pd, pd), dt)
-        out["PI"] = PID(models, (pi, pi), dt, v_range_V=vr, name="PI") if _pid_takes_name() else PID(models, (pi, pi), dt)
-    except ImportError:
-        pass
+    # PD and PI comparators tuned on the same identified dynamics and worst-case gain
+    pd, pi = [], []
+    for i, a in enumerate(design.axes):
+        w = 2 * np.pi * a.dynamics.natural_freq_Hz
+        g = a.smc.gain
+        G = control.tf([g * w * w], [1.0, 2 * a.dynamics.damping_ratio * w, w * w])
+        pd.append(best_pd(G, dt_s=dt, delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains)
+        pi.append(tune_pi(G, gain_margin_dB=6.0, max_sensitivity=2.0, dt_s=dt,
+                          delay_samples=st.delay_samples, name=f"PI_{'xy'[i]}").gains)
+    out["PD"] = PID(models, dt, tuple(pd), *vr, name="PD")
+    out["PI"] = PID(models, dt, tuple(pi), *vr, name="PI")
     return out
-
-
-def _pid_takes_name():
-    import inspect
-    from .pid import PID
-    return "name" in inspect.signature(PID.__init__).parameters
 
 
 def run_task(design, controller, task, seed=0):

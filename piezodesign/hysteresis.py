@@ -6,8 +6,11 @@ One model class covers the three variants of the paper and its references:
 * asymmetric (modified, after Kuhnen): the classical sum ``z`` passed through a
   superposition of one-sided dead-zone operators,
   ``y = offset + z + sum_k g_k max(z - d_k, 0)``, which bends the two branches differently;
-* rate-dependent (after Ang et al. 2007): the weights of the operators with
-  ``r_i > 0`` scale with the input rate, ``w_i(rho) = w_i (1 + a |rho|)``, ``i >= 1``.
+* rate-dependent (after Ang et al. 2007): the loop widens with the input rate: the
+  hysteretic part of each operator with ``r_i > 0`` scales with the rate,
+  ``w_i p_i -> w_i (p_i + (f - 1)(p_i - v))`` with ``f = 1 + a |rho|``, ``i >= 1``, so
+  the loop's centre curve and its end slope stay put.  This equals a classical model
+  with weights ``w'_0 = w_0 - (f - 1) sum_{i>=1} w_i``, ``w'_i = f w_i``.
   In discrete time ``rho`` is the input rate low-pass filtered with time constant
   ``tau`` up to the previous sample; with that definition the inverse below is exact,
   not approximate (the weights are known before the sample is inverted).  The filter
@@ -132,7 +135,7 @@ def pi_step(hp, state, v, dt):
     w = hp[_HDR + n:_HDR + 2 * n]
     z = w[0] * state[0]
     for i in range(1, n):
-        z += f * w[i] * state[i]
+        z += w[i] * (f * state[i] - (f - 1.0) * v)
     y = z
     base = _HDR + 2 * n
     for k in range(m):
@@ -160,10 +163,11 @@ def pi_inverse_step(hp, state, y, dt):
             z += hp[base + m + k] * (u - hp[base + k])
     # play part: inverse operators with state derived from the forward state
     r = hp[_HDR:_HDR + n]
+    # the equivalent classical weights at this rate: w'_0 = w_0 - (f - 1) sum w_i, w'_i = f w_i
     w0 = hp[_HDR + n]
-    # suffix sums of w_j p_j for j > i
-    tail = 0.0
+    tail = 0.0  # suffix sums of w'_j p_j for j > i
     for j in range(1, n):
+        w0 -= (f - 1.0) * hp[_HDR + n + j]
         tail += f * hp[_HDR + n + j] * state[j]
     s_prev = w0
     v = z / w0
@@ -235,7 +239,8 @@ class PrandtlIshlinskii:
     offset : float
         Output offset.
     rate_gain_s_per_V : float
-        Rate dependence ``a``: weights ``w_i``, ``i >= 1``, scale by ``1 + a |dv/dt|``.
+        Rate dependence ``a``: the hysteretic parts ``w_i (p_i - v)``, ``i >= 1``, scale
+        by ``1 + a |dv/dt|``.
     rate_max_V_per_s : float
         Rate above which the weights stop changing; must be finite when ``a != 0``.
     rate_time_constant_s : float
@@ -307,6 +312,7 @@ class PrandtlIshlinskii:
         """Slopes ``s_i = sum_{j<=i} w_j`` of the play part's loading curve at a given rate."""
         f = 1.0 + self.rate_gain_s_per_V * min(abs(rate_V_per_s), self.rate_max_V_per_s)
         w = self.weights.copy()
+        w[0] -= (f - 1.0) * w[1:].sum()
         w[1:] *= f
         return np.cumsum(w)
 
@@ -385,6 +391,22 @@ class PrandtlIshlinskii:
         else:
             raise ModelError(f"history must be one of {INITIAL_HISTORIES}, got {history!r}")
         return np.concatenate([p, [v0, 0.0]]).astype(float)
+
+    def settled_state(self, y_target, history="falling", v_rest=0.0, ramp_s=2.0, hold_s=0.05):
+        """The state after starting at ``v_rest`` (with ``history``), moving along a slow
+        ramp of the output to ``y_target`` through the inverse, and holding there.
+
+        The simulator starts the stage this way and the controllers start their inverse
+        this way, so both sit on the same branch.  Returns ``(state, y_final)``.
+        """
+        self.check_invertible()
+        dt = 1e-3
+        hp = self.pack()
+        state = self.initial_state(v_rest, history)
+        y_rest = pi_step(hp, state.copy(), v_rest, dt)
+        v = pi_invert(hp, state, np.linspace(y_rest, float(y_target), int(ramp_s / dt)), dt)
+        y = pi_evaluate(hp, state, np.full(int(hold_s / dt), v[-1]), dt)
+        return state, float(y[-1])
 
     def _dt(self, dt):
         if self.rate_gain_s_per_V != 0.0:

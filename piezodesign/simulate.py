@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from .errors import ConfigError, SimulationError
-from .hysteresis import pi_step
+from .hysteresis import pi_evaluate, pi_step
 
 __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
            "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "step_reference"]
@@ -117,7 +117,9 @@ def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
 
 
 # ---------------------------------------------------------------- the loop
-@njit(cache=True)
+# not cached: numba cannot always pickle the index of a function that takes another
+# compiled function as an argument ("underlying object has vanished")
+@njit(cache=False)
 def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
           Ad, Bd, X0, u0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
           out_x, out_y, out_vc, out_va, out_log):
@@ -144,6 +146,8 @@ def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
         for i in range(2):
             if not np.isnan(v_override[k, i]):
                 v_cmd[i] = v_override[k, i]
+        if not (np.isfinite(v_cmd[0]) and np.isfinite(v_cmd[1])):
+            return k
         if first:
             for i in range(2):
                 v_amp[i] = min(v_hi, max(v_lo, v_cmd[i]))
@@ -191,6 +195,13 @@ def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
                 return k + 1
         X = Xn
     return N
+
+
+def _advanced(model, ramp, v_hold, hold=50):
+    """``(state, output)`` of ``model`` after ``ramp`` from 'falling' at 0 V, then ``hold`` ms at ``v_hold``."""
+    state = model.initial_state(0.0, "falling")
+    y = pi_evaluate(model.pack(), state, np.concatenate([ramp, np.full(hold, v_hold)]), 1e-3)
+    return state, float(y[-1])
 
 
 @dataclass(frozen=True)
@@ -262,7 +273,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
         Seed of the sensor noise.
     start : {"reference", "rest"}
         ``"reference"``: the stage starts settled at the reference's first position
-        (reached on a slow ramp from a demagnetised state, creep settled), as an
+        (reached on a slow ramp from 0 V after a full cycle, creep settled), as an
         experiment starts after moving to its first point; ``"rest"``: settled at 0 V.
 
     Returns
@@ -289,24 +300,19 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     if start not in ("reference", "rest"):
         raise ConfigError(f"start must be 'reference' or 'rest', got {start!r}")
     hp = [ax.hysteresis.pack() for ax in stage.axes]
-    hs = [ax.hysteresis.initial_state(0.0, "virgin") for ax in stage.axes]
-    X0 = np.zeros(4)
-    u0 = np.zeros(2)
+    hs, u0, y0 = [], np.zeros(2), np.zeros(2)
     for i, ax in enumerate(stage.axes):
         h = ax.hysteresis
-        if start == "rest":
-            u0[i] = pi_step(hp[i], hs[i], 0.0, dt)
-            continue
-        if np.isnan(v_override[0, i]):   # controlled: ramp the true inverse to the first position
-            y_rest = pi_step(hp[i], hs[i].copy(), 0.0, dt)
-            ramp = np.linspace(y_rest, ref[0, i, 0], 2000)
-            v_ramp = h.invert(ramp, dt=1e-3, state=hs[i].copy())
+        if start == "rest" or not np.isnan(v_override[0, i]):
+            # cycled over its range and back at 0 V, then (voltage-driven) ramped to its first voltage
+            v0 = 0.0 if start == "rest" else v_override[0, i]
+            state, u0[i] = _advanced(h, np.linspace(0.0, v0, 2000), v0)
+            y0[i] = u0[i]
         else:
-            v_ramp = np.linspace(0.0, v_override[0, i], 2000)
-        u0[i] = h.evaluate(v_ramp, dt=1e-3, state=hs[i])[-1]
-        # let the filtered rate settle at rest
-        for _ in range(50):
-            u0[i] = pi_step(hp[i], hs[i], v_ramp[-1], 1e-3)
+            y0[i] = ref[0, i, 0]
+            state, u0[i] = h.settled_state(y0[i])
+        hs.append(state)
+    X0 = np.zeros(4)
     X0[0], X0[2] = u0 + np.array([stage.coupling_um(0, u0[1]), stage.coupling_um(1, u0[0])])
     Ad, Bd = stage.zoh_matrices()
     ncoef = max(len(c) for c in stage.coupling)
@@ -316,7 +322,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     taus = np.asarray(stage.creep_time_constants_s, float)
     creep_w = stage.creep_weights() if stage.creep_pct_per_decade > 0 else np.zeros(0)
     creep_a = 1.0 - np.exp(-dt / taus) if creep_w.size else np.zeros(0)
-    cp, cs = controller.setup(y0_um=(X0[0], X0[2]))
+    cp, cs = controller.setup(y0_um=tuple(y0))  # its inverse starts as the stage did
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
     done = _loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
@@ -329,7 +335,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
                               {"dt_s": dt, "seed": seed, "description": reference.description})
     if done < n:
         raise SimulationError(
-            f"the state became non-finite at t = {done * dt:.6g} s (period {done}) with"
+            f"the state or the command became non-finite at t = {done * dt:.6g} s (period {done}) with"
             f" {controller.name} on {reference.name}; the samples so far are in .partial",
             partial=result)
     return result

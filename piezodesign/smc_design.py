@@ -81,15 +81,17 @@ def paper_gains(nets, table=1, axis="x"):
                     gamma_bias=1.0, notes={"source": f"paper Table {table}, as written"})
 
 
-def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s):
+def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0):
     """Loop transfer function of one axis of SMC+RBF, linearised, discrete (python-control).
 
     The networks are lumped into an integrator of gain ``K_I`` on ``S``; the boundary
-    layer is linear (``eta`` includes ``eta2 / phi``).  Negative feedback on ``y``.
+    layer is linear (``eta`` includes ``eta2 / phi``); ``gain`` is the compensated plant's
+    static gain (1 for a perfect inverse).  Negative feedback on ``y``.
     """
     import control
     z = control.tf([1, 0], [1], dt_s)
-    plant = control.sample_system(control.tf([w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+    plant = control.sample_system(
+        control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
     a = dt_s / (velocity_filter_s + dt_s)
     V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
     S = V + lam
@@ -101,9 +103,10 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
 class _FastLoop:
     """The loop of :func:`smc_loop` as numpy polynomials, for the design search."""
 
-    def __init__(self, w_rad_s, zeta, dt_s, delay_samples, velocity_filter_s):
+    def __init__(self, w_rad_s, zeta, dt_s, delay_samples, velocity_filter_s, gain=1.0):
         import control
-        plant = control.sample_system(control.tf([w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+        plant = control.sample_system(
+            control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
         self.Bp = np.asarray(plant.num[0][0], float)
         self.Ap = np.asarray(plant.den[0][0], float)
         self.dt, self.d = dt_s, int(delay_samples)
@@ -146,11 +149,13 @@ class SMCDesign:
     phase_margin_deg: float
     max_pole_radius: float
     mapping: dict = field(default_factory=dict)
+    gain: float = 1.0
 
 
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
-               velocity_filter_s=None, sigma_mod_per_s=0.05, v_range_V=(-20.0, 120.0)):
+               velocity_filter_s=None, sigma_mod_per_s=0.05, v_range_V=(-20.0, 120.0),
+               gain=1.0):
     """Design SMC+RBF gains for one axis from the plant's scale.
 
     Parameters
@@ -167,6 +172,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         ``|P| + delta_eps`` (um): ``eta2 = eta2_factor * eta2_bound_um``.
     bias_share : float
         Fraction of ``K_I`` carried by the four biases.
+    gain : float
+        Largest static gain of the compensated plant the loop must tolerate (1 for a
+        perfect inverse; the identified small-signal gain when it is larger).
 
     Raises
     ------
@@ -181,7 +189,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     if not 0.0 <= bias_share <= 1.0:
         raise ConfigError(f"bias_share must be within [0, 1], got {bias_share!r}")
     tau = 0.5 * dt_s if velocity_filter_s is None else float(velocity_filter_s)
-    loop = _FastLoop(w_rad_s, zeta, dt_s, delay_samples, tau)
+    if not (np.isfinite(gain) and gain > 0):
+        raise ConfigError(f"gain must be positive and finite, got {gain!r}")
+    loop = _FastLoop(w_rad_s, zeta, dt_s, delay_samples, tau, gain)
     best = None
     for f_lam in (0.02, 0.04, 0.06, 0.1):           # lambda as a fraction of w
         lam = f_lam * w_rad_s
@@ -210,7 +220,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     _, lam, eta, K_I, rho, gm, pm = best
     # the chosen design, checked once more with python-control on the same loop
     import control
-    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, tau)
+    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, tau, gain)
     rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
     gm, pm, _, _, _, _ = control.stability_margins(L)
     gm = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
@@ -234,6 +244,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "K": f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)",
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
         "K_I_per_s": f"{K_I:.4g}, the largest meeting GM >= {gm_min_dB} dB and PM >= {pm_min_deg} deg",
+        "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
         "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
     }
-    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping)
+    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping, float(gain))

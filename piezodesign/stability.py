@@ -135,7 +135,7 @@ class BoundReport:
 
 
 def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, dt_s,
-                 delay_samples, axis="x", strict=False):
+                 delay_samples, axis="x", strict=False, gain=1.0):
     """Check one axis' SMC+RBF design.
 
     Parameters
@@ -145,8 +145,9 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
     delta_eps_um : float
     visited : sequence of four arrays
         The network inputs the references visit (m, c, k, co), for the coverage check.
-    w_rad_s, zeta, dt_s, delay_samples :
-        The identified axis and the loop timing, for the sampling condition.
+    w_rad_s, zeta, dt_s, delay_samples, gain :
+        The identified axis (and the largest compensated-plant gain) and the loop timing,
+        for the sampling condition.
     strict : bool
         Raise :class:`StabilityConditionError` (carrying the report) when a check fails.
     """
@@ -173,14 +174,14 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
     K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
     if gains.boundary_layer_um_per_s > 0:
         L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
-                     gains.velocity_filter_s)
+                     gains.velocity_filter_s, gain)
         rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
         checks.append(Check(f"{axis}: sampling: loop poles inside unit circle (1 - max |z|)",
                             1.0 - rho, 0.0, rho < 1.0, f"eta = {eta:.4g} s, K_I = {K_I:.4g} 1/s"))
     else:
         # sgn(S): one period moves S by w^2 eta2 dt; that chatter band must stay below
         # what the sliding surface turns into an error of at most |P| + delta_eps
-        band = w_rad_s ** 2 * gains.eta2_um * dt_s * (1 + delay_samples)
+        band = gain * w_rad_s ** 2 * gains.eta2_um * dt_s * (1 + delay_samples)
         limit = gains.lambda_per_s * max(bound, 1e-12)
         checks.append(Check(f"{axis}: sampling: sgn chatter band (um/s) below lambda (|P| + de)",
                             limit, band, band < limit,

@@ -3,7 +3,7 @@
 Fits a rich asymmetric Prandtl–Ishlinskii model (40 operators, 6 dead-zones) to the
 steady cycles of ``Model_Vi_Do.dat``, rescales it to a P-615-like stage (input 0-3.6 V
 to 0-100 V, output to 3 um/V over that range, starting at 0 um) and adds a rate
-dependence (weights +10 % at 2000 V/s).  The result is written to
+dependence (loop width +5 % at 2000 V/s, rate filtered over 10 ms).  The result is written to
 ``piezodesign/default_hysteresis.json``, which the package ships (the data itself is not).
 
     python scripts/derive_default_hysteresis.py [--data DIR]
@@ -21,8 +21,10 @@ from piezodesign.identification import fit_hysteresis
 
 IN_SCALE = 100.0 / 3.6       # DAQ volts -> amplifier volts
 GAIN_UM_PER_V = 3.0          # 420 um over the -20..120 V range
-RATE_GAIN_S_PER_V = 5e-5     # +10 % weights at 2000 V/s
+RATE_GAIN_S_PER_V = 2.5e-5   # +5 % loop width at 2000 V/s
 RATE_MAX_V_PER_S = 2000.0
+# rate filter: keeps the inverse well conditioned, a * loop half-width / tau ~ 0.15 < slope
+RATE_TAU_S = 0.01
 
 
 def main(argv=None):
@@ -34,7 +36,10 @@ def main(argv=None):
         print("DBO data not found (give --data DIR): nothing derived, the shipped model is kept.")
         return 0
     m = load_dbo(folder)["model"].slice(3151, 7951)
-    res = fit_hysteresis(m, kind="asymmetric", n_operators=40, n_deadzones=6, joint=False)
+    # a third of the mean slope right after a reversal: the coarse 200 Hz data cannot resolve
+    # the initial slope, and a near-zero one would make the stage a backlash for control
+    res = fit_hysteresis(m, kind="asymmetric", n_operators=40, n_deadzones=6, joint=False,
+                         min_slope=4.0)
     h = res.model
     # rescale: v' = IN_SCALE v, y' = s (y - y0)
     v = np.concatenate([np.linspace(0, 3.6, 400), np.linspace(3.6, 0, 400)])
@@ -45,7 +50,7 @@ def main(argv=None):
         h.thresholds * IN_SCALE, h.weights * s / IN_SCALE,
         deadzone_thresholds=h.deadzone_thresholds * s, deadzone_weights=h.deadzone_weights,
         offset=(h.offset - y0) * s, rate_gain_s_per_V=RATE_GAIN_S_PER_V,
-        rate_max_V_per_s=RATE_MAX_V_PER_S, rate_time_constant_s=5e-3)
+        rate_max_V_per_s=RATE_MAX_V_PER_S, rate_time_constant_s=RATE_TAU_S)
     scaled.check_invertible()
     out = Path(__file__).resolve().parents[1] / "piezodesign" / "default_hysteresis.json"
     doc = {"source": "fitted to shared/data/dbo/Model_Vi_Do.dat rows 3152-7951 (MIT licence,"

@@ -64,8 +64,9 @@ def models(draw, kind=None, nonnegative_weights=False, max_operators=7):
     else:
         s = np.array(draw(st.lists(_floats(0.05, 3.0), min_size=n, max_size=n)))
         if kind == "rate-dependent":
-            # keep the slopes positive at the largest rate factor (1 + 2e-4 * 2000 = 1.4)
-            s[1:] = np.maximum(s[1:], 0.5 * s[0])
+            # keep the slopes f s_i - (f - 1) s_{n-1} positive at the largest rate factor
+            # (1 + 2e-4 * 2000 = 1.4): s_i > 0.29 s_{n-1}
+            s = np.maximum(s, 0.5 * s[-1])
         w = np.diff(np.concatenate([[0.0], s]))
     kw = dict(thresholds=r, weights=w, offset=draw(_floats(-5.0, 5.0)))
     m_dz = {"classical": 0, "asymmetric": draw(st.integers(1, 4)),
@@ -355,10 +356,13 @@ def test_non_positive_deadzone_slope_not_invertible(model, data):
 
 
 def test_rate_dependent_slope_checked_at_rate_max():
-    # s_1 = 1 - 0.5 f is positive at rate 0 (f = 1) but negative at rate_max (f = 3)
-    m = PrandtlIshlinskii([0.0, 1.0], [1.0, -0.5], rate_gain_s_per_V=1e-3, rate_max_V_per_s=2000.0)
+    # slopes s = (0.5, 1, 2) at rate 0; at rate_max (f = 3) s'_i = f s_i - (f - 1) s_2,
+    # so s'_0 = 1.5 - 4 < 0
+    m = PrandtlIshlinskii([0.0, 1.0, 2.0], [0.5, 0.5, 1.0], rate_gain_s_per_V=1e-3,
+                          rate_max_V_per_s=2000.0)
     assert np.all(m.loading_slopes(0.0) > 0)
-    with pytest.raises(NotInvertibleError, match=r"s_1\b.*2000"):
+    np.testing.assert_allclose(m.loading_slopes(2000.0), [-2.5, -1.0, 2.0])
+    with pytest.raises(NotInvertibleError, match=r"s_0\b.*2000"):
         m.check_invertible()
     # zero slope counts as not invertible
     z = PrandtlIshlinskii([0.0, 1.0, 2.0], [1.0, 0.5, -1.5])
@@ -442,7 +446,8 @@ def test_rate_dependent_loading_curve_monotone_steady_rate(model, v0, rate, n):
 
 def _reference_forward(model, v, dt, state):
     """Straight-from-the-docstring forward model: plays, filtered rate up to the previous
-    sample, weights w_i (1 + a min(|rho|, rate_max)) for i >= 1, then the dead-zones."""
+    sample, hysteretic parts w_i (p_i - v) scaled by f = 1 + a min(|rho|, rate_max) for
+    i >= 1, then the dead-zones."""
     n = model.n_operators
     p, v_last, rho = state[:n].copy(), state[n], state[n + 1]
     r, w = model.thresholds, model.weights
@@ -452,7 +457,7 @@ def _reference_forward(model, v, dt, state):
     for vk in v:
         f = 1.0 + a * min(abs(rho), model.rate_max_V_per_s)
         p = np.clip(p, vk - r, vk + r)
-        z = w[0] * p[0] + f * np.sum(w[1:] * p[1:])
+        z = w[0] * p[0] + np.sum(w[1:] * (p[1:] + (f - 1.0) * (p[1:] - vk)))
         out.append(model.offset + z + np.sum(g * np.maximum(z - d, 0.0)))
         if a:
             rho += dt / (tau + dt) * ((vk - v_last) / dt - rho)

@@ -1,0 +1,835 @@
+"""Tuning of the PD and PI comparator controllers with python-control.
+
+Naming (paper.md, reading note 1): "PI" here is the Proportional–Integral controller of
+:mod:`piezodesign.pid`, never the Prandtl–Ishlinskii hysteresis model.
+
+The loop that is designed and checked is the **discrete** loop the simulator and a real
+controller run, per axis::
+
+    L(z) = C(z) P(z),    P(z) = ZOH{G(s)} z^{-d}
+
+with ``G`` the compensated axis of Eq. (10) (``axis_model``), the exact zero-order-hold
+discretisation at the control period (``plant.discretize``), ``d`` periods of computation
+delay as a pure ``z^{-d}`` (no Pade approximation), and ``C(z)`` exactly the backward-Euler
+controller the kernel runs (:func:`piezodesign.pid.discrete_coefficients`).  Every result is
+checked with ``control.stability_margins`` and the poles of ``control.feedback(L, 1)``.
+
+python-control has no PID auto-tuner, and its margins jump to ``inf``/``nan`` when a
+crossover appears or disappears, so nothing here runs a gradient optimiser on them.  The
+designs are analytic:
+
+* **fixed crossover and phase margin** (:func:`tune_pi`, :func:`tune_pd` with both given):
+  ``L(e^{j w_c T}) = 1 ∠(-180° + PM)`` fixes ``C(e^{j w_c T})``; ``C`` is linear in the gains,
+  so the two real equations give ``(kp, ki)`` or ``(kp, kd)`` directly.  The gain margin,
+  peak sensitivity and closed-loop poles are then *checked*; a specification the plant
+  cannot meet raises :class:`~piezodesign.errors.DesignError` with the numbers.
+* **constrained maximum gain** (:func:`tune_pi` without a phase margin, :func:`best_pd`):
+  the controller's shape (the ratio ``kp/ki`` or ``kd/kp``) runs over a grid; for each shape
+  the loop is ``k L_0`` and the gain margin scales exactly as ``1/k``, so the largest ``k``
+  with the required gain margin is explicit; the peak-sensitivity and phase-margin limits are
+  then met by bisection on ``k`` (scan first, so a non-monotone limit is not skipped).  PI
+  maximises the integral gain ``ki`` (the low-frequency disturbance rejection, as in
+  Åström–Hägglund's MIGO); PD maximises ``kp``.
+
+Below a lightly damped resonance the integral action is limited by the resonance peak: with
+``|G(j w_n)| = 1/(2 zeta)`` a pure integral loop has ``|L(j w_n)| ~ ki/(2 zeta w_n)``, so a
+6 dB gain margin caps ``ki`` near ``zeta w_n`` (about 140 1/s, a 22 Hz crossover, for the
+default 450 Hz, ``zeta = 0.05`` stage).  Specify a PI by crossover and gain margin or peak
+sensitivity; a 60° phase margin at a crossover near or above the resonance is impossible
+and says so.  A PI's crossover is a bandwidth: ``|L|`` must cross 0 dB there only (a loop
+whose resonance peak merely grazes 0 dB while ``|L| < 1`` below it is rejected).  A PD, on
+this plant, can only be placed above the resonance (below it the loop needs phase lag).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ConfigError, DesignError
+from .pid import PIDGains, discrete_coefficients
+from .plant import axis_model, discretize
+
+__all__ = ["TuningResult", "loop_plant", "pid_tf", "analyze_loop", "tune_pi", "tune_pd",
+           "best_pd", "design_comparators", "default_comparators"]
+
+
+# ---------------------------------------------------------------- validation
+def _num(name, x, *, positive=False, nonneg=False, above=None, optional=False):
+    if x is None:
+        if optional:
+            return None
+        raise ConfigError(f"{name} is required")
+    if isinstance(x, bool):
+        raise ConfigError(f"{name} must be a number, got {x!r}")
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a number, got {x!r}") from None
+    if not math.isfinite(x):
+        raise ConfigError(f"{name} must be finite, got {x!r}")
+    if positive and x <= 0:
+        raise ConfigError(f"{name} must be positive, got {x!r}")
+    if nonneg and x < 0:
+        raise ConfigError(f"{name} must not be negative, got {x!r}")
+    if above is not None and x <= above:
+        raise ConfigError(f"{name} must be above {above:g}, got {x!r}")
+    return x
+
+
+def _delay(delay_samples):
+    if isinstance(delay_samples, bool) or not isinstance(delay_samples, (int, np.integer)) \
+            or delay_samples < 0:
+        raise ConfigError(f"delay_samples must be a non-negative integer, got {delay_samples!r}")
+    return int(delay_samples)
+
+
+def _crossover(name, f_Hz, dt):
+    f = _num(name, f_Hz, positive=True)
+    if f >= 0.5 / dt:
+        raise ConfigError(f"{name} = {f:g} Hz must be below the Nyquist frequency {0.5 / dt:g} Hz")
+    return f
+
+
+def _gm_spec(gain_margin_dB, max_sensitivity):
+    gm = _num("gain_margin_dB", gain_margin_dB, nonneg=True, optional=True)
+    ms = _num("max_sensitivity", max_sensitivity, above=1.0, optional=True)
+    return gm, ms
+
+
+# ---------------------------------------------------------------- models
+def loop_plant(plant_tf, *, dt_s=None, delay_samples):
+    """The discrete plant of the loop, ``ZOH{G}(z) z^{-d}``, as a python-control ``TransferFunction``.
+
+    ``plant_tf`` is a SISO continuous-time system (discretised by zero-order hold at
+    ``dt_s``) or a discrete one whose sample time must equal ``dt_s`` (when given).
+    """
+    import control
+    if not isinstance(plant_tf, control.LTI):
+        raise ConfigError(f"plant_tf must be a python-control system, got {type(plant_tf).__name__}")
+    if plant_tf.ninputs != 1 or plant_tf.noutputs != 1:
+        raise ConfigError(f"plant_tf must be SISO, got {plant_tf.noutputs}x{plant_tf.ninputs}")
+    d = _delay(delay_samples)
+    if plant_tf.isctime():
+        if dt_s is None:
+            raise ConfigError("dt_s is required for a continuous-time plant_tf")
+        dt = _num("dt_s", dt_s, positive=True)
+        Gd = discretize(control.tf(plant_tf), dt, "zoh")
+    else:
+        pdt = plant_tf.dt
+        if pdt is True or pdt is None or not (np.isfinite(pdt) and pdt > 0):
+            raise ConfigError(f"a discrete plant_tf needs a numeric sample time, got dt = {pdt!r}")
+        dt = float(pdt) if dt_s is None else _num("dt_s", dt_s, positive=True)
+        if abs(dt - pdt) > 1e-12 * dt:
+            raise ConfigError(f"dt_s = {dt:g} s but the discrete plant_tf has dt = {pdt:g} s")
+        Gd = control.tf(plant_tf)
+    num = np.atleast_1d(np.asarray(Gd.num[0][0], float))
+    den = np.atleast_1d(np.asarray(Gd.den[0][0], float))
+    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+        raise ConfigError("plant_tf has a non-finite coefficient")
+    den = np.concatenate([den, np.zeros(d)])
+    return control.tf(num, den, dt, inputs="u", outputs="y", name="plant")
+
+
+def pid_tf(gains, dt_s):
+    """The discrete controller ``C(z)`` the kernel runs (backward Euler), as a ``TransferFunction``."""
+    import control
+    kp, kiT, a, b = discrete_coefficients(gains, dt_s)
+    C = control.tf([kp], [1.0], dt_s)
+    if kiT > 0:
+        C = C + control.tf([kiT, 0.0], [1.0, -1.0], dt_s)
+    if b > 0:
+        C = C + control.tf([b, -b], [1.0, -a], dt_s)
+    C.name = gains.name
+    return C
+
+
+def _resonances(P):
+    """Lightly damped poles of the discrete plant: list of (freq_Hz, zeta)."""
+    out = []
+    dt = P.dt
+    for p in np.atleast_1d(P.poles()):
+        if abs(p) < 1e-12 or p.imag <= 0:
+            continue
+        s = np.log(p) / dt
+        wn = abs(s)
+        zeta = -s.real / wn
+        if zeta < 0.3:
+            out.append((wn / (2 * np.pi), zeta))
+    return sorted(out)
+
+
+# ---------------------------------------------------------------- fast loop evaluation
+def _padd(a, b):
+    """Sum of two polynomials (highest power first)."""
+    if a.size < b.size:
+        a, b = b, a
+    out = a.copy()
+    out[a.size - b.size:] += b
+    return out
+
+
+class _Loop:
+    """The discrete plant on a dense frequency grid, for the design searches.
+
+    The searches use this numpy evaluation (about a hundred microseconds per candidate);
+    every returned design is re-checked with python-control (:func:`analyze_loop`).
+    """
+
+    def __init__(self, P):
+        self.P = P
+        self.dt = float(P.dt)
+        self.pn = np.atleast_1d(np.asarray(P.num[0][0], float))
+        self.pd = np.atleast_1d(np.asarray(P.den[0][0], float))
+        nyq = np.pi / self.dt
+        w = [np.logspace(-2, np.log10(nyq), 6000)]
+        self.resonances = _resonances(P)
+        for f, z in self.resonances:
+            wn = 2 * np.pi * f
+            w.append(np.linspace(wn * (1 - 8 * max(z, 0.005)), min(wn * (1 + 8 * max(z, 0.005)), nyq), 600))
+        w = np.unique(np.clip(np.concatenate(w), 1e-2, nyq))
+        self.w = w
+        self.z = np.exp(1j * w * self.dt)
+        self.Pw = np.polyval(self.pn, self.z) / np.polyval(self.pd, self.z)
+
+    def P_at(self, w):
+        z = np.exp(1j * w * self.dt)
+        return np.polyval(self.pn, z) / np.polyval(self.pd, z)
+
+    @staticmethod
+    def term_at(z, T, kind, tf_s=None):
+        if kind == "I":
+            return T * z / (z - 1.0)
+        a = tf_s / (tf_s + T)
+        return (z - 1.0) / (z - a) / (tf_s + T)
+
+    def char_poly(self, gains):
+        kp, kiT, a, b = discrete_coefficients(gains, self.dt)
+        cn = np.array([kp])
+        cd = np.array([1.0])
+        if kiT > 0:
+            cn = _padd(np.convolve(cn, [1.0, -1.0]), np.convolve([kiT, 0.0], cd))
+            cd = np.convolve(cd, [1.0, -1.0])
+        if b > 0:
+            cn = _padd(np.convolve(cn, [1.0, -a]), np.convolve([b, -b], cd))
+            cd = np.convolve(cd, [1.0, -a])
+        return _padd(np.convolve(cd, self.pd), np.convolve(cn, self.pn))
+
+    def stable(self, gains):
+        r = np.roots(self.char_poly(gains))
+        return bool(r.size == 0 or np.max(np.abs(r)) < 1.0 - 1e-10)
+
+    @staticmethod
+    def crit_gain(Lw):
+        """Smallest ``1/|L|`` over the crossings of the negative real axis (inf if none)."""
+        im = Lw.imag
+        re = Lw.real
+        idx = np.flatnonzero(np.signbit(im[:-1]) != np.signbit(im[1:]))
+        best = np.inf
+        for i in idx:
+            t = im[i] / (im[i] - im[i + 1]) if im[i] != im[i + 1] else 0.0
+            r = re[i] + t * (re[i + 1] - re[i])
+            if r < 0:
+                best = min(best, -1.0 / r)
+        if abs(im[-1]) <= 1e-9 * max(1.0, abs(re[-1])) and re[-1] < 0:
+            best = min(best, -1.0 / re[-1])
+        return best
+
+    def gain_crossings(self, Lw):
+        """Frequencies (rad/s) where ``|L|`` crosses 1 on the grid (interpolated)."""
+        mag = np.abs(Lw)
+        idx = np.flatnonzero((mag[:-1] - 1.0) * (mag[1:] - 1.0) < 0)
+        t = (mag[idx] - 1.0) / (mag[idx] - mag[idx + 1])
+        return self.w[idx] + t * (self.w[idx + 1] - self.w[idx])
+
+    @staticmethod
+    def phase_margin(Lw):
+        mag = np.abs(Lw)
+        idx = np.flatnonzero((mag[:-1] - 1.0) * (mag[1:] - 1.0) < 0)
+        if idx.size == 0:
+            return np.inf
+        pm = []
+        for i in idx:
+            t = (mag[i] - 1.0) / (mag[i] - mag[i + 1])
+            L = Lw[i] + t * (Lw[i + 1] - Lw[i])
+            pm.append(np.degrees(np.angle(-L)))
+        return float(min(pm, key=abs))
+
+    @staticmethod
+    def ms(Lw):
+        return float(np.max(1.0 / np.abs(1.0 + Lw)))
+
+
+def _feasible(loop, gains, Lw, gm, ms, pm_min):
+    """Stable and meets every given limit (on the grid)."""
+    if gm is not None and loop.crit_gain(Lw) < 10 ** (gm / 20) * (1 + 1e-9):
+        return False
+    if ms is not None and loop.ms(Lw) > ms:
+        return False
+    if pm_min is not None and loop.phase_margin(Lw) < pm_min:
+        return False
+    return loop.stable(gains)
+
+
+def _max_gain(loop, make, L0w, gm, ms, pm_min):
+    """Largest ``k`` with ``make(k)`` feasible, the loop being ``k L0w``; 0 if none.
+
+    The gain margin gives ``k`` explicitly; then a descending scan and a bisection meet
+    the peak-sensitivity and phase-margin limits.
+    """
+    kc = loop.crit_gain(L0w)
+    if not np.isfinite(kc):
+        kc = 1e6  # no crossing of the negative real axis on the grid: cap the search
+    k_hi = kc / (10 ** (gm / 20)) if gm is not None else kc
+    k_hi *= 1 - 1e-9
+    ok = lambda k: _feasible(loop, make(k), k * L0w, gm, ms, pm_min)  # noqa: E731
+    if ok(k_hi):
+        return k_hi
+    ks = k_hi * np.logspace(0, -4, 41)[1:]
+    prev = k_hi
+    for k in ks:
+        if ok(k):
+            lo, hi = k, prev
+            for _ in range(40):
+                mid = np.sqrt(lo * hi)
+                if ok(mid):
+                    lo = mid
+                else:
+                    hi = mid
+                if hi / lo < 1 + 1e-6:
+                    break
+            return lo
+        prev = k
+    return 0.0
+
+
+# ---------------------------------------------------------------- results
+@dataclass(frozen=True)
+class TuningResult:
+    """A tuned controller and what the discrete loop achieves with it.
+
+    Attributes
+    ----------
+    gains : PIDGains
+    gain_margin : float
+        Gain margin (absolute) from ``control.stability_margins``; ``inf`` if the loop never
+        crosses the negative real axis.
+    phase_margin_deg : float
+    w_gain_margin_rad_s : float
+        Phase-crossover frequency (where the gain margin is read).
+    w_phase_margin_rad_s : float
+        Gain-crossover frequency (where the phase margin is read).
+    max_sensitivity : float
+        Peak of ``|1/(1 + L)|`` (``1/sm`` of ``stability_margins``).
+    closed_loop_poles : ndarray
+        Poles of ``feedback(L, 1)`` (z-plane).
+    stable : bool
+        All closed-loop poles strictly inside the unit circle.
+    loop, controller, plant : control.TransferFunction
+        ``L(z)``, ``C(z)`` and ``P(z) = ZOH{G} z^{-d}``.
+    dt_s : float
+    delay_samples : int
+    spec : dict
+        The specification that was asked for.
+    notes : tuple of str
+    """
+
+    gains: PIDGains
+    gain_margin: float
+    phase_margin_deg: float
+    w_gain_margin_rad_s: float
+    w_phase_margin_rad_s: float
+    max_sensitivity: float
+    closed_loop_poles: np.ndarray
+    stable: bool
+    loop: object
+    controller: object
+    plant: object
+    dt_s: float
+    delay_samples: int
+    spec: dict = field(default_factory=dict)
+    notes: tuple = ()
+
+    @property
+    def gain_margin_dB(self):
+        return float(20 * np.log10(self.gain_margin)) if self.gain_margin > 0 else -np.inf
+
+    @property
+    def crossover_Hz(self):
+        """Gain-crossover frequency in Hz (nan if ``|L|`` never crosses 1)."""
+        return self.w_phase_margin_rad_s / (2 * np.pi)
+
+    @property
+    def stability_margins(self):
+        """``(gm, pm, wcg, wcp)`` in the order of ``control.margin``: gain margin (absolute),
+        phase margin (deg), phase-crossover and gain-crossover frequencies (rad/s)."""
+        return (self.gain_margin, self.phase_margin_deg, self.w_gain_margin_rad_s,
+                self.w_phase_margin_rad_s)
+
+    @property
+    def spectral_radius(self):
+        return float(np.max(np.abs(self.closed_loop_poles))) if self.closed_loop_poles.size else 0.0
+
+    def _polys(self):
+        c = [np.ravel(np.asarray(x, float)) for x in (self.controller.num[0][0], self.controller.den[0][0])]
+        p = [np.ravel(np.asarray(x, float)) for x in (self.plant.num[0][0], self.plant.den[0][0])]
+        return c[0], c[1], p[0], p[1]
+
+    def tracking_tf(self):
+        """``x/x_d = P (1 + C) / (1 + P C)``: the loop with the reference feedforward (Fig. 15).
+
+        Built from the polynomials, so the controller's integrator pole does not appear as a
+        pole-zero pair at ``z = 1``.
+        """
+        import control
+        cn, cd, pn, pd = self._polys()
+        num = np.convolve(pn, _padd(cd, cn))
+        den = _padd(np.convolve(pd, cd), np.convolve(pn, cn))
+        return control.tf(num, den, self.dt_s, inputs="x_d", outputs="x", name="tracking")
+
+    def sensitivity_tf(self):
+        """``e/x_d`` without feedforward, ``1/(1 + P C)``."""
+        import control
+        cn, cd, pn, pd = self._polys()
+        den = _padd(np.convolve(pd, cd), np.convolve(pn, cn))
+        return control.tf(np.convolve(pd, cd), den, self.dt_s, name="sensitivity")
+
+    def summary(self):
+        g = self.gains
+        return (f"{g.name}: kp={g.kp:.4g}, ki={g.ki:.4g} 1/s, kd={g.kd:.4g} s, tf={g.tf_s:.3g} s;"
+                f" GM={self.gain_margin_dB:.2f} dB at {self.w_gain_margin_rad_s / 2 / np.pi:.1f} Hz,"
+                f" PM={self.phase_margin_deg:.1f} deg at {self.crossover_Hz:.2f} Hz,"
+                f" Ms={self.max_sensitivity:.3f}, |pole|max={self.spectral_radius:.6f},"
+                f" {'stable' if self.stable else 'UNSTABLE'}")
+
+
+def analyze_loop(gains, plant_tf, *, dt_s=None, delay_samples, spec=None, notes=()):
+    """Margins, peak sensitivity and closed-loop poles of ``C(z) ZOH{G}(z) z^{-d}``.
+
+    Parameters
+    ----------
+    gains : PIDGains
+    plant_tf : control.LTI
+        Continuous plant (discretised by ZOH at ``dt_s``) or the discrete plant.
+    dt_s : float, optional
+        Control period (required for a continuous plant).
+    delay_samples : int
+        Computation delay in control periods.
+
+    Returns
+    -------
+    TuningResult
+    """
+    if not isinstance(gains, PIDGains):
+        raise ConfigError(f"gains must be PIDGains, got {type(gains).__name__}")
+    P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
+    return _analyze(gains, P, int(delay_samples), spec, notes)
+
+
+def _analyze(gains, P, delay_samples, spec=None, notes=()):
+    """:func:`analyze_loop` on the prepared discrete plant ``P`` (delay included)."""
+    import control
+    dt = float(P.dt)
+    C = pid_tf(gains, dt)
+    L = C * P
+    L.name = "loop"
+    poles = np.atleast_1d(control.feedback(L, 1).poles())
+    stable = bool(poles.size == 0 or np.max(np.abs(poles)) < 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gm, pm, sm, wpc, wgc, _ = control.stability_margins(L, method="poly")
+    notes = list(notes)
+    loop = _Loop(P)
+    Lw = np.polyval(np.asarray(C.num[0][0], float), loop.z) / np.polyval(
+        np.asarray(C.den[0][0], float), loop.z) * loop.Pw
+    ms_grid = loop.ms(Lw)
+    ms = 1.0 / sm if sm > 0 else np.inf
+    if np.isfinite(ms) and abs(ms_grid - ms) > 0.01 * ms:
+        notes.append(f"peak sensitivity: stability_margins gives {ms:.4g}, a dense frequency grid"
+                     f" {ms_grid:.4g}; the larger is reported")
+        ms = max(ms, ms_grid)
+    if not stable:
+        notes.append("the closed loop is unstable: the margins do not describe a working loop")
+    return TuningResult(gains, float(gm), float(pm), float(wpc), float(wgc), float(ms), poles,
+                        stable, L, C, P, dt, int(delay_samples), dict(spec or {}), tuple(notes))
+
+
+def _resonance_text(loop):
+    if not loop.resonances:
+        return "the plant has no lightly damped resonance"
+    G = np.abs(loop.Pw)
+    parts = []
+    for f, z in loop.resonances:
+        sel = np.abs(loop.w - 2 * np.pi * f) < 2 * np.pi * f * 8 * max(z, 0.005)
+        peak = 20 * np.log10(G[sel].max()) if np.any(sel) else np.nan
+        parts.append(f"{f:.1f} Hz (zeta {z:.3g}, peak {peak:+.1f} dB)")
+    return "the plant has a lightly damped resonance at " + ", ".join(parts)
+
+
+def _limits_text(gm, ms):
+    parts = ([f"gain margin >= {gm:g} dB"] if gm is not None else []) + \
+        ([f"peak sensitivity <= {ms:g}"] if ms is not None else [])
+    return " and ".join(parts) or "closed-loop stability"
+
+
+def _check(result, gm, ms, what, extra=""):
+    """Raise DesignError unless ``result`` is stable and meets ``gm``/``ms``."""
+    why = []
+    if not result.stable:
+        why.append(f"the closed loop is unstable (largest pole modulus {result.spectral_radius:.4f})")
+    if gm is not None and not result.gain_margin_dB >= gm - 1e-6:
+        why.append(f"the gain margin is {result.gain_margin_dB:.2f} dB < {gm:g} dB required")
+    if ms is not None and not result.max_sensitivity <= ms * (1 + 1e-6):
+        why.append(f"the peak sensitivity is {result.max_sensitivity:.3f} > {ms:g} allowed")
+    if why:
+        raise DesignError(f"{what}: " + "; ".join(why) + (f". {extra}" if extra else ""))
+
+
+def _required_C(loop, wc, pm_deg):
+    """``C(e^{j wc T})`` that puts ``L`` at ``1 ∠(-180° + PM)``."""
+    Pc = loop.P_at(wc)
+    if abs(Pc) == 0:
+        raise DesignError(f"the plant has no gain at {wc / 2 / np.pi:g} Hz")
+    return np.exp(1j * np.radians(-180.0 + pm_deg)) / Pc, Pc
+
+
+def _enforce(result_fn, gains, gm, ms, scale):
+    """Re-check with python-control; shrink the gains a little if the grid was optimistic."""
+    res = result_fn(gains)
+    for _ in range(20):
+        ok_gm = gm is None or res.gain_margin_dB >= gm - 1e-9
+        ok_ms = ms is None or res.max_sensitivity <= ms
+        if res.stable and ok_gm and ok_ms:
+            return res
+        f = 0.995
+        if res.stable and not ok_gm and np.isfinite(res.gain_margin_dB):
+            f = min(f, 10 ** ((res.gain_margin_dB - gm) / 20) * (1 - 1e-6))
+        gains = scale(gains, f)
+        res = result_fn(gains)
+    return res
+
+
+# ---------------------------------------------------------------- PI
+def _pi_gains(kp, ki, name):
+    return PIDGains(kp=max(kp, 0.0), ki=max(ki, 0.0), name=name)
+
+
+def _pi_shapes(dt):
+    """Ratios ``rho = kp/ki`` (s): pure integral and PI zeros ``1/rho`` from Nyquist down to 0.1 rad/s."""
+    return [0.0] + list(1.0 / np.logspace(np.log10(np.pi / dt), -1, 80))
+
+
+def _best_pi(loop, gm, ms, name):
+    """``(ki, rho)`` of the largest-``ki`` PI meeting the limits (``rho`` None if none)."""
+    I = loop.dt * loop.z / (loop.z - 1.0)
+    best = (0.0, None)
+    for rho in _pi_shapes(loop.dt):
+        L0w = (rho + I) * loop.Pw
+        k = _max_gain(loop, lambda k, r=rho: _pi_gains(r * k, k, name), L0w, gm, ms, None)
+        if k > best[0]:
+            best = (k, rho)
+    return best
+
+
+def _single_crossover(loop, Lw, wc, rel=0.02):
+    """True when ``|L|`` crosses 1 only near ``wc`` (within ``rel``)."""
+    wx = loop.gain_crossings(Lw)
+    return wx.size > 0 and bool(np.all(np.abs(wx - wc) <= rel * wc))
+
+
+def _pi_at_crossover(loop, wc, gm, ms, name):
+    """The PI shapes crossing over at ``wc``: the largest-ki feasible one, and what is reachable.
+
+    Returns ``(best_gains or None, best_gm_dB, best_pm_deg)``: the best gain margin of a
+    stable PI crossing over once at ``wc``, and the best phase margin of one that also meets
+    the gain margin and peak sensitivity.
+    """
+    dt = loop.dt
+    I = dt * loop.z / (loop.z - 1.0)
+    Ic = _Loop.term_at(np.exp(1j * wc * dt), dt, "I")
+    Pc = loop.P_at(wc)
+    best, best_gm, best_pm = None, -np.inf, -np.inf
+    for rho in _pi_shapes(dt):
+        k = 1.0 / abs((rho + Ic) * Pc)
+        g = _pi_gains(rho * k, k, name)
+        Lw = k * (rho + I) * loop.Pw
+        if not (loop.stable(g) and _single_crossover(loop, Lw, wc)):
+            continue
+        best_gm = max(best_gm, 20 * np.log10(loop.crit_gain(Lw)))
+        if _feasible(loop, g, Lw, gm, ms, None):
+            best_pm = max(best_pm, loop.phase_margin(Lw))
+            if best is None or g.ki > best.ki:
+                best = g
+    return best, best_gm, best_pm
+
+
+def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_dB=6.0,
+            max_sensitivity=2.0, dt_s=None, delay_samples, name="PI"):
+    """Tune a PI controller ``kp + ki/s`` on the discrete loop with delay.
+
+    Parameters
+    ----------
+    plant_tf : control.LTI
+        The compensated axis ``G`` (continuous, e.g. ``plant.axis_model``) or its ZOH
+        discretisation.
+    crossover_Hz : float, optional
+        Gain-crossover frequency; the loop must cross 0 dB there only (a bandwidth, not a
+        resonance peak grazing 0 dB).  Without it the PI with the largest integral gain that
+        meets the margins is returned: a high-gain integral controller.
+    phase_margin_deg : float, optional
+        With ``crossover_Hz``: place ``L`` at ``1 ∠(-180° + PM)`` at the crossover (exact, two
+        linear equations); the gain margin and peak sensitivity are then checked.  Without
+        it, among the PI crossing over at ``crossover_Hz`` the one with the largest ``ki``
+        meeting the margins is returned.
+    gain_margin_dB : float or None
+        Required gain margin (default 6 dB); None to drop the requirement.
+    max_sensitivity : float or None
+        Largest allowed ``|1/(1 + L)|`` (default 2); None to drop it.
+    dt_s : float
+        Control period (required for a continuous plant).
+    delay_samples : int
+        Computation delay in periods (``stage.delay_samples``).
+    name : str
+
+    Returns
+    -------
+    TuningResult
+
+    Raises
+    ------
+    DesignError
+        When no PI meets the specification; the message gives the achievable margins and
+        the resonance that limits them.
+    ConfigError
+        For a non-finite or out-of-range argument (named).
+    """
+    P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
+    d = int(delay_samples)
+    dt = float(P.dt)
+    gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
+    fc = None if crossover_Hz is None else _crossover("crossover_Hz", crossover_Hz, dt)
+    pm = _num("phase_margin_deg", phase_margin_deg, optional=True)
+    if pm is not None and not 0 < pm < 180:
+        raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
+    if pm is not None and fc is None:
+        raise ConfigError("phase_margin_deg needs crossover_Hz (a PI is placed by crossover and margin)")
+    loop = _Loop(P)
+    spec = {"kind": "PI", "crossover_Hz": fc, "phase_margin_deg": pm, "gain_margin_dB": gm,
+            "max_sensitivity": ms}
+    analyse = lambda g, notes=(): _analyze(g, P, d, spec, notes)  # noqa: E731
+    scale = lambda g, f: PIDGains(kp=g.kp * f, ki=g.ki * f, name=g.name)  # noqa: E731
+    res_txt = _resonance_text(loop)
+    lim_txt = _limits_text(gm, ms)
+
+    def max_ki():
+        k, rho = _best_pi(loop, gm, ms, name)
+        if rho is None:
+            return None
+        note = f"largest ki over {len(_pi_shapes(dt))} PI shapes (kp/ki) with {lim_txt}; {res_txt}"
+        return _enforce(lambda g: analyse(g, (note,)), _pi_gains(rho * k, k, name), gm, ms, scale)
+
+    def achievable():
+        r = max_ki()
+        if r is None or not r.stable:
+            return f"no PI meets {lim_txt} at any crossover"
+        return (f"with {lim_txt} the largest-integral-gain PI has ki = {r.gains.ki:.4g} 1/s,"
+                f" kp = {r.gains.kp:.3g} and crosses over at {r.crossover_Hz:.1f} Hz"
+                f" (phase margin {r.phase_margin_deg:.1f} deg)")
+
+    if fc is None:
+        r = max_ki()
+        if r is None:
+            raise DesignError(f"no PI controller is stable with {lim_txt}; {res_txt}")
+        return r
+
+    wc = 2 * np.pi * fc
+    best, best_gm, best_pm = _pi_at_crossover(loop, wc, gm, ms, name)
+    if best is not None:
+        reach = (f"at {fc:g} Hz the best phase margin of a PI meeting {lim_txt} is"
+                 f" {best_pm:.1f} deg")
+    elif np.isfinite(best_gm):
+        reach = (f"no PI crossing over at {fc:g} Hz meets them: the best gain margin there is"
+                 f" {best_gm:.2f} dB")
+    else:
+        reach = f"no stable PI crosses 0 dB at {fc:g} Hz only"
+    if pm is None:
+        if best is None:
+            raise DesignError(f"no PI with crossover {fc:g} Hz meets {lim_txt}: {reach}; {res_txt};"
+                              f" {achievable()}")
+        note = f"largest ki among PI shapes crossing over at {fc:g} Hz with {lim_txt}; {res_txt}"
+        return _enforce(lambda g: analyse(g, (note,)), best, gm, ms, scale)
+
+    # exact placement at (fc, pm)
+    Cstar, Pc = _required_C(loop, wc, pm)
+    Iw = _Loop.term_at(np.exp(1j * wc * dt), dt, "I")  # per unit ki
+    ki = Cstar.imag / Iw.imag
+    kp = Cstar.real - ki * Iw.real
+    what = f"PI with crossover {fc:g} Hz and phase margin {pm:g} deg"
+    ph = np.degrees(np.angle(Cstar))
+    if ki <= 0:
+        raise DesignError(
+            f"{what}: the controller would need {ph:+.1f} deg of phase at the crossover (the"
+            f" plant with ZOH and {d} period(s) of delay has {np.degrees(np.angle(Pc)):.1f} deg"
+            f" there), but a PI only lags (0 to -90 deg); {reach}; {res_txt}; {achievable()}")
+    if kp < 0:
+        raise DesignError(
+            f"{what}: the controller would need {ph:+.1f} deg of phase at the crossover, more lag"
+            f" than pure integral action (-90 deg): lower the phase margin or raise the crossover;"
+            f" {reach}; {res_txt}; {achievable()}")
+    gains = PIDGains(kp=kp, ki=ki, name=name)
+    result = analyse(gains, (f"placed L at 1 /_ {-180 + pm:g} deg at {fc:g} Hz",))
+    Lw = (kp + ki * dt * loop.z / (loop.z - 1.0)) * loop.Pw
+    if not _single_crossover(loop, Lw, wc):
+        below = loop.w < 0.98 * wc
+        i = int(np.argmin(np.abs(Lw[below])))
+        raise DesignError(
+            f"{what}: it needs kp = {kp:.4g} and ki = {ki:.4g} 1/s, and then |L| is not above 0 dB"
+            f" below the crossover: it falls to {20 * np.log10(abs(Lw[below][i])):.1f} dB at"
+            f" {loop.w[below][i] / 2 / np.pi:.3g} Hz, so {fc:g} Hz is no bandwidth, only the"
+            f" resonance peak reaching 0 dB (gain margin {result.gain_margin_dB:.2f} dB, peak"
+            f" sensitivity {result.max_sensitivity:.3f}); {reach}; {res_txt}; {achievable()}")
+    _check(result, gm, ms, what, f"{reach}; {res_txt}; {achievable()}")
+    return result
+
+
+# ---------------------------------------------------------------- PD
+def tune_pd(plant_tf, crossover_Hz, phase_margin_deg, *, tf_s=None, gain_margin_dB=6.0,
+            max_sensitivity=None, dt_s=None, delay_samples, name="PD"):
+    """Place a PD ``kp + kd s/(tf_s s + 1)`` at a crossover with a phase margin (exact).
+
+    ``L(e^{j w_c T}) = 1 ∠(-180° + PM)`` gives ``kp`` and ``kd`` from two linear equations for
+    the discrete (backward-Euler) controller; then stability, gain margin and peak
+    sensitivity are checked.  ``tf_s`` defaults to ``1/(10 w_c)`` (filter corner a decade
+    above the crossover).
+
+    Raises
+    ------
+    DesignError
+        When the required phase cannot be reached with ``kp, kd >= 0`` or the margins fail.
+    """
+    P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
+    d = int(delay_samples)
+    dt = float(P.dt)
+    fc = _crossover("crossover_Hz", crossover_Hz, dt)
+    pm = _num("phase_margin_deg", phase_margin_deg)
+    if not 0 < pm < 180:
+        raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
+    gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
+    wc = 2 * np.pi * fc
+    tf = 1.0 / (10 * wc) if tf_s is None else _num("tf_s", tf_s, positive=True)
+    loop = _Loop(P)
+    Cstar, Pc = _required_C(loop, wc, pm)
+    Dw = _Loop.term_at(np.exp(1j * wc * dt), dt, "D", tf)  # per unit kd
+    kd = Cstar.imag / Dw.imag
+    kp = Cstar.real - kd * Dw.real
+    what = f"PD with crossover {fc:g} Hz and phase margin {pm:g} deg"
+    ph = np.degrees(np.angle(Cstar))
+    if kd < 0:
+        raise DesignError(f"{what}: the controller would need {ph:+.1f} deg (lag) at the crossover;"
+                          f" a PD only leads: lower the crossover or raise the phase margin")
+    if kp < 0:
+        lead = np.degrees(np.angle(Dw))
+        raise DesignError(f"{what}: the controller would need {ph:+.1f} deg of lead at the crossover,"
+                          f" more than the filtered derivative gives there ({lead:.1f} deg with"
+                          f" tf_s = {tf:.3g} s); {_resonance_text(loop)}")
+    gains = PIDGains(kp=kp, kd=kd, tf_s=tf, name=name)
+    spec = {"kind": "PD", "crossover_Hz": fc, "phase_margin_deg": pm, "gain_margin_dB": gm,
+            "max_sensitivity": ms, "tf_s": tf}
+    result = _analyze(gains, P, d, spec, (f"placed L at 1 /_ {-180 + pm:g} deg at {fc:g} Hz",))
+    _check(result, gm, ms, what, _resonance_text(loop))
+    return result
+
+
+def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitivity=None,
+            tf_s=None, dt_s=None, delay_samples, name="PD"):
+    """The PD with the largest ``kp`` that is stable and meets the margins.
+
+    ``kp`` sets what the PD leaves of a low-frequency disturbance, ``1/(1 + kp)``.  The
+    search runs over the derivative zero ``kp/kd`` (and the filter time constant, over
+    ``(0.2, 0.5, 1, 2, 5)`` control periods unless ``tf_s`` is given); for each shape the
+    gain margin gives the largest ``kp`` explicitly and the phase-margin and peak-sensitivity
+    limits are met by bisection.  ``phase_margin_deg`` is a lower limit here (default 30 deg;
+    without one the largest ``kp`` at 6 dB has a phase margin near 14 deg and Ms near 4.5 on
+    the default stage).
+    """
+    P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
+    d = int(delay_samples)
+    dt = float(P.dt)
+    gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
+    pm = _num("phase_margin_deg", phase_margin_deg, optional=True)
+    if pm is not None and not 0 <= pm < 180:
+        raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
+    tfs = [f * dt for f in (0.2, 0.5, 1.0, 2.0, 5.0)] if tf_s is None else \
+        [_num("tf_s", tf_s, positive=True)]
+    loop = _Loop(P)
+    nyq = np.pi / dt
+    best = (0.0, None)
+    for tf in tfs:
+        D = (loop.z - 1.0) / (loop.z - tf / (tf + dt)) / (tf + dt)
+        for sigma in [0.0] + list(1.0 / np.logspace(np.log10(nyq), 1, 60)):
+            L0w = (1.0 + sigma * D) * loop.Pw
+
+            def make(k, s=sigma, t=tf):
+                return PIDGains(kp=k, kd=s * k, tf_s=t, name=name)
+            k = _max_gain(loop, make, L0w, gm, ms, None if pm is None else pm + 0.02)
+            if k > best[0]:
+                best = (k, make(k))
+    if best[1] is None:
+        raise DesignError(f"no PD is stable with gain margin {gm} dB, phase margin >= {pm} deg and"
+                          f" peak sensitivity {ms}; {_resonance_text(loop)}")
+    spec = {"kind": "PD", "gain_margin_dB": gm, "phase_margin_deg_min": pm, "max_sensitivity": ms}
+    note = (f"largest kp over {len(tfs)} filter time constant(s) x 61 derivative zeros with gain"
+            f" margin >= {gm} dB, phase margin >= {pm} deg, peak sensitivity <= {ms};"
+            f" {_resonance_text(loop)}")
+    scale = lambda g, f: PIDGains(kp=g.kp * f, kd=g.kd * f, tf_s=g.tf_s, name=g.name)  # noqa: E731
+    res = _enforce(lambda g: _analyze(g, P, d, spec, (note,)),
+                   best[1], gm, ms, scale)
+    if pm is not None and res.phase_margin_deg < pm - 0.01:
+        raise DesignError(f"the best PD found misses the phase margin on re-check"
+                          f" ({res.phase_margin_deg:.2f} < {pm} deg)")
+    return res
+
+
+# ---------------------------------------------------------------- the paper's comparators
+def design_comparators(stage, *, pd_gain_margin_dB=6.0, pd_phase_margin_deg=30.0,
+                       pi_gain_margin_dB=6.0, pi_max_sensitivity=2.0):
+    """PD and PI comparators (Section 4.2, Fig. 15) for ``stage``, per axis, with their analyses.
+
+    PD: the largest-``kp`` PD with >= 6 dB gain margin and >= 30 deg phase margin
+    (:func:`best_pd`).  PI: the largest-``ki`` PI with >= 6 dB gain margin and peak
+    sensitivity <= 2 (:func:`tune_pi` without a crossover): integral action on top of the
+    inverse feedforward, ``kp`` about 0.  Both on the stage's ZOH loop with its delay.
+    Raise the margins (e.g. PI 10 dB / 1.5, PD 45 deg) for a plant whose compensated gain
+    is less certain than the linear model says.
+
+    Returns
+    -------
+    (pd_results, pi_results) : two tuples of two TuningResult (x, y)
+    """
+    import dataclasses
+    dt = stage.control_period_s
+    d = int(stage.delay_samples)
+    pd, pi = [], []
+    done = {}
+    for i, ax in enumerate("xy"):
+        G = axis_model(stage, i)
+        key = (tuple(np.ravel(G.num[0][0])), tuple(np.ravel(G.den[0][0])))
+        if key not in done:  # identical axes are tuned once
+            done[key] = (
+                best_pd(G, gain_margin_dB=pd_gain_margin_dB, phase_margin_deg=pd_phase_margin_deg,
+                        dt_s=dt, delay_samples=d, name="PD"),
+                tune_pi(G, gain_margin_dB=pi_gain_margin_dB, max_sensitivity=pi_max_sensitivity,
+                        dt_s=dt, delay_samples=d, name="PI"))
+        for out, r in zip((pd, pi), done[key]):
+            named = dataclasses.replace(r.gains, name=f"{r.gains.name}_{ax}")
+            out.append(dataclasses.replace(r, gains=named))
+    return tuple(pd), tuple(pi)
+
+
+def default_comparators(stage):
+    """``(pd_gains, pi_gains)``, each a pair of :class:`PIDGains` (x, y), from :func:`design_comparators`."""
+    pd, pi = design_comparators(stage)
+    return tuple(r.gains for r in pd), tuple(r.gains for r in pi)

@@ -1,0 +1,185 @@
+"""The PD/PI comparator kernel (piezodesign.pid) in closed loop with the simulated stage.
+
+"PI" is the Proportional–Integral controller here (paper.md, reading note 1).
+"""
+
+import dataclasses
+
+import control
+import numpy as np
+import pytest
+
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis import PrandtlIshlinskii
+from piezodesign.pid import PID, PIDGains, discrete_coefficients
+from piezodesign.plant import EFFECTS, axis_model, p615_like
+from piezodesign.simulate import Reference, simulate, step_reference
+from piezodesign import tuning
+
+# A small classical hysteresis model, so these tests do not depend on the default stage's data.
+HYST = PrandtlIshlinskii([0.0, 5.0, 10.0, 20.0], [2.0, 0.3, 0.2, 0.1], offset=1.0)
+
+
+def _keep(*effects):
+    return p615_like(hysteresis=HYST).without(*(e for e in EFFECTS if e not in effects))
+
+
+@pytest.fixture(scope="module")
+def stage_ideal():
+    """Every effect off but the computation delay (the loop the tuning models)."""
+    return _keep("delay")
+
+
+@pytest.fixture(scope="module")
+def comparators(stage_ideal):
+    return tuning.design_comparators(stage_ideal)
+
+
+def _models(stage):
+    return tuple(a.hysteresis for a in stage.axes)
+
+
+def _lti_response(stage, gains, ref_um, delay):
+    """``x/x_d`` of the discrete loop (python-control) driven by the sampled reference."""
+    res = tuning.analyze_loop(gains, axis_model(stage, 0), dt_s=stage.control_period_s,
+                              delay_samples=delay)
+    t = np.arange(ref_um.size) * stage.control_period_s
+    return control.forced_response(res.tracking_tf(), T=t, U=ref_um).outputs
+
+
+# ---------------------------------------------------------------- parameters
+@pytest.mark.parametrize("field, value", [("kp", -1.0), ("ki", -0.1), ("kd", -1e-5), ("tf_s", -1e-4),
+                                          ("kp", np.nan), ("ki", np.inf), ("kd", "x")])
+def test_gains_reject_bad_values_naming_the_field(field, value):
+    kw = dict(kp=0.1, ki=1.0, kd=1e-5, tf_s=1e-4)
+    kw[field] = value
+    with pytest.raises(ConfigError, match=rf"\.{field} "):
+        PIDGains(**kw)
+
+
+def test_gains_need_a_filter_with_derivative_action():
+    with pytest.raises(ConfigError, match="tf_s must be positive when kd > 0"):
+        PIDGains(kp=0.1, kd=1e-4)
+    assert PIDGains(kp=0.1).kind == "P"
+    assert PIDGains(ki=5.0).kind == "I"
+    assert PIDGains(kp=0.1, kd=1e-4, tf_s=1e-4).kind == "PD"
+    assert PIDGains(kp=0.1, ki=5.0, kd=1e-4, tf_s=1e-4).kind == "PID"
+
+
+def test_discrete_coefficients_are_backward_euler():
+    kp, kiT, a, b = discrete_coefficients(PIDGains(kp=0.3, ki=50.0, kd=2e-4, tf_s=3e-4), 1e-4)
+    assert (kp, kiT) == (0.3, pytest.approx(5e-3, rel=1e-12))
+    assert a == pytest.approx(0.75, rel=1e-12)
+    assert b == pytest.approx(0.5, rel=1e-12)
+
+
+def test_controller_rejects_bad_configuration(stage_ideal):
+    m = _models(stage_ideal)
+    with pytest.raises(ConfigError, match="v_min_V"):
+        PID(m, 1e-4, PIDGains(kp=0.1), 10.0, 10.0)
+    with pytest.raises(ConfigError, match="gains"):
+        PID(m, 1e-4, (PIDGains(kp=0.1),), -20.0, 120.0)
+    with pytest.raises(ConfigError, match="v_max_V must be finite"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, np.inf)
+
+
+# ---------------------------------------------------------------- linear closed loop
+@pytest.mark.parametrize("delay", [0, 1])
+def test_pure_p_step_matches_python_control(delay):
+    """Pure P + feedforward on the ideal stage follows ``P(1 + C)/(1 + PC)`` sample by sample."""
+    stage = _keep("delay") if delay else _keep()
+    gains = PIDGains(kp=0.05, name="P")
+    assert tuning.analyze_loop(gains, axis_model(stage, 0), dt_s=1e-4, delay_samples=delay).stable
+    ctrl = PID.for_stage(stage, _models(stage), gains)
+    r = simulate(stage, ctrl, step_reference((10.0, 5.0), t_step_s=0.002), 0.08)
+    for i in range(2):
+        y = _lti_response(stage, gains, r.ref_um[:, i, 0], delay)
+        # the same linear recursion: agreement to rounding (1e-9 of the 10 um step; about
+        # 1e-13 is reached); a one-sample slip would be of order 1 um
+        np.testing.assert_allclose(r.x_um[:, i], y, rtol=0, atol=1e-8)
+        # and it converges to the reference (feedforward: unit DC gain), ringing decayed
+        assert r.x_um[-1, i] == pytest.approx(r.ref_um[-1, i, 0], abs=2e-3)
+
+
+def test_pid_discretisation_matches_python_control(stage_ideal):
+    """I and filtered D of the kernel are exactly the C(z) the tuning analyses."""
+    gains = PIDGains(kp=0.05, ki=60.0, kd=2e-5, tf_s=2e-4, name="PID")
+    assert tuning.analyze_loop(gains, axis_model(stage_ideal, 0), dt_s=1e-4, delay_samples=1).stable
+    ctrl = PID.for_stage(stage_ideal, _models(stage_ideal), gains)
+    r = simulate(stage_ideal, ctrl, step_reference((10.0, 5.0), t_step_s=0.002), 0.05)
+    y = _lti_response(stage_ideal, gains, r.ref_um[:, 0, 0], 1)
+    np.testing.assert_allclose(r.x_um[:, 0], y, rtol=0, atol=1e-8)  # about 1e-10 is reached
+    # a controller off by one sample in the integral (forward Euler) would not match
+    fwd = PIDGains(kp=gains.kp + gains.ki * 1e-4, ki=gains.ki, kd=gains.kd, tf_s=gains.tf_s)
+    y_off = _lti_response(stage_ideal, fwd, r.ref_um[:, 0, 0], 1)
+    assert np.max(np.abs(r.x_um[:, 0] - y_off)) > 1e-3
+
+
+# ---------------------------------------------------------------- disturbance rejection
+def test_integral_removes_a_constant_disturbance_pd_leaves_a_residual(stage_ideal, comparators):
+    """A model offset error delta acts as a constant input disturbance ``-delta``.
+
+    PI: the error goes to zero.  PD: it settles at ``delta / (1 + kp)``.
+    """
+    delta = 2.0
+    wrong = tuple(dataclasses.replace(m, offset=m.offset + delta) for m in _models(stage_ideal))
+    pd, pi = (tuple(r.gains for r in rs) for rs in comparators)
+    ref = step_reference((20.0, 30.0), t_step_s=0.0)
+    tail = slice(-1000, None)  # last 0.1 s
+    r_pi = simulate(stage_ideal, PID.for_stage(stage_ideal, wrong, pi), ref, 0.4)
+    r_pd = simulate(stage_ideal, PID.for_stage(stage_ideal, wrong, pd), ref, 0.4)
+    for i in range(2):
+        assert np.max(np.abs(r_pi.error_um[tail, i])) < 1e-3 * delta
+        assert np.mean(r_pd.error_um[tail, i]) == pytest.approx(-delta / (1 + pd[i].kp), rel=1e-3)
+        assert np.abs(np.mean(r_pd.error_um[tail, i])) > 0.5 * delta
+    # the integrator holds the disturbance: the plant sees u - delta, so I -> +delta
+    assert np.all(np.abs(r_pi.signal("int_x_um")[tail] - delta) < 1e-3 * delta)
+
+
+# ---------------------------------------------------------------- anti-windup
+def _beyond_range_reference(x_mid, x_far, t_on, t_off):
+    def pos(t):
+        x = np.where((t >= t_on) & (t < t_off), x_far, x_mid)
+        return np.stack([x, np.full_like(t, x_mid)], axis=1)
+    zero = lambda t: np.zeros((t.size, 2))  # noqa: E731
+    return Reference("beyond_range", pos, zero, zero, None, "mid-range, beyond the range, back")
+
+
+def test_anti_windup_recovers_faster(comparators):
+    """150 ms with the reference 40 um beyond the range, then 40 um inside it.
+
+    With the integrator clamped the PI is back within 1 um as soon as the resonance has
+    rung out; without, it first has to unwind ``ki * 40 um * 0.15 s`` of integral.
+    """
+    stage = _keep("delay", "amplifier")
+    m = _models(stage)
+    x_top = m[0].evaluate(np.array([stage.v_max_V]))[0]   # linear model: H(v_max)
+    t_on, t_off = 0.02, 0.17
+    ref = _beyond_range_reference(x_top - 40.0, x_top + 40.0, t_on, t_off)
+    pi = tuple(r.gains for r in comparators[1])
+    recovery = {}
+    for aw in (True, False):
+        r = simulate(stage, PID.for_stage(stage, m, pi, anti_windup=aw), ref, 0.5)
+        assert np.max(r.v_cmd_V[:, 0]) <= stage.v_max_V  # the command is clipped too
+        assert np.max(np.abs(np.diff(r.v_cmd_V[:, 0]))) <= stage.slew_V_per_s * 1e-4 * (1 + 1e-9)
+        after = r.t_s >= t_off
+        bad = np.flatnonzero(np.abs(r.error_um[after, 0]) > 1.0)
+        recovery[aw] = (bad[-1] + 1) * stage.control_period_s if bad.size else 0.0
+        assert bad.size < after.sum() - 100  # recovered before the end
+    assert recovery[True] < 0.06   # about 37 ms: the 450 Hz, zeta 0.05 ringing of the 40 um return
+    assert recovery[False] > 3 * recovery[True]
+
+
+# ---------------------------------------------------------------- derivative filter
+def test_derivative_filter_reduces_voltage_activity_under_noise():
+    stage = dataclasses.replace(_keep("delay", "noise"), noise_rms_um=0.02)
+    G = axis_model(stage, 0)
+    filt = tuning.tune_pd(G, 600.0, 30.0, tf_s=1e-4, dt_s=1e-4, delay_samples=1).gains
+    raw = dataclasses.replace(filt, tf_s=1e-7)
+    for g in (filt, raw):
+        assert tuning.analyze_loop(g, G, dt_s=1e-4, delay_samples=1).stable
+    tv = {}
+    for key, g in (("filtered", filt), ("raw", raw)):
+        r = simulate(stage, PID.for_stage(stage, _models(stage), g), step_reference((30.0, 30.0)), 0.2)
+        tv[key] = np.abs(np.diff(r.v_cmd_V[:, 0])).sum()
+    assert tv["filtered"] < 0.7 * tv["raw"]
