@@ -23,7 +23,7 @@ from .data import Measurement
 from .dynamics_fit import excite_stage, fit_dynamics
 from .hysteresis import pi_evaluate
 from .identification import fit_hysteresis
-from .simulate import circle, multisine, simulate, sine_with_y_drive, triangle_voltage
+from .simulate import circle, multisine, simulate, sine_with_y_drive, voltage_path
 from .pid import PID
 from .smc import SlidingModeController
 from .smc_design import OperatingSet, design_smc, paper_gains
@@ -41,23 +41,34 @@ TASKS = {
 }
 
 
-def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operators=20, periods=3,
-                                 decimate=10, seed=1, min_slope_fraction=0.3):
-    """Fig. 9 input on one axis of the stage, open loop; fit on the first periods, hold out the last.
+#: Identification input: two periods of Fig. 9 (0-100 V triangle, 0.125 Hz), minor loops
+#: closing in on 50 V and a full fall to 0 V (training); from there, where the full fall has
+#: set every operator's state, a different set of minor loops (holdout).
+IDENT_TRAIN_V = (0, 100, 0, 100, 0, 100, 20, 80, 35, 65, 45, 55, 50, 100, 0)
+IDENT_HOLDOUT_V = (60, 40, 70, 30, 90, 10, 100, 0)
 
-    The loading slopes are kept above ``min_slope_fraction`` of the mean slope: the slope
-    right after a reversal is what a feedback loop sees, and a least-squares fit to a
-    large triangle barely weighs it (left free it came out 8x too small here).
+
+def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operators=20, decimate=10,
+                                 seed=1, min_slope_fraction=0.05):
+    """Identify one axis' hysteresis on the stage, open loop, fit on one input and validate on another.
+
+    The input is the Fig. 9 triangle followed by minor loops (:data:`IDENT_TRAIN_V`), and
+    the holdout other minor loops (:data:`IDENT_HOLDOUT_V`), at the pace of Fig. 9.  The
+    paper's triangle alone has reversals only at 0 and 100 V: a model fitted to it got
+    the slope after a reversal at mid-range 2.8x too low on this stage, which the
+    feedback then sees as a 2.8x gain error; with the minor loops the small-signal gain
+    through the inverse comes out at 1.0.  Loading slopes are kept above
+    ``min_slope_fraction`` of the mean slope.
     """
-    ref = triangle_voltage(100.0, 0.125, axes=(axis == 0, axis == 1))
-    res = simulate(stage, _VoltageOnly(stage), ref, periods / 0.125, seed=seed)
+    ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
+    res = simulate(stage, _VoltageOnly(stage), ref, float(knots[-1]), seed=seed)
     v = res.v_applied_V[::decimate, axis]
     y = res.y_meas_um[::decimate, axis]
     rate = 1.0 / (stage.control_period_s * decimate)
-    meas = Measurement(np.arange(v.size) / rate, v, y, rate, "simulated stage, Fig. 9 input",
+    meas = Measurement(np.arange(v.size) / rate, v, y, rate, "simulated stage, minor-loop input",
                        "v_applied_V", "y_meas_um")
-    n_per = int(round(rate / 0.125))
-    train, hold = meas.slice(0, (periods - 1) * n_per), meas.slice((periods - 1) * n_per, None)
+    split = int(round(knots[len(IDENT_TRAIN_V) - 1] * rate))
+    train, hold = meas.slice(0, split), meas.slice(split, None)
     mean_slope = float(np.ptp(train.output) / np.ptp(train.input))
     return fit_hysteresis(train, hold, kind=kind, n_operators=n_operators, lag_samples=0,
                           initial_history="auto", min_slope=min_slope_fraction * mean_slope)
@@ -76,19 +87,24 @@ class _VoltageOnly:
         return self._ol.setup(y0_um)
 
 
-def identify_dynamics_on_stage(stage, model, axis=0, seed=2):
-    """Chirp around mid-range, input mapped through the identified model: ``u = H(v)``.
+def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 50.0, 80.0)):
+    """Chirps at several operating voltages, input mapped through the identified model.
 
-    The model's state follows the stage's history (cycled, back at 0 V, ramped to the
-    operating voltage), so ``u`` is what the inverse would have to produce.
+    ``u = H(v)`` is what the inverse would have to produce; the model's state follows the
+    stage's history (cycled, back at 0 V, ramped to the operating voltage).  Returns the
+    fits, one per operating voltage: their spread in gain is the gain uncertainty the
+    feedback must tolerate (the inverse is exact only where the model is).
     """
-    t, v, y = excite_stage(stage, "chirp", amplitude_V=0.5, duration_s=0.5, f0_Hz=10.0,
-                           f1_Hz=2000.0, seed=seed, axis=axis)
     hp = model.pack()
-    state = model.initial_state(0.0, "falling")
-    pi_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
-    u = pi_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
-    return fit_dynamics(u, y, stage.control_period_s, delay_samples="auto")
+    fits = []
+    for k, v_op in enumerate(operating_V):
+        t, v, y = excite_stage(stage, "chirp", amplitude_V=0.5, duration_s=0.5, f0_Hz=10.0,
+                               f1_Hz=2000.0, seed=seed + k, axis=axis, operating_V=v_op)
+        state = model.initial_state(0.0, "falling")
+        pi_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
+        u = pi_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
+        fits.append(fit_dynamics(u, y, stage.control_period_s, delay_samples="auto"))
+    return tuple(fits)
 
 
 @dataclass(frozen=True)
@@ -97,6 +113,7 @@ class AxisDesign:
 
     identification: object
     dynamics: object
+    dynamics_fits: tuple
     smc: object
     network_fit: object
     bound: object
@@ -140,7 +157,9 @@ def design_study(stage, *, seed=0):
     vis_all = _visited(stage, 0.0)
     for i, ax in enumerate(stage.axes):
         ident = identify_hysteresis_on_stage(stage, i, seed=seed + 1 + i)
-        dyn = identify_dynamics_on_stage(stage, ident.model, i, seed=seed + 3 + i)
+        fits = identify_dynamics_on_stage(stage, ident.model, i, seed=seed + 3 + 10 * i)
+        dyn = fits[len(fits) // 2]
+        gain = max([1.0] + [f.gain for f in fits])   # the largest small-signal gain through the inverse
         w = 2 * np.pi * dyn.natural_freq_Hz
         zeta = dyn.damping_ratio
         sigma_v = stage.noise_rms_um * np.sqrt(2.0) / dt * np.sqrt(0.5)
@@ -151,13 +170,12 @@ def design_study(stage, *, seed=0):
         out_range = float(np.ptp(ident.model.evaluate(np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)])))
         creep_um = stage.creep_pct_per_decade / 100.0 * out_range
         P = estimate_perturbation(ident.holdout_max_pct, out_range, max(stage.perturbation_um), creep_um)
-        gain = max(1.0, dyn.gain)   # the small-signal gain through the inverse
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
                        v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                              delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
-        axes.append(AxisDesign(ident, dyn, d, fit, bound, visited))
+        axes.append(AxisDesign(ident, dyn, fits, d, fit, bound, visited))
     return StudyDesign(stage, tuple(axes))
 
 
@@ -188,8 +206,8 @@ def controllers_of(design):
         pd.append(best_pd(G, dt_s=dt, delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains)
         pi.append(tune_pi(G, gain_margin_dB=6.0, max_sensitivity=2.0, dt_s=dt,
                           delay_samples=st.delay_samples, name=f"PI_{'xy'[i]}").gains)
-    out["PD"] = PID(models, dt, tuple(pd), *vr, name="PD")
-    out["PI"] = PID(models, dt, tuple(pi), *vr, name="PI")
+    out["PD"] = PID.for_stage(st, models, tuple(pd), name="PD")
+    out["PI"] = PID.for_stage(st, models, tuple(pi), name="PI")
     return out
 
 

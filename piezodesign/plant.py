@@ -33,6 +33,8 @@ EFFECTS = ("hysteresis", "creep", "coupling", "perturbation", "noise", "delay", 
 
 
 def _finite(name, x, *, positive=False, nonneg=False):
+    if isinstance(x, (bool, np.bool_)):
+        raise ConfigError(f"{name} must be a number, got {x!r}")
     try:
         x = float(x)
     except (TypeError, ValueError):
@@ -163,7 +165,8 @@ class Stage:
             object.__setattr__(self, name, tuple(
                 _finite(f"{name}[{i}]", v, nonneg=True) for i, v in enumerate(vals)))
         _finite("noise_rms_um", self.noise_rms_um, nonneg=True)
-        if not isinstance(self.delay_samples, (int, np.integer)) or self.delay_samples < 0:
+        if (isinstance(self.delay_samples, (bool, np.bool_))
+                or not isinstance(self.delay_samples, (int, np.integer)) or self.delay_samples < 0):
             raise ConfigError(f"delay_samples must be a non-negative integer, got {self.delay_samples!r}")
         lo = _finite("v_min_V", self.v_min_V)
         hi = _finite("v_max_V", self.v_max_V)
@@ -199,6 +202,16 @@ class Stage:
         """``C_i(x_j)`` in um for the other axis' position ``x_other_um``."""
         s = np.asarray(x_other_um, dtype=float) / self.travel_um
         return self.travel_um * sum(a * s ** (p + 1) for p, a in enumerate(self.coupling[i]))
+
+    def rest_positions(self, u_um):
+        """Static positions ``x = u_x + C_x(y)``, ``y = u_y + C_y(x)`` for the inputs ``u_um``."""
+        x = np.asarray(u_um, float).copy()
+        for _ in range(100):   # a contraction: the coupling's slope is a few percent
+            x_new = np.asarray(u_um, float) + np.array([self.coupling_um(0, x[1]), self.coupling_um(1, x[0])])
+            if np.max(np.abs(x_new - x)) < 1e-13 * max(1.0, np.max(np.abs(x_new))):
+                return x_new
+            x = x_new
+        return x
 
     def creep_weights(self):
         """Weight of each creep lag (fraction of a step added per decade)."""

@@ -25,7 +25,8 @@ from .errors import ConfigError, SimulationError
 from .hysteresis import pi_evaluate, pi_step
 
 __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
-           "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "step_reference"]
+           "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "voltage_path",
+           "step_reference"]
 
 
 # ---------------------------------------------------------------- references
@@ -106,6 +107,23 @@ def triangle_voltage(amplitude_V=100.0, freq_Hz=0.125, axes=(True, False)):
     zero = _pair(_const(0.0), _const(0.0))
     return Reference("triangle", zero, zero, zero, volt,
                      f"triangular voltage 0-{amplitude_V:g} V at {freq_Hz:g} Hz")
+
+
+def voltage_path(points_V, rate_V_per_s=25.0, axes=(True, False)):
+    """Open-loop voltage moving linearly through ``points_V`` at ``rate_V_per_s``.
+
+    With ``rate_V_per_s = 25`` a 0-100 V leg takes 4 s, the pace of Fig. 9.
+    """
+    pts = np.asarray(points_V, float)
+    if pts.ndim != 1 or pts.size < 2 or not np.all(np.isfinite(pts)):
+        raise ConfigError("points_V must be at least two finite voltages")
+    knots = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts)) / rate_V_per_s)])
+    path = lambda t: np.interp(t, knots, pts)  # noqa: E731
+    volt = _pair(*(path if on else _const(0.0) for on in axes))
+    zero = _pair(_const(0.0), _const(0.0))
+    ref = Reference("voltage_path", zero, zero, zero, volt,
+                    f"voltage through {pts.tolist()} V at {rate_V_per_s:g} V/s")
+    return ref, knots
 
 
 def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
@@ -313,7 +331,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
             state, u0[i] = h.settled_state(y0[i])
         hs.append(state)
     X0 = np.zeros(4)
-    X0[0], X0[2] = u0 + np.array([stage.coupling_um(0, u0[1]), stage.coupling_um(1, u0[0])])
+    X0[0], X0[2] = stage.rest_positions(u0)
     Ad, Bd = stage.zoh_matrices()
     ncoef = max(len(c) for c in stage.coupling)
     coup_nl = np.zeros((2, max(ncoef - 1, 0)))

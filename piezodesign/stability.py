@@ -201,6 +201,7 @@ class LyapunovCheck:
     """Where ``V`` increased while ``|S|`` was outside the boundary."""
 
     boundary_um_per_s: float
+    settle_s: float
     n_outside: int
     n_increasing: int
     max_increase: float
@@ -208,28 +209,36 @@ class LyapunovCheck:
     ok: bool
 
     def to_dict(self):
-        return {"boundary_um_per_s": self.boundary_um_per_s, "n_outside": self.n_outside,
+        return {"boundary_um_per_s": self.boundary_um_per_s, "settle_s": self.settle_s,
+                "n_outside": self.n_outside,
                 "n_increasing": self.n_increasing, "max_increase": self.max_increase,
                 "first_failure_s": self.first_failure_s, "ok": self.ok}
 
 
-def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=None, rtol=1e-9):
+def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=None, rtol=1e-9,
+                   settle_s=None):
     """Check that ``V`` (logged by the SMC kernel) does not increase outside a boundary on ``|S|``.
 
     The boundary defaults to the boundary layer, or, for ``sgn(S)``, to one period's reach
-    ``w^2 (eta2 + |P|) dt`` approximated by ``2 w^2 eta2 dt``.
+    ``w^2 (eta2 + |P|) dt`` approximated by ``2 w^2 eta2 dt``.  Samples before
+    ``settle_s`` (default: one period of the natural frequency, while the mass has not yet
+    answered the first command and Eq. (23) does not hold) are not judged.
     """
     name = "xy"[axis]
-    S = result.signal(f"S_{name}")
-    V = result.signal(f"V_{name}")
+    if settle_s is None:
+        settle_s = 2 * np.pi / w_rad_s if w_rad_s else 0.0
+    keep = result.t_s >= settle_s
+    S = result.signal(f"S_{name}")[keep]
+    V = result.signal(f"V_{name}")[keep]
+    t = result.t_s[keep]
     if boundary_um_per_s is None:
         if gains is None or w_rad_s is None:
             raise ConfigError("give boundary_um_per_s, or gains and w_rad_s")
-        dt = result.t_s[1] - result.t_s[0]
+        dt = t[1] - t[0]
         boundary_um_per_s = max(gains.boundary_layer_um_per_s, 2 * w_rad_s ** 2 * gains.eta2_um * dt)
     outside = np.abs(S[:-1]) > boundary_um_per_s
     dV = np.diff(V)
     inc = outside & (dV > rtol * np.maximum(np.abs(V[:-1]), 1e-300))
-    first = float(result.t_s[np.argmax(inc)]) if inc.any() else None
-    return LyapunovCheck(float(boundary_um_per_s), int(outside.sum()), int(inc.sum()),
+    first = float(t[np.argmax(inc)]) if inc.any() else None
+    return LyapunovCheck(float(boundary_um_per_s), float(settle_s), int(outside.sum()), int(inc.sum()),
                          float(dV[inc].max()) if inc.any() else 0.0, first, not inc.any())

@@ -1,0 +1,171 @@
+"""Sliding-mode controllers: the closed loop (13), the network's role, the designed gains."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from piezodesign.errors import ConfigError, DesignError
+from piezodesign.experiments import TASKS, controllers_of, design_study, run_task
+from piezodesign.plant import linear_part, p615_like
+from piezodesign.rbf import SubNetwork
+from piezodesign.simulate import sine_with_y_drive, simulate
+from piezodesign.smc import SlidingModeController, SMCGains
+from piezodesign.smc_design import OperatingSet, design_smc, paper_gains
+
+
+def _nets():
+    return (SubNetwork.covering(-50, 50), SubNetwork.covering(-50, 50),
+            SubNetwork.covering(0, 110), SubNetwork.covering(0, 200))
+
+
+# ---------------------------------------------------------------- Eq. (13)
+def _model_based_run(coupling_sign):
+    """Model-based SMC with exact parameters on a stage whose only unknown is P(t)."""
+    st = p615_like()
+    lin = tuple(dataclasses.replace(a, hysteresis=linear_part(a.hysteresis)) for a in st.axes)
+    st = dataclasses.replace(st, axes=lin, perturbation_um=(0.3, 0.3), perturbation_freq_Hz=(3.0, 3.0))
+    st = st.without("creep", "noise", "delay", "amplifier")
+    ax = st.axes[0]
+    w, z = ax.omega_rad_s, ax.damping_ratio
+    c1, c2 = st.coupling[0]
+    model = (1 / w ** 2, 2 * z / w, 1.0, coupling_sign * c1, coupling_sign * c2, st.travel_um)
+    eta1, eta2, phi = 1e-4, 0.5, 0.5 / 1e-4          # linear inside the layer: eta = 2e-4 s
+    g = SMCGains(300.0, eta1, eta2, (0, 0, 0, 0), _nets(), use_rbf=False, use_model=True,
+                 model=model, boundary_layer_um_per_s=phi)
+    c = SlidingModeController([a.hysteresis for a in st.axes], (g, g), st.control_period_s)
+    r = simulate(st, c, sine_with_y_drive(), 1.0)
+    return st, r, w, eta1 + eta2 / phi
+
+
+def _predicted_S(st, r, w, eta):
+    """Eq. (13) inside the boundary layer: (1/w^2) S' + eta S = P(t)."""
+    P = st.perturbation_um[0] * np.sin(2 * np.pi * st.perturbation_freq_Hz[0] * r.t_s)
+    sys = scipy.signal.lti([1.0], [1 / w ** 2, eta])
+    _, S, _ = scipy.signal.lsim(sys, P, r.t_s)   # its transient lasts (1/w^2)/eta < 1 ms
+    return S
+
+
+def test_model_based_smc_with_exact_parameters_gives_closed_loop_13():
+    st, r, w, eta = _model_based_run(+1.0)
+    late = r.t_s > 0.3
+    S = r.signal("S_x")[late]
+    S_pred = _predicted_S(st, r, w, eta)[late]
+    rel = np.sqrt(np.mean((S - S_pred) ** 2)) / np.sqrt(np.mean(S_pred ** 2))
+    assert rel < 0.05, f"S deviates from Eq. (13) by {rel:.1%}"
+
+
+def test_the_papers_coupling_sign_breaks_closed_loop_13():
+    # reading note 2: with +C_i in G (as printed) the coupling is doubled instead of cancelled
+    st, r_ok, w, eta = _model_based_run(+1.0)
+    _, r_bad, _, _ = _model_based_run(-1.0)
+    late = r_ok.t_s > 0.3
+    S_pred = _predicted_S(st, r_ok, w, eta)[late]
+    dev_ok = np.sqrt(np.mean((r_ok.signal("S_x")[late] - S_pred) ** 2))
+    dev_bad = np.sqrt(np.mean((r_bad.signal("S_x")[late] - S_pred) ** 2))
+    assert dev_bad > 10 * dev_ok
+
+
+# ---------------------------------------------------------------- the designed controller
+@pytest.fixture(scope="module")
+def study():
+    return design_study(p615_like())
+
+
+@pytest.fixture(scope="module")
+def controllers(study):
+    return controllers_of(study)
+
+
+@pytest.fixture(scope="module")
+def runs(study, controllers):
+    out = {}
+    for name in ("SMC+RBF", "SMC alone"):
+        for task in TASKS:
+            out[name, task] = run_task(study, controllers[name], task)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", list(TASKS))
+def test_designed_smc_rbf_meets_the_targets(runs, task):
+    _, m = runs["SMC+RBF", task]
+    for axis, v in m.items():
+        assert v["rms_um"] <= 0.3, f"{task} {axis}: RMS {v['rms_um']:.3f} um"
+        assert v["max_dv_V"] <= 0.1, f"{task} {axis}: {v['max_dv_V']:.3f} V in one period"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_network_matters(runs, task):
+    # Fig. 11 vs Fig. 12: the same SMC without the network
+    with_net = runs["SMC+RBF", task][1]["x"]["rms_um"]
+    without = runs["SMC alone", task][1]["x"]["rms_um"]
+    assert without >= 5 * with_net
+
+
+@pytest.mark.slow
+def test_the_papers_gains_as_written_do_not_transfer(study, controllers):
+    # reading note 4: Table 1 in the authors' dSPACE units; on this stage the loop goes unstable
+    r, m = run_task(study, controllers["SMC+RBF paper gains"], "4.1 sine, Y driven")
+    assert m["x"]["rms_um"] > 10.0
+    assert np.max(np.abs(r.v_cmd_V[:, 0])) > 1e3     # the command runs away; the amplifier clips
+
+
+def test_weights_start_at_zero_and_adapt(study):
+    st = study.stage
+    g = tuple(a.smc.gains for a in study.axes)
+    c = SlidingModeController(study.models, g, st.control_period_s)
+    r = simulate(st, c, sine_with_y_drive(), 0.2)
+    W = r.signal("W_norm_x")            # logged after each period's update
+    assert W[-1] > 1.0
+    assert W[0] < 0.01 * W[-1]
+    assert np.all(c.weights(c.setup((40.0, 0.0))[1], 0) == 0)
+
+
+# ---------------------------------------------------------------- design procedure and bad input
+def test_design_meets_its_margins_on_the_python_control_loop(study):
+    for a in study.axes:
+        d = a.smc
+        assert d.gain_margin_dB >= 6.0 - 0.05
+        assert d.phase_margin_deg >= 30.0 - 0.5
+        assert d.max_pole_radius < 1.0
+        assert set(d.mapping) >= {"lambda_per_s", "eta1_s", "eta2_um", "K", "gamma_bias"}
+
+
+def test_a_design_the_plant_cannot_meet_raises():
+    op = OperatingSet(((-1, 1), (-1, 1), (0, 1), (0, 1)))
+    with pytest.raises(DesignError, match="gain margin"):
+        design_smc(2 * np.pi * 450, 0.05, 1e-4, 1, op, 1.0, gm_min_dB=60.0)
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("lambda_per_s", -1.0, "lambda_per_s must not be negative"),
+    ("eta1_s", float("nan"), "eta1_s must be finite"),
+    ("eta2_um", "1", "eta2_um must be a number"),
+    ("K", (1.0, 2.0), "K must be four"),
+    ("w_max_um", 0.0, "w_max_um must be positive"),
+    ("model", (1.0,), "model must be six"),
+    ("boundary_layer_um_per_s", True, "must be a number"),
+])
+def test_bad_gains_are_rejected(field, value, match):
+    kw = dict(lambda_per_s=300.0, eta1_s=1e-4, eta2_um=1.0, K=(0, 0, 0, 0), nets=_nets())
+    kw[field] = value
+    with pytest.raises(ConfigError, match=match):
+        SMCGains(**kw)
+
+
+def test_paper_gains_are_table_1():
+    g = paper_gains(_nets())
+    assert (g.lambda_per_s, g.eta1_s, g.eta2_um, g.K) == (300.0, 200.0, 20.0, (100.0, 500.0, 2000.0, 500.0))
+    assert g.boundary_layer_um_per_s == 0.0 and g.velocity_filter_s == 0.0
+    np.testing.assert_array_equal(g.gamma("k"), np.r_[1.0, np.full(30, 2000.0)])
+
+
+def test_controller_rejects_mismatched_inputs(study):
+    g = study.axes[0].smc.gains
+    with pytest.raises(ConfigError, match="two SMCGains"):
+        SlidingModeController(study.models, (g,), 1e-4)
+    with pytest.raises(ConfigError, match="initial_weights"):
+        SlidingModeController(study.models, (g, g), 1e-4, initial_weights=np.zeros((2, 4, 3)))

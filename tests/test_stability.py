@@ -1,0 +1,150 @@
+"""The bound eta2 > |P| + delta_eps, its companions, and the Lyapunov check along trajectories."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from piezodesign.errors import ConfigError, StabilityConditionError
+from piezodesign.plant import linear_part, p615_like
+from piezodesign.rbf import SubNetwork
+from piezodesign.simulate import circle, simulate
+from piezodesign.smc import SlidingModeController, SMCGains
+from piezodesign.stability import (check_design, estimate_delta_eps, estimate_perturbation,
+                                   identified_G, lyapunov_check)
+
+W_N = 2 * np.pi * 450.0
+ZETA = 0.05
+
+
+def _nets():
+    return (SubNetwork.covering(-2000, 2000), SubNetwork.covering(-300, 300),
+            SubNetwork.covering(0, 110), SubNetwork.covering(0, 110))
+
+
+def _visited(n=500):
+    t = np.linspace(0, 2 * np.pi, n)
+    return (-30 * np.sin(t), 30 * np.cos(t), 40 + 30 * np.sin(t), 40 + 30 * np.cos(t))
+
+
+@pytest.fixture(scope="module")
+def fit():
+    st = p615_like()
+    return estimate_delta_eps(_nets(), identified_G(W_N, ZETA, lambda x: st.coupling_um(0, x)))
+
+
+def test_delta_eps_is_the_worst_residual_of_the_offline_fit(fit):
+    nets = _nets()
+    G = identified_G(W_N, ZETA, lambda x: 0.012 * x)
+    z = [np.linspace(*n.interval, 300) for n in nets]
+    est = sum((n.activations(zi) @ w) for n, zi, w in zip(nets, z, fit.weights))
+    assert np.max(np.abs(est - G(*z))) <= fit.delta_eps_um * 1.5
+    assert 0 < fit.rms_um < fit.delta_eps_um
+    # more centres fit better
+    fine = estimate_delta_eps(tuple(SubNetwork.covering(*n.interval, 60) for n in nets), G)
+    coarse = estimate_delta_eps(tuple(SubNetwork.covering(*n.interval, 10) for n in nets), G)
+    assert fine.delta_eps_um < coarse.delta_eps_um
+
+
+def test_perturbation_bound_adds_its_parts():
+    P = estimate_perturbation(2.0, 300.0, disturbance_um=0.05, creep_um=1.0)
+    assert P.hysteresis_um == pytest.approx(6.0)
+    assert P.total_um == pytest.approx(7.05)
+    with pytest.raises(ConfigError, match="holdout_max_pct"):
+        estimate_perturbation(float("nan"), 300.0)
+
+
+def _gains(eta2, **kw):
+    base = dict(lambda_per_s=300.0, eta1_s=1e-4, eta2_um=eta2, K=(1e-3,) * 4, nets=_nets(),
+                gamma_bias=1e-3, boundary_layer_um_per_s=2 * eta2 / 2e-4, velocity_filter_s=5e-5)
+    base.update(kw)
+    return SMCGains(**base)
+
+
+def test_a_design_that_holds_passes_every_check(fit):
+    P = estimate_perturbation(1.0, 300.0, 0.05, 1.0)
+    eta2 = 1.5 * (P.total_um + fit.delta_eps_um)
+    rep = check_design(_gains(eta2), P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA,
+                       dt_s=1e-4, delay_samples=1)
+    assert rep.ok, rep.table()
+    bound = rep.checks[0]
+    assert bound.margin == pytest.approx(eta2 - P.total_um - fit.delta_eps_um)
+    assert "delta_eps" in rep.table() and "yes" in rep.table()
+
+
+def test_a_design_that_fails_the_bound_says_so_with_numbers(fit):
+    P = estimate_perturbation(1.0, 300.0, 0.05, 1.0)
+    g = _gains(0.5 * (P.total_um + fit.delta_eps_um))
+    rep = check_design(g, P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA, dt_s=1e-4,
+                       delay_samples=1)
+    assert not rep.ok
+    assert [c.name for c in rep.failed()] == ["x: eta2 > |P| + delta_eps (um)"]
+    assert rep.failed()[0].margin < 0
+    with pytest.raises(StabilityConditionError, match=r"eta2 > \|P\| \+ delta_eps") as err:
+        check_design(g, P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA, dt_s=1e-4,
+                     delay_samples=1, strict=True)
+    assert err.value.checks is not None and not err.value.checks.ok
+
+
+def test_uncovered_operating_set_and_unstable_sampling_fail(fit):
+    P = estimate_perturbation(1.0, 300.0)
+    eta2 = 2 * (P.total_um + fit.delta_eps_um)
+    far = list(_visited())
+    far[2] = far[2] + 200.0                     # positions the k network never covers
+    rep = check_design(_gains(eta2), P, fit.delta_eps_um, far, w_rad_s=W_N, zeta=ZETA,
+                       dt_s=1e-4, delay_samples=1)
+    assert [c.name for c in rep.failed()] == ["x: centres cover z_k (gap in widths, <= 1)"]
+    hot = _gains(eta2, eta1_s=5e-3)             # reaching dynamics far beyond the sample rate
+    rep = check_design(hot, P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA, dt_s=1e-4,
+                       delay_samples=1)
+    assert any("sampling" in c.name for c in rep.failed())
+
+
+# ---------------------------------------------------------------- Lyapunov function (26)
+# A slow (20 Hz) stage, so that the reaching phase lasts long after the first resonance
+# period, where Eq. (23) does not hold yet because the mass has not answered.
+W_SLOW = 2 * np.pi * 20.0
+
+
+@pytest.fixture(scope="module")
+def slow_stage():
+    from piezodesign.plant import Axis
+    st = p615_like()
+    axes = tuple(Axis.from_modal(20.0, 0.05, 0.1, linear_part(a.hysteresis), a.name) for a in st.axes)
+    st = dataclasses.replace(st, axes=axes, perturbation_um=(0.3, 0.3), perturbation_freq_Hz=(3.0, 4.0))
+    return st.without("creep", "noise", "delay", "amplifier")
+
+
+def _lyapunov_run(stage, eta2_um):
+    """SMC with the exact model's G plus the networks (ideal weights W* = 0), sgn(S).
+
+    The unknowns are P(t) (0.3 um) and the networks' output, so Eq. (23) holds with
+    ``|G~| <= |W~^T sigma|``.  (With the networks alone, a large reaching transient drives
+    ``z_m = xdd_d - lambda de`` far outside the set the networks were fitted on; there the
+    offline ``delta_eps`` does not bound the error and V rose on a third of the samples.)
+    """
+    nets = (SubNetwork.covering(-2e4, 2e4), SubNetwork.covering(-1e3, 1e3),
+            SubNetwork.covering(-10, 120), SubNetwork.covering(-10, 120))
+    c1, c2 = stage.coupling[0]
+    g = SMCGains(300.0, 1e-4, eta2_um, (1e-4,) * 4, nets, gamma_bias=1e-4, use_model=True,
+                 model=(1 / W_SLOW ** 2, 2 * 0.05 / W_SLOW, 1.0, c1, c2, stage.travel_um))
+    c = SlidingModeController([a.hysteresis for a in stage.axes], (g, g), stage.control_period_s,
+                              lyapunov_mass_s2=(1 / W_SLOW ** 2,) * 2)
+    return g, simulate(stage, c, circle(), 1.0, start="rest")
+
+
+def test_lyapunov_function_does_not_increase_outside_the_boundary_when_the_bound_holds(slow_stage):
+    g, r = _lyapunov_run(slow_stage, 1.5 * 0.3)
+    chk = lyapunov_check(r, 0, gains=g, w_rad_s=W_SLOW)
+    assert chk.n_outside > 1000                # a long reaching phase to judge
+    assert chk.ok, chk
+
+
+def test_lyapunov_check_reports_where_it_fails_when_the_bound_is_violated(slow_stage):
+    g, r = _lyapunov_run(slow_stage, 0.05)    # below |P| = 0.3 um
+    chk = lyapunov_check(r, 0, gains=g, w_rad_s=W_SLOW)
+    assert not chk.ok
+    assert chk.n_increasing > 100 and chk.max_increase > 0
+    assert chk.first_failure_s is not None
+    with pytest.raises(ConfigError, match="boundary_um_per_s"):
+        lyapunov_check(r, 0)
