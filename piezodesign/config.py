@@ -32,6 +32,18 @@ hysteresis                string                  see below      ``"default"`` o
 coupling                  array of numbers        finite         ACE coefficients a_1, a_2, ... (see below)
 perturbation_um           number                  >= 0           amplitude of P_i(t) (um)
 perturbation_freq_Hz      number                  >= 0           frequency of P_i(t) (Hz)
+**[design]**
+gain_margin_dB            number                  > 0            gain margin of SMC+RBF, PD, PI loops (dB)
+phase_margin_deg          number                  > 0            phase margin of SMC+RBF and PD loops (deg)
+bias_share                number                  0 to 1         adaptation bandwidth share of the biases
+eta2_factor               number                  > 0            eta2 = factor (abs(P) + delta_eps)
+n_centres                 integer                 > 0            Gaussians per sub-network
+sigma_mod_per_s           number                  >= 0           sigma-modification of the weight law (1/s)
+n_operators               integer                 > 0            play operators of the identified models
+eta2_um                   number                  > 0            override the designed eta2 (um)
+lambda_per_s              number                  > 0            override the designed lambda (1/s)
+eta1_s                    number                  > 0            override the designed eta1 (s)
+seed                      integer                 >= 0           seed of identification and noise
 ========================  ======================  =============  ==========================================
 
 Notes on the keys:
@@ -55,6 +67,9 @@ rejected.  Every problem raises :class:`~piezodesign.errors.ConfigError` whose m
 names the file and the dotted key, e.g. ``stage.toml: axis.x.mass_kg must be positive,
 got -1``; an unknown key comes with a did-you-mean suggestion, a TOML syntax error with
 its line.
+
+``[design]`` is read by :func:`design_from_dict` into a
+:class:`~piezodesign.experiments.DesignSpec`; every key is optional.
 
 Extending the schema
 --------------------
@@ -81,8 +96,8 @@ from .fileio import load_json
 from .hysteresis import PrandtlIshlinskii
 from .plant import EFFECTS, Axis, Stage, p615_like
 
-__all__ = ["Key", "SCHEMA", "STAGE_KEYS", "AXIS_KEYS", "AXIS_NAMES", "read_toml", "validate",
-           "load_stage", "stage_from_dict"]
+__all__ = ["Key", "SCHEMA", "STAGE_KEYS", "AXIS_KEYS", "AXIS_NAMES", "DESIGN_KEYS", "read_toml",
+           "validate", "load_stage", "stage_from_dict", "design_from_dict", "load_config"]
 
 
 # ---------------------------------------------------------------- the schema
@@ -134,10 +149,25 @@ AXIS_KEYS = {
 
 AXIS_NAMES = ("x", "y")
 
+DESIGN_KEYS = {
+    "gain_margin_dB": Key("number", "positive", doc="gain margin of the SMC+RBF, PD and PI loops (dB)"),
+    "phase_margin_deg": Key("number", "positive", doc="phase margin of the SMC+RBF and PD loops (deg)"),
+    "bias_share": Key("number", "nonneg", doc="share of the adaptation bandwidth on the biases, <= 1"),
+    "eta2_factor": Key("number", "positive", doc="eta2 = factor (|P| + delta_eps)"),
+    "n_centres": Key("integer", "positive", doc="Gaussians per sub-network"),
+    "sigma_mod_per_s": Key("number", "nonneg", doc="sigma-modification of the weight law (1/s)"),
+    "n_operators": Key("integer", "positive", doc="play operators of the identified models"),
+    "eta2_um": Key("number", "positive", doc="override the designed eta2 (um)"),
+    "lambda_per_s": Key("number", "positive", doc="override the designed lambda (1/s)"),
+    "eta1_s": Key("number", "positive", doc="override the designed eta1 (s)"),
+    "seed": Key("integer", "nonneg", doc="seed of the identification and simulation noise"),
+}
+
 #: Top-level sections: a table of keys, or a table of named sub-tables of keys.
 SCHEMA = {
     "stage": STAGE_KEYS,
     "axis": {name: AXIS_KEYS for name in AXIS_NAMES},
+    "design": DESIGN_KEYS,
 }
 
 _PHYSICAL = ("mass_kg", "damping_N_s_per_m", "stiffness_N_per_m")
@@ -393,6 +423,7 @@ def stage_from_dict(d, source="<dict>", *, base_dir=None):
     ConfigError
     """
     cfg = validate(d, source)
+    cfg.pop("design", None)   # read by design_from_dict
     base_dir = Path.cwd() if base_dir is None else Path(base_dir)
     default = p615_like()
     st = cfg.get("stage", {})
@@ -450,3 +481,20 @@ def load_stage(path):
     """
     path = Path(path)
     return stage_from_dict(read_toml(path), source=str(path), base_dir=path.parent)
+
+
+def design_from_dict(d, source="<dict>"):
+    """The :class:`~piezodesign.experiments.DesignSpec` of a document's ``[design]`` section."""
+    from .experiments import DesignSpec
+    cfg = validate(d, source).get("design", {})
+    if cfg.get("bias_share", 0.0) > 1.0:
+        raise ConfigError(f"{source}: design.bias_share must be at most 1, got {cfg['bias_share']:g}")
+    return DesignSpec(**cfg)
+
+
+def load_config(path):
+    """``(stage, design_spec)`` from a TOML file with ``[stage]``, ``[axis.*]`` and ``[design]``."""
+    path = Path(path)
+    doc = read_toml(path)
+    return (stage_from_dict(doc, source=str(path), base_dir=path.parent),
+            design_from_dict(doc, source=str(path)))

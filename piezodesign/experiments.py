@@ -16,10 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import dataclasses
+
 import control
 import numpy as np
 
 from .data import Measurement
+from .errors import ConfigError
 from .dynamics_fit import excite_stage, fit_dynamics
 from .hysteresis import pi_evaluate
 from .identification import fit_hysteresis
@@ -30,15 +33,66 @@ from .smc_design import OperatingSet, design_smc, paper_gains
 from .stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
 from .tuning import best_pd, tune_pi
 
-__all__ = ["TASKS", "identify_hysteresis_on_stage", "identify_dynamics_on_stage", "AxisDesign",
-           "StudyDesign", "design_study", "controllers_of", "run_task"]
+__all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
+           "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "design_study",
+           "controllers_of", "run_task", "CONTROLLERS", "Validation", "validate_study",
+           "Comparison", "compare"]
 
-#: The paper's tasks: name -> (reference factory, duration s, settle s).
+
+@dataclass(frozen=True)
+class Task:
+    """One experiment of the paper: a reference, how long to run, when to start measuring."""
+
+    title: str
+    reference: object
+    duration_s: float
+    settle_s: float
+
+
+#: The paper's tasks by id.  Each runs three periods of its slowest component; the first
+#: period (the networks learning, the integrators winding up) is not measured.
 TASKS = {
-    "4.1 sine, Y driven": (sine_with_y_drive, 3 * 2 * np.pi, 2 * np.pi),
-    "4.1 multisine": (multisine, 3 * 2 * np.pi, 2 * np.pi),
-    "4.3 circle": (circle, 3 * 2 * np.pi, 2 * np.pi),
+    "sine_y_driven": Task("4.1: x_d = 40 + 30 sin t, Y driven by 50 + 30 sin 10t V",
+                          sine_with_y_drive, 3 * 2 * np.pi, 2 * np.pi),
+    "multisine": Task("4.1: x_d = 70 + 10.5 (sin 5t + sin 7t + sin 10t)", multisine,
+                      3 * 2 * np.pi, 2 * np.pi),
+    "circle": Task("4.3: circle x_d = 40 + 30 sin t, y_d = 40 + 30 cos t", circle,
+                   3 * 2 * np.pi, 2 * np.pi),
 }
+
+#: The controllers of the comparison, in report order.
+CONTROLLERS = ("SMC+RBF", "SMC alone", "SMC+RBF paper gains", "PD", "PI")
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """What the design aims for, and optional overrides of the designed SMC gains.
+
+    Parameters
+    ----------
+    gain_margin_dB, phase_margin_deg : float
+        Margins of the SMC+RBF loop (and of the PD; the PI uses ``gain_margin_dB`` and a
+        peak sensitivity of 2).
+    bias_share, eta2_factor, n_centres, sigma_mod_per_s :
+        See :func:`piezodesign.smc_design.design_smc`.
+    n_operators : int
+        Play operators of the identified hysteresis models.
+    eta2_um, lambda_per_s, eta1_s : float, optional
+        Replace the designed values (to check a gain of one's own).
+    seed : int
+    """
+
+    gain_margin_dB: float = 6.0
+    phase_margin_deg: float = 30.0
+    bias_share: float = 0.5
+    eta2_factor: float = 1.5
+    n_centres: int = 30
+    sigma_mod_per_s: float = 0.05
+    n_operators: int = 20
+    eta2_um: float | None = None
+    lambda_per_s: float | None = None
+    eta1_s: float | None = None
+    seed: int = 0
 
 
 #: Identification input: two periods of Fig. 9 (0-100 V triangle, 0.125 Hz), minor loops
@@ -107,6 +161,31 @@ def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 
     return tuple(fits)
 
 
+def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
+    """The ACE ``C_i(x_j)`` of one axis, from an open-loop run: this axis held at 50 V, the
+    other driven slowly over 0-100 V and back.
+
+    Fits ``x_i - x_i(0) = L sum_p a_p (x_j / L)^p - L sum_p a_p (x_j(0) / L)^p + b t``
+    (the ``b t`` term takes up this axis' creep at constant voltage).  Returns
+    ``(coefficients a_1..a_order, fit RMS in um)``.
+    """
+    j = 1 - axis
+    ref, knots = voltage_path((0, 100, 0), 25.0, axes=(j == 0, j == 1))
+    hold = ref.voltage
+    volt = lambda t: np.where(np.arange(2)[None, :] == axis, 50.0, hold(t))  # noqa: E731
+    from .simulate import Reference
+    ref = Reference("coupling", ref.position, ref.velocity, ref.acceleration, volt)
+    res = simulate(stage, _VoltageOnly(stage), ref, float(knots[-1]), seed=seed)
+    L = stage.travel_um
+    xi = res.y_meas_um[::10, axis]
+    xj = res.y_meas_um[::10, j] / L
+    t = res.t_s[::10]
+    A = np.column_stack([L * (xj ** p - xj[0] ** p) for p in range(1, order + 1)] + [t])
+    coef, *_ = np.linalg.lstsq(A, xi - xi[0], rcond=None)
+    rms = float(np.sqrt(np.mean((A @ coef - (xi - xi[0])) ** 2)))
+    return tuple(float(c) for c in coef[:order]), rms
+
+
 @dataclass(frozen=True)
 class AxisDesign:
     """Everything designed for one axis."""
@@ -114,6 +193,8 @@ class AxisDesign:
     identification: object
     dynamics: object
     dynamics_fits: tuple
+    coupling: tuple
+    coupling_fit_rms_um: float
     smc: object
     network_fit: object
     bound: object
@@ -126,7 +207,7 @@ class StudyDesign:
 
     stage: object
     axes: tuple
-    notes: dict = field(default_factory=dict)
+    spec: DesignSpec = field(default_factory=DesignSpec)
 
     @property
     def models(self):
@@ -137,8 +218,8 @@ def _visited(stage, lam):
     """Network inputs over every task: (x_d, xd_dot, xd_ddot, x_other) per axis."""
     t = np.arange(0.0, 2 * np.pi, 1e-3)
     out = [[], []]
-    for factory, _, _ in TASKS.values():
-        ref = factory()
+    for task in TASKS.values():
+        ref = task.reference()
         r, vo = ref.sample(t)
         for i in range(2):
             j = 1 - i
@@ -150,33 +231,51 @@ def _visited(stage, lam):
     return out
 
 
-def design_study(stage, *, seed=0):
-    """Identify and design both axes of ``stage`` (the paper's pipeline, steps 1-3)."""
+def design_study(stage, spec=None):
+    """Identify and design both axes of ``stage`` (the paper's pipeline, steps 1-3).
+
+    Every model the design uses is identified on the stage: hysteresis, linear dynamics,
+    small-signal gain through the inverse, and the coupling; the stage's own parameters
+    are never read, except its control period, delay and amplifier range, which a user
+    knows.
+    """
+    spec = DesignSpec() if spec is None else spec
     axes = []
     dt = stage.control_period_s
     vis_all = _visited(stage, 0.0)
-    for i, ax in enumerate(stage.axes):
-        ident = identify_hysteresis_on_stage(stage, i, seed=seed + 1 + i)
-        fits = identify_dynamics_on_stage(stage, ident.model, i, seed=seed + 3 + 10 * i)
+    for i in range(2):
+        ident = identify_hysteresis_on_stage(stage, i, n_operators=spec.n_operators,
+                                             seed=spec.seed + 1 + i)
+        fits = identify_dynamics_on_stage(stage, ident.model, i, seed=spec.seed + 3 + 10 * i)
         dyn = fits[len(fits) // 2]
         gain = max([1.0] + [f.gain for f in fits])   # the largest small-signal gain through the inverse
+        coup, coup_rms = identify_coupling_on_stage(stage, i, seed=spec.seed + 30 + i)
         w = 2 * np.pi * dyn.natural_freq_Hz
         zeta = dyn.damping_ratio
         sigma_v = stage.noise_rms_um * np.sqrt(2.0) / dt * np.sqrt(0.5)
         op = OperatingSet.from_references(vis_all[i], lam=0.1 * w, velocity_noise_um_per_s=sigma_v)
-        nets = op.networks(30)
-        coupling = lambda x, i=i: stage.coupling_um(i, x)   # noqa: E731  (identified ACE: see notes)
+        nets = op.networks(spec.n_centres)
+        L = stage.travel_um
+        coupling = lambda x, c=coup: L * sum(a * (np.asarray(x) / L) ** (p + 1) for p, a in enumerate(c))  # noqa: E731
         fit = estimate_delta_eps(nets, identified_G(w, zeta, coupling))
-        out_range = float(np.ptp(ident.model.evaluate(np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)])))
+        loop = np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)]
+        out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
         creep_um = stage.creep_pct_per_decade / 100.0 * out_range
         P = estimate_perturbation(ident.holdout_max_pct, out_range, max(stage.perturbation_um), creep_um)
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
+                       n_centres=spec.n_centres, bias_share=spec.bias_share,
+                       eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
+                       pm_min_deg=spec.phase_margin_deg, sigma_mod_per_s=spec.sigma_mod_per_s,
                        v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
+        overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
+                     if getattr(spec, k) is not None}
+        if overrides:
+            d = dataclasses.replace(d, gains=d.gains.with_options(**overrides))
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                              delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
-        axes.append(AxisDesign(ident, dyn, fits, d, fit, bound, visited))
-    return StudyDesign(stage, tuple(axes))
+        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited))
+    return StudyDesign(stage, tuple(axes), spec)
 
 
 def controllers_of(design):
@@ -203,8 +302,10 @@ def controllers_of(design):
         w = 2 * np.pi * a.dynamics.natural_freq_Hz
         g = a.smc.gain
         G = control.tf([g * w * w], [1.0, 2 * a.dynamics.damping_ratio * w, w * w])
-        pd.append(best_pd(G, dt_s=dt, delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains)
-        pi.append(tune_pi(G, gain_margin_dB=6.0, max_sensitivity=2.0, dt_s=dt,
+        spec = design.spec
+        pd.append(best_pd(G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+                          dt_s=dt, delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains)
+        pi.append(tune_pi(G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=2.0, dt_s=dt,
                           delay_samples=st.delay_samples, name=f"PI_{'xy'[i]}").gains)
     out["PD"] = PID.for_stage(st, models, tuple(pd), name="PD")
     out["PI"] = PID.for_stage(st, models, tuple(pi), name="PI")
@@ -212,7 +313,95 @@ def controllers_of(design):
 
 
 def run_task(design, controller, task, seed=0):
-    """Run one task; returns ``(result, metrics)`` (metrics after the task's settle time)."""
-    factory, duration, settle = TASKS[task]
-    res = simulate(design.stage, controller, factory(), duration, seed=seed)
-    return res, res.metrics(settle)
+    """Run one task (an id of :data:`TASKS`); returns ``(result, metrics)`` after its settle time."""
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
+    t = TASKS[task]
+    res = simulate(design.stage, controller, t.reference(), t.duration_s, seed=seed)
+    return res, res.metrics(t.settle_s)
+
+
+@dataclass(frozen=True)
+class Validation:
+    """Every stability condition of a study's SMC+RBF design, and the Lyapunov check."""
+
+    study: StudyDesign
+    task: str
+    lyapunov: tuple          # (axis name, LyapunovCheck) for each controlled axis
+    metrics: dict
+
+    @property
+    def ok(self):
+        return all(a.bound.ok for a in self.study.axes) and all(c.ok for _, c in self.lyapunov)
+
+    def to_dict(self):
+        axes = {}
+        for name, a in zip("xy", self.study.axes):
+            axes[name] = {
+                "identified": {
+                    "hysteresis_holdout_rms_pct": a.identification.holdout_rms_pct,
+                    "hysteresis_holdout_max_pct": a.identification.holdout_max_pct,
+                    "natural_freq_Hz": a.dynamics.natural_freq_Hz,
+                    "damping_ratio": a.dynamics.damping_ratio,
+                    "small_signal_gains": [f.gain for f in a.dynamics_fits],
+                    "coupling": list(a.coupling),
+                },
+                "gains": {"lambda_per_s": a.smc.gains.lambda_per_s, "eta1_s": a.smc.gains.eta1_s,
+                          "eta2_um": a.smc.gains.eta2_um, "K": list(a.smc.gains.K),
+                          "gamma_bias": a.smc.gains.gamma_bias,
+                          "boundary_layer_um_per_s": a.smc.gains.boundary_layer_um_per_s},
+                "bound": a.bound.to_dict(),
+            }
+        return {"ok": self.ok, "task": self.task, "axes": axes,
+                "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics}
+
+
+def validate_study(study, task="circle"):
+    """Check the design's conditions, and the Lyapunov function along one simulated task."""
+    from .stability import lyapunov_check
+    c = controllers_of(study)["SMC+RBF"]
+    res, metrics = run_task(study, c, task, seed=study.spec.seed)
+    checks = []
+    for i, name in enumerate("xy"):
+        if res.controlled[i]:
+            a = study.axes[i]
+            checks.append((name, lyapunov_check(res, i, gains=a.smc.gains,
+                                                w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz)))
+    return Validation(study, task, tuple(checks), metrics)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Every controller on every task: the runs and their metrics."""
+
+    rows: tuple      # (controller, task, axis, metrics dict)
+    results: dict    # (controller, task) -> SimulationResult
+
+    def table(self):
+        """Plain-text table: RMS and max error, chattering, largest voltage step."""
+        head = (f"{'controller':22s} {'task':14s} {'axis':4s} {'RMS um':>9s} {'max um':>9s}"
+                f" {'chatter V/s':>12s} {'max dV V':>9s}")
+        lines = [head, "-" * len(head)]
+        for c, t, ax, m in self.rows:
+            lines.append(f"{c:22s} {t:14s} {ax:4s} {m['rms_um']:9.4g} {m['max_um']:9.4g}"
+                         f" {m['chatter_v_per_s']:12.4g} {m['max_dv_V']:9.4g}")
+        return "\n".join(lines)
+
+    def metric(self, controller, task, axis="x", key="rms_um"):
+        for c, t, ax, m in self.rows:
+            if (c, t, ax) == (controller, task, axis):
+                return m[key]
+        raise KeyError((controller, task, axis))
+
+
+def compare(study, tasks=None, names=CONTROLLERS, seed=0):
+    """Run every controller in ``names`` on every task (ids of :data:`TASKS`)."""
+    tasks = list(TASKS) if tasks is None else list(tasks)
+    ctrls = controllers_of(study)
+    rows, results = [], {}
+    for name in names:
+        for task in tasks:
+            res, metrics = run_task(study, ctrls[name], task, seed=seed)
+            results[name, task] = res
+            rows.extend((name, task, ax, m) for ax, m in metrics.items())
+    return Comparison(tuple(rows), results)

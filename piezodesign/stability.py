@@ -87,20 +87,22 @@ def estimate_delta_eps(nets, G, n_samples=20000, seed=0):
 
 @dataclass(frozen=True)
 class Check:
-    """One condition: its value, the limit it must exceed (or stay below), the margin."""
+    """One condition: its value, the limit it must exceed (``sense=">"``) or stay below
+    (``sense="<"``), and the margin by which it does (negative when it fails)."""
 
     name: str
     value: float
     limit: float
     ok: bool
     detail: str = ""
+    sense: str = ">"
 
     @property
     def margin(self):
-        return self.value - self.limit
+        return self.value - self.limit if self.sense == ">" else self.limit - self.value
 
     def to_dict(self):
-        return {"name": self.name, "value": self.value, "limit": self.limit,
+        return {"name": self.name, "value": self.value, "sense": self.sense, "limit": self.limit,
                 "margin": self.margin, "ok": self.ok, "detail": self.detail}
 
 
@@ -122,9 +124,9 @@ class BoundReport:
 
     def table(self):
         """A plain-text table."""
-        rows = [f"{'condition':44s} {'value':>12s} {'limit':>12s} {'margin':>12s}  ok"]
+        rows = [f"{'condition':44s} {'value':>12s}   {'limit':>12s} {'margin':>12s}  ok"]
         for c in self.checks:
-            rows.append(f"{c.name:44s} {c.value:12.5g} {c.limit:12.5g} {c.margin:12.5g}  "
+            rows.append(f"{c.name:44s} {c.value:12.5g} {c.sense} {c.limit:12.5g} {c.margin:12.5g}  "
                         f"{'yes' if c.ok else 'NO'}")
         return "\n".join(rows)
 
@@ -166,9 +168,9 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
                         bool(diag.min() > 0), "Gamma is diagonal by construction (Eq. 31)"))
     for sub, net, z in zip(SUBNETS, gains.nets, visited):
         gap = net.coverage_gap(z)
-        checks.append(Check(f"{axis}: centres cover z_{sub} (gap in widths, <= 1)", 1.0, gap, gap <= 1.0,
+        checks.append(Check(f"{axis}: centres cover z_{sub} (gap, widths)", gap, 1.0, gap <= 1.0,
                             f"interval {net.interval[0]:.4g}..{net.interval[1]:.4g},"
-                            f" visited {np.min(z):.4g}..{np.max(z):.4g}"))
+                            f" visited {np.min(z):.4g}..{np.max(z):.4g}", sense="<"))
     eta = gains.eta1_s + (gains.eta2_um / gains.boundary_layer_um_per_s
                           if gains.boundary_layer_um_per_s > 0 else 0.0)
     K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
@@ -176,16 +178,16 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
         L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
                      gains.velocity_filter_s, gain)
         rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
-        checks.append(Check(f"{axis}: sampling: loop poles inside unit circle (1 - max |z|)",
-                            1.0 - rho, 0.0, rho < 1.0, f"eta = {eta:.4g} s, K_I = {K_I:.4g} 1/s"))
+        checks.append(Check(f"{axis}: sampling: loop poles, max |z|", rho, 1.0, rho < 1.0,
+                            f"eta = {eta:.4g} s, K_I = {K_I:.4g} 1/s", sense="<"))
     else:
         # sgn(S): one period moves S by w^2 eta2 dt; that chatter band must stay below
         # what the sliding surface turns into an error of at most |P| + delta_eps
         band = gain * w_rad_s ** 2 * gains.eta2_um * dt_s * (1 + delay_samples)
         limit = gains.lambda_per_s * max(bound, 1e-12)
-        checks.append(Check(f"{axis}: sampling: sgn chatter band (um/s) below lambda (|P| + de)",
-                            limit, band, band < limit,
-                            f"band = w^2 eta2 dt (1 + delay) = {band:.4g} um/s"))
+        checks.append(Check(f"{axis}: sampling: sgn chatter band (um/s)", band, limit, band < limit,
+                            f"band = w^2 eta2 dt (1 + delay), limit lambda (|P| + delta_eps)",
+                            sense="<"))
     report = BoundReport(tuple(checks), perturbation, float(delta_eps_um),
                          {"w_rad_s": w_rad_s, "zeta": zeta, "dt_s": dt_s, "delay_samples": delay_samples})
     if strict and not report.ok:

@@ -7,7 +7,7 @@ import pytest
 import scipy.signal
 
 from piezodesign.errors import ConfigError, DesignError
-from piezodesign.experiments import TASKS, controllers_of, design_study, run_task
+from piezodesign.experiments import CONTROLLERS, TASKS, compare, controllers_of, design_study, run_task
 from piezodesign.plant import linear_part, p615_like
 from piezodesign.rbf import SubNetwork
 from piezodesign.simulate import sine_with_y_drive, simulate
@@ -79,11 +79,15 @@ def controllers(study):
 
 
 @pytest.fixture(scope="module")
-def runs(study, controllers):
+def comparison(study):
+    return compare(study)
+
+
+@pytest.fixture(scope="module")
+def runs(comparison):
     out = {}
-    for name in ("SMC+RBF", "SMC alone"):
-        for task in TASKS:
-            out[name, task] = run_task(study, controllers[name], task)
+    for (name, task), res in comparison.results.items():
+        out[name, task] = res, {ax: m for c, t, ax, m in comparison.rows if (c, t) == (name, task)}
     return out
 
 
@@ -106,11 +110,35 @@ def test_the_network_matters(runs, task):
 
 
 @pytest.mark.slow
-def test_the_papers_gains_as_written_do_not_transfer(study, controllers):
+def test_the_papers_gains_as_written_do_not_transfer(runs):
     # reading note 4: Table 1 in the authors' dSPACE units; on this stage the loop goes unstable
-    r, m = run_task(study, controllers["SMC+RBF paper gains"], "4.1 sine, Y driven")
+    r, m = runs["SMC+RBF paper gains", "sine_y_driven"]
     assert m["x"]["rms_um"] > 10.0
     assert np.max(np.abs(r.v_cmd_V[:, 0])) > 1e3     # the command runs away; the amplifier clips
+
+
+@pytest.mark.slow
+def test_comparison_table_of_every_controller_on_every_task(comparison, tmp_path):
+    # Section 4.2: PD / PI / SMC+RBF with inverse feedforward, on every task
+    text = comparison.table()
+    (tmp_path / "comparison.txt").write_text(text)
+    for name in CONTROLLERS:
+        for task in TASKS:
+            assert f"{name:22s} {task:14s}" in text
+    assert len(comparison.rows) == len(CONTROLLERS) * (1 + 1 + 2)   # the circle has both axes
+    for c, t, ax, m in comparison.rows:
+        assert all(np.isfinite(v) for v in m.values()), (c, t, ax)
+    # the PD leaves the stiffness-limited error the paper describes (Fig. 16); PI does better
+    for task in TASKS:
+        assert comparison.metric("PD", task) > 3 * comparison.metric("PI", task)
+
+
+@pytest.mark.slow
+def test_the_control_input_stays_bounded_on_the_multisine(runs, study):
+    # Fig. 14: the voltage stays within the amplifier range without clipping
+    r, _ = runs["SMC+RBF", "multisine"]
+    st = study.stage
+    assert st.v_min_V < r.v_cmd_V[:, 0].min() and r.v_cmd_V[:, 0].max() < st.v_max_V
 
 
 def test_weights_start_at_zero_and_adapt(study):

@@ -93,7 +93,8 @@ def test_uncovered_operating_set_and_unstable_sampling_fail(fit):
     far[2] = far[2] + 200.0                     # positions the k network never covers
     rep = check_design(_gains(eta2), P, fit.delta_eps_um, far, w_rad_s=W_N, zeta=ZETA,
                        dt_s=1e-4, delay_samples=1)
-    assert [c.name for c in rep.failed()] == ["x: centres cover z_k (gap in widths, <= 1)"]
+    assert [c.name for c in rep.failed()] == ["x: centres cover z_k (gap, widths)"]
+    assert rep.failed()[0].margin < 0 and rep.failed()[0].sense == "<"
     hot = _gains(eta2, eta1_s=5e-3)             # reaching dynamics far beyond the sample rate
     rep = check_design(hot, P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA, dt_s=1e-4,
                        delay_samples=1)
