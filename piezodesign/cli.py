@@ -65,6 +65,42 @@ example:
 """
 
 
+_DESIGN_HELP = """\
+Identify the stage described by CONFIG.toml on its simulated twin (hysteresis from the
+Fig. 9 input with minor loops, linear dynamics and small-signal gain from chirps, the
+axes coupling), design the SMC+RBF controller from the plant's own scale, tune the PD
+and PI comparators with python-control, and write each as a JSON artefact
+(smc_rbf.json, pd.json, pi.json) plus design.json with the identified figures, the
+gains, their margins and the stability conditions.  Exit 1 when a condition fails.
+"""
+
+_DESIGN_EXAMPLE = """\
+example:
+  piezodesign design reports/p615_default.toml -o my_design
+  piezodesign simulate --controller-file my_design/smc_rbf.json --task circle
+"""
+
+_SIMULATE_HELP = """\
+Run one experiment of the paper (Section 4) on the stage of CONFIG.toml with one
+controller, and print its RMS and max tracking error (um, after the first period) and
+its chattering (voltage total variation per second).  The controller is designed for
+the stage (as 'piezodesign design' does) unless --controller-file names an artefact.
+"""
+
+_SIMULATE_EXAMPLE = """\
+tasks:
+  sine_y_driven  x_d = 40 + 30 sin t um, Y driven by 50 + 30 sin 10t V (Figs. 11, 12)
+  multisine      x_d = 70 + 10.5 (sin 5t + sin 7t + sin 10t) um (Figs. 13, 14)
+  circle         x_d = 40 + 30 sin t, y_d = 40 + 30 cos t um (Figs. 19, 20)
+example:
+  piezodesign simulate --task circle --controller pi -o circle_pi.csv
+"""
+
+#: command-line ids of the comparison's controllers
+CONTROLLER_IDS = {"smc_rbf": "SMC+RBF", "smc_alone": "SMC alone",
+                  "smc_paper_gains": "SMC+RBF paper gains", "pd": "PD", "pi": "PI"}
+
+
 def main(argv=None) -> int:
     """Run the command line; return the exit code."""
     parser = _parser()
@@ -135,6 +171,35 @@ def _parser():
                    help="experiment simulated for the Lyapunov check (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler=_cmd_validate)
+
+    p = sub.add_parser("design", help="identify a stage and write tuned controllers (SMC+RBF, PD, PI)",
+                       description=_DESIGN_HELP, epilog=_DESIGN_EXAMPLE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("config", metavar="CONFIG.toml", nargs="?",
+                   help="stage and design file (default: the P-615-like default stage)")
+    p.add_argument("-o", "--out", default="reports/out/design", metavar="DIR",
+                   help="folder for the artefacts (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(handler=_cmd_design)
+
+    p = sub.add_parser("simulate", help="run one experiment of the paper with one controller",
+                       description=_SIMULATE_HELP, epilog=_SIMULATE_EXAMPLE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("config", metavar="CONFIG.toml", nargs="?",
+                   help="stage and design file (default: the P-615-like default stage)")
+    p.add_argument("--task", default="sine_y_driven", choices=sorted(TASKS),
+                   help="experiment (default: %(default)s)")
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--controller", default="smc_rbf", choices=sorted(CONTROLLER_IDS),
+                     help="controller designed for the stage (default: %(default)s)")
+    who.add_argument("--controller-file", metavar="FILE",
+                     help="a controller artefact written by 'piezodesign design' (no design run)")
+    p.add_argument("-o", "--out", metavar="OUT.json|OUT.csv",
+                   help="write the metrics and the time series (JSON) or the time series (CSV)")
+    p.add_argument("--every", type=int, default=10, metavar="N",
+                   help="keep every N-th sample in the written series (default: %(default)s, 1 kHz)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.set_defaults(handler=_cmd_simulate)
     return parser
 
 
@@ -252,3 +317,95 @@ def _validate_table(config, v):
         rows.append(f"  {name}: {'ok' if c.ok else 'FAILS'}: {judged}{where}")
     rows += ["", "all conditions hold" if v.ok else "a condition FAILS (exit 1)"]
     return "\n".join(rows)
+
+
+def _stage_and_spec(config):
+    from .config import load_config
+    from .experiments import DesignSpec
+    from .plant import p615_like
+    return load_config(config) if config else (p615_like(), DesignSpec())
+
+
+def _cmd_design(args):
+    from .artefacts import save_controller
+    from .experiments import controllers_of, design_study
+    stage, spec = _stage_and_spec(args.config)
+    study = design_study(stage, spec)
+    ctrls = controllers_of(study)
+    out = Path(args.out)
+    files = {"smc_rbf.json": ctrls["SMC+RBF"], "pd.json": ctrls["PD"], "pi.json": ctrls["PI"]}
+    for name, c in files.items():
+        save_controller(c, fileio.safe_output_path(out, name))
+    summary = {"command": "design", "config": args.config, "out": str(out),
+               "artefacts": sorted(files), "ok": all(a.bound.ok for a in study.axes), "axes": {}}
+    for name, a in zip("xy", study.axes):
+        summary["axes"][name] = {
+            "natural_freq_Hz": a.dynamics.natural_freq_Hz, "damping_ratio": a.dynamics.damping_ratio,
+            "small_signal_gains": [f.gain for f in a.dynamics_fits], "coupling": list(a.coupling),
+            "hysteresis_holdout_rms_pct": a.identification.holdout_rms_pct,
+            "hysteresis_holdout_max_pct": a.identification.holdout_max_pct,
+            "smc": {"lambda_per_s": a.smc.gains.lambda_per_s, "eta1_s": a.smc.gains.eta1_s,
+                    "eta2_um": a.smc.gains.eta2_um, "K": list(a.smc.gains.K),
+                    "gamma_bias": a.smc.gains.gamma_bias,
+                    "boundary_layer_um_per_s": a.smc.gains.boundary_layer_um_per_s,
+                    "gain_margin_dB": a.smc.gain_margin_dB, "phase_margin_deg": a.smc.phase_margin_deg,
+                    "mapping": a.smc.mapping},
+            "pd": ctrls["PD"].gains["xy".index(name)].to_dict(),
+            "pi": ctrls["PI"].gains["xy".index(name)].to_dict(),
+            "bound": a.bound.to_dict(),
+        }
+    fileio.write_atomic(fileio.safe_output_path(out, "design.json"), fileio.dumps_json(summary) + "\n")
+    if args.json:
+        print(fileio.dumps_json(summary))
+    else:
+        rows = [f"designed controllers for {args.config or 'the default stage'}, written to {out}/"]
+        for name, a in summary["axes"].items():
+            g = a["smc"]
+            rows.append(f"  axis {name}: f_n {a['natural_freq_Hz']:.1f} Hz, zeta {a['damping_ratio']:.3f};"
+                        f" SMC+RBF lambda {g['lambda_per_s']:.4g} 1/s, eta1 {g['eta1_s']:.4g} s,"
+                        f" eta2 {g['eta2_um']:.4g} um, GM {g['gain_margin_dB']:.1f} dB,"
+                        f" PM {g['phase_margin_deg']:.1f} deg; PD kp {a['pd']['kp']:.4g},"
+                        f" kd {a['pd']['kd']:.4g} s; PI ki {a['pi']['ki']:.4g} 1/s")
+        rows.append("  stability conditions: " + ("all hold" if summary["ok"] else
+                                                  "a condition FAILS (see design.json; exit 1)"))
+        print("\n".join(rows))
+    return EXIT_OK if summary["ok"] else EXIT_CHECK_FAILED
+
+
+def _cmd_simulate(args):
+    import numpy as np
+    from .artefacts import load_controller
+    from .experiments import controllers_of, design_study, run_task
+    if args.every < 1:
+        raise DataError(f"--every must be a positive integer, got {args.every}")
+    stage, spec = _stage_and_spec(args.config)
+    if args.controller_file:
+        controller = load_controller(args.controller_file)
+    else:
+        controller = controllers_of(design_study(stage, spec))[CONTROLLER_IDS[args.controller]]
+    res, metrics = run_task(stage, controller, args.task, seed=spec.seed)
+    summary = {"command": "simulate", "config": args.config, "task": args.task,
+               "controller": controller.name, "metrics": metrics}
+    if args.out:
+        k = slice(None, None, args.every)
+        cols = {"t_s": res.t_s[k], "x_um": res.x_um[k, 0], "y_um": res.x_um[k, 1],
+                "x_ref_um": res.ref_um[k, 0, 0], "y_ref_um": res.ref_um[k, 1, 0],
+                "v_x_V": res.v_cmd_V[k, 0], "v_y_V": res.v_cmd_V[k, 1]}
+        if args.out.lower().endswith(".csv"):
+            table = np.column_stack(list(cols.values()))
+            lines = [",".join(cols)] + [",".join(f"{v:.9g}" for v in row) for row in table]
+            fileio.write_atomic(args.out, "\n".join(lines) + "\n")
+        elif args.out.lower().endswith(".json"):
+            fileio.write_atomic(args.out, fileio.dumps_json(
+                {**summary, "series": {n: c.tolist() for n, c in cols.items()}}) + "\n")
+        else:
+            raise DataError(f"-o {args.out}: the name must end in .json or .csv")
+    if args.json:
+        print(fileio.dumps_json(summary))
+    else:
+        rows = [f"{controller.name} on {args.task} ({TASKS[args.task].title}), after the first period:"]
+        for ax, m in metrics.items():
+            rows.append(f"  {ax}: RMS {m['rms_um']:.4g} um, max {m['max_um']:.4g} um, chattering"
+                        f" {m['chatter_v_per_s']:.4g} V/s, largest step {m['max_dv_V']:.4g} V")
+        print("\n".join(rows))
+    return EXIT_OK

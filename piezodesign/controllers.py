@@ -103,7 +103,7 @@ def _feedforward_step(p, s, t, y_meas, ref, v_out, log):
 class InverseFeedforward(Controller):
     """Open loop through the inverse hysteresis model: ``v = H^{-1}(x_d)`` (Fig. 6)."""
 
-    kernel = _feedforward_step
+    kernel = staticmethod(_feedforward_step)
     log_names = ("err_x_um", "err_y_um")
     name = "inverse feedforward"
 

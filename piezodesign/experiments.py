@@ -312,12 +312,12 @@ def controllers_of(design):
     return out
 
 
-def run_task(design, controller, task, seed=0):
-    """Run one task (an id of :data:`TASKS`); returns ``(result, metrics)`` after its settle time."""
+def run_task(stage, controller, task, seed=0):
+    """Run one task (an id of :data:`TASKS`) on ``stage``; returns ``(result, metrics)`` after its settle time."""
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
     t = TASKS[task]
-    res = simulate(design.stage, controller, t.reference(), t.duration_s, seed=seed)
+    res = simulate(stage, controller, t.reference(), t.duration_s, seed=seed)
     return res, res.metrics(t.settle_s)
 
 
@@ -360,7 +360,7 @@ def validate_study(study, task="circle"):
     """Check the design's conditions, and the Lyapunov function along one simulated task."""
     from .stability import lyapunov_check
     c = controllers_of(study)["SMC+RBF"]
-    res, metrics = run_task(study, c, task, seed=study.spec.seed)
+    res, metrics = run_task(study.stage, c, task, seed=study.spec.seed)
     checks = []
     for i, name in enumerate("xy"):
         if res.controlled[i]:
@@ -401,7 +401,7 @@ def compare(study, tasks=None, names=CONTROLLERS, seed=0):
     rows, results = [], {}
     for name in names:
         for task in tasks:
-            res, metrics = run_task(study, ctrls[name], task, seed=seed)
+            res, metrics = run_task(study.stage, ctrls[name], task, seed=seed)
             results[name, task] = res
             rows.extend((name, task, ax, m) for ax, m in metrics.items())
     return Comparison(tuple(rows), results)

@@ -234,7 +234,7 @@ class PID(Controller):
         Default ``"<kind> + inverse feedforward"``.
     """
 
-    kernel = pid_step
+    kernel = staticmethod(pid_step)
     log_names = ("err_x_um", "err_y_um", "int_x_um", "int_y_um", "u_x_um", "u_y_um")
 
     def __init__(self, models, dt_s, gains, v_min_V, v_max_V, *, slew_V_per_s=None,

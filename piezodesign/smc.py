@@ -285,7 +285,7 @@ class SlidingModeController(Controller):
         ``m/k = 1/w^2`` per axis for the Lyapunov function.
     """
 
-    kernel = smc_step
+    kernel = staticmethod(smc_step)
     log_names = ("S_x", "S_y", "W_norm_x", "W_norm_y", "G_hat_x", "G_hat_y", "u_x", "u_y",
                  "V_x", "V_y")
 

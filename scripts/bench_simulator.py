@@ -113,8 +113,7 @@ def python_control_run(a, duration_s, pure=False):
 
     from piezodesign.hysteresis import pi_step
 
-    # Controller.kernel read through an instance is a bound method: call the function itself
-    step = getattr(a["step"], "__func__", a["step"])
+    step = a["step"]
     a_pi_step = pi_step
     if pure:
         memo = {}

@@ -1,0 +1,110 @@
+"""Tuned controllers as strict-JSON artefacts: written by ``piezodesign design``, read back to the
+same controller (same kernel, same parameter arrays) by :func:`load_controller`.
+
+Format ``piezodesign.controller/1``: an object with ``format``, ``kind`` (``"smc"`` or
+``"pid"``), ``name``, ``dt_s``, ``models`` (two hysteresis models, see
+:meth:`~piezodesign.hysteresis.PrandtlIshlinskii.to_dict`) and the kind's own keys.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ConfigError, ModelError
+from .fileio import dumps_json, load_json, write_atomic
+from .hysteresis import PrandtlIshlinskii
+from .pid import PID, PIDGains
+from .rbf import SubNetwork
+from .smc import SMCGains, SlidingModeController
+
+__all__ = ["FORMAT", "controller_to_dict", "controller_from_dict", "save_controller", "load_controller"]
+
+FORMAT = "piezodesign.controller/1"
+_SMC_FIELDS = ("lambda_per_s", "eta1_s", "eta2_um", "K", "gamma_bias", "use_rbf", "use_model", "model",
+               "boundary_layer_um_per_s", "velocity_filter_s", "sigma_mod_per_s", "w_max_um",
+               "freeze_on_saturation", "reference_inputs")
+
+
+def _smc_gains_to_dict(g):
+    d = {f: getattr(g, f) for f in _SMC_FIELDS}
+    d["K"] = list(g.K)
+    d["model"] = list(g.model)
+    d["w_max_um"] = None if not np.isfinite(g.w_max_um) else g.w_max_um
+    d["nets"] = [{"centres": n.centres.tolist(), "width": n.width} for n in g.nets]
+    return d
+
+
+def controller_to_dict(controller):
+    """A plain-Python description of a :class:`SlidingModeController` or :class:`PID`."""
+    base = {"format": FORMAT, "name": controller.name, "dt_s": controller.dt_s,
+            "models": [m.to_dict() for m in controller.models]}
+    if isinstance(controller, SlidingModeController):
+        return {**base, "kind": "smc", "v_range_V": list(controller.v_range_V),
+                "gains": [_smc_gains_to_dict(g) for g in controller.gains],
+                "initial_weights": controller.initial_weights.tolist(),
+                "reference_weights": controller.reference_weights.tolist(),
+                "lyapunov_mass_s2": list(controller.lyapunov_mass_s2)}
+    if isinstance(controller, PID):
+        return {**base, "kind": "pid", "gains": [g.to_dict() for g in controller.gains],
+                "v_min_V": controller.v_min_V, "v_max_V": controller.v_max_V,
+                "slew_V_per_s": None if not np.isfinite(controller.slew_V_per_s) else controller.slew_V_per_s,
+                "anti_windup": controller.anti_windup}
+    raise ConfigError(f"cannot describe a {type(controller).__name__} as an artefact")
+
+
+def _keys(d, allowed, where):
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected an object, got {type(d).__name__}")
+    unknown = sorted(set(d) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r}")
+    missing = sorted(set(allowed) - set(d))
+    if missing:
+        raise ConfigError(f"{where}: missing key {missing[0]!r}")
+
+
+def controller_from_dict(d, source="<artefact>"):
+    """The controller an artefact describes; errors name ``source`` and the key."""
+    common = ("format", "kind", "name", "dt_s", "models")
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise ConfigError(f"{source}: not a controller artefact (format must be {FORMAT!r})")
+    kind = d.get("kind")
+    own = {"smc": ("v_range_V", "gains", "initial_weights", "reference_weights", "lyapunov_mass_s2"),
+           "pid": ("gains", "v_min_V", "v_max_V", "slew_V_per_s", "anti_windup")}
+    if kind not in own:
+        raise ConfigError(f"{source}: kind must be 'smc' or 'pid', got {kind!r}")
+    _keys(d, common + own[kind], source)
+    try:
+        models = tuple(PrandtlIshlinskii.from_dict(m, f"{source}: models[{i}]")
+                       for i, m in enumerate(d["models"]))
+        if kind == "pid":
+            gains = tuple(PIDGains(**g) for g in d["gains"])
+            return PID(models, d["dt_s"], gains, d["v_min_V"], d["v_max_V"],
+                       slew_V_per_s=d["slew_V_per_s"], anti_windup=d["anti_windup"], name=d["name"])
+        gains = []
+        for i, g in enumerate(d["gains"]):
+            _keys(g, _SMC_FIELDS + ("nets",), f"{source}: gains[{i}]")
+            kw = {f: g[f] for f in _SMC_FIELDS}
+            kw["K"] = tuple(kw["K"])
+            kw["model"] = tuple(kw["model"])
+            kw["w_max_um"] = float("inf") if kw["w_max_um"] is None else kw["w_max_um"]
+            kw["nets"] = tuple(SubNetwork(np.asarray(n["centres"], float), n["width"]) for n in g["nets"])
+            gains.append(SMCGains(**kw))
+        return SlidingModeController(models, tuple(gains), d["dt_s"], tuple(d["v_range_V"]), d["name"],
+                                     initial_weights=np.asarray(d["initial_weights"], float),
+                                     reference_weights=np.asarray(d["reference_weights"], float),
+                                     lyapunov_mass_s2=tuple(d["lyapunov_mass_s2"]))
+    except (TypeError, KeyError, ValueError) as exc:
+        if isinstance(exc, (ConfigError, ModelError)):
+            raise ConfigError(f"{source}: {exc}") from None
+        raise ConfigError(f"{source}: malformed artefact: {exc}") from None
+
+
+def save_controller(controller, path):
+    """Write the artefact atomically as strict JSON."""
+    write_atomic(path, dumps_json(controller_to_dict(controller)) + "\n")
+
+
+def load_controller(path):
+    """Read an artefact written by :func:`save_controller`."""
+    return controller_from_dict(load_json(path), source=str(path))
