@@ -279,7 +279,14 @@ def design_study(stage, spec=None):
 
 
 def controllers_of(design):
-    """The controllers of the comparison, by name."""
+    """The controllers of the comparison, by name (:data:`CONTROLLERS`).
+
+    ``"SMC+RBF"`` starts its weights at the offline fit ``W*`` of the identified ``G``
+    (the fit that gives ``delta_eps``), not at zero as the paper does: from zero, on the
+    default stage, this design reached 0.43-0.52 um RMS on the sine task and went
+    unstable on the multisine and circle tasks during the learning transient.
+    ``"SMC+RBF paper gains"`` (Table 1 as written) starts at zero.
+    """
     st = design.stage
     dt = st.control_period_s
     models = design.models
