@@ -42,13 +42,13 @@ The first sample is bumpless for the derivative: ``e_{-1}`` is taken equal to ``
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from .controllers import Controller, hysteresis_views
+from .checks import number
 from .errors import ConfigError
 from .hysteresis import pi_inverse_step, pi_step
 
@@ -65,13 +65,7 @@ _S_HEAD = 2 * _S_AXIS + 1
 
 
 def _number(owner, field, x):
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{owner}.{field} must be a number, got {x!r}") from None
-    if not math.isfinite(x):
-        raise ConfigError(f"{owner}.{field} must be finite, got {x!r}")
-    return x
+    return number(f"{owner}.{field}", x)
 
 
 @dataclass(frozen=True)

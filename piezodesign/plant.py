@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from .checks import number as _finite
 from .errors import ConfigError
 from .hysteresis import PrandtlIshlinskii
 
@@ -30,22 +31,6 @@ __all__ = ["Axis", "Stage", "EFFECTS", "linearize", "axis_model", "discretize",
            "coupling_gain", "linear_part", "p615_like"]
 
 EFFECTS = ("hysteresis", "creep", "coupling", "perturbation", "noise", "delay", "amplifier")
-
-
-def _finite(name, x, *, positive=False, nonneg=False):
-    if isinstance(x, (bool, np.bool_)):
-        raise ConfigError(f"{name} must be a number, got {x!r}")
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number, got {x!r}") from None
-    if not np.isfinite(x):
-        raise ConfigError(f"{name} must be finite, got {x!r}")
-    if positive and x <= 0:
-        raise ConfigError(f"{name} must be positive, got {x!r}")
-    if nonneg and x < 0:
-        raise ConfigError(f"{name} must not be negative, got {x!r}")
-    return x
 
 
 @dataclass(frozen=True)

@@ -1,14 +1,23 @@
 """Figures from result objects (matplotlib), one small function per figure.
 
-Every function builds a :class:`matplotlib.figure.Figure` directly and returns it: no
-pyplot, no global state, nothing shown.  Save with :func:`save_figure` (atomic write) or
-``fig.savefig``; assemble reports with ``PdfPages``.  Positions are in um, voltages in V,
-time in s; axes are labelled with their units.
+Every function builds its axes on a :class:`matplotlib.figure.Figure` of its own (or, with
+``target=``, on a given ``Figure`` or ``SubFigure``, e.g. one part of a report page) and
+returns that figure: no pyplot, no global state, nothing shown.  Save with
+:func:`save_figure` (atomic write) or ``fig.savefig``; assemble reports with ``PdfPages``
+(see :mod:`piezodesign.report`).  Positions are in um, voltages in V, time in s; axes are
+labelled with their units.
+
+Long time series can be thinned for drawing with ``max_points``: each line keeps, in each
+of ``max_points / 2`` consecutive blocks, its smallest and its largest sample (real
+samples, in time order), so peaks, bursts and chattering stay visible while a 190k-sample
+run becomes a few thousand points.  Nothing is computed here that a report prints:
+the numbers come from the result objects and metrics.
 """
 
 from __future__ import annotations
 
 import io
+import textwrap
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -17,14 +26,16 @@ from .errors import ConfigError
 from .fileio import write_atomic
 
 __all__ = ["fig_coupling_effect", "fig_tracking", "fig_voltage", "fig_planar", "fig_bode",
-           "save_figure"]
+           "fig_identification_input", "fig_hysteresis_fit", "fig_errors", "fig_comparison",
+           "draw_table", "draw_text", "thin_indices", "save_figure"]
 
 UM = "\u00b5m"
 _AXES = "XY"
 
 
-def _figure(nrows=1, ncols=1, size=(7.0, 4.0), **kw):
-    fig = Figure(figsize=size, layout="constrained")
+def _figure(nrows=1, ncols=1, size=(7.0, 4.0), target=None, **kw):
+    """A new constrained-layout figure, or ``target`` (a Figure or SubFigure), with a grid of axes."""
+    fig = Figure(figsize=size, layout="constrained") if target is None else target
     axs = fig.subplots(nrows, ncols, squeeze=False, **kw)
     return fig, axs
 
@@ -33,6 +44,43 @@ def _axis_index(axis):
     if axis not in (0, 1):
         raise ConfigError(f"axis must be 0 (X) or 1 (Y), got {axis!r}")
     return axis
+
+
+def thin_indices(y, max_points=None):
+    """Indices of the samples of ``y`` kept for drawing at most about ``max_points`` points.
+
+    ``None`` (or a short ``y``) keeps every sample.  Otherwise ``y`` is cut into
+    ``max_points // 2`` blocks and each block keeps the indices of its minimum and its
+    maximum; the first and the last sample are always kept.  Returns sorted indices.
+    """
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    if max_points is None or n <= max_points:
+        return np.arange(n)
+    if not (isinstance(max_points, (int, np.integer)) and max_points >= 4):
+        raise ConfigError(f"max_points must be an integer >= 4 or None, got {max_points!r}")
+    k = -(-n // (max_points // 2))                # block length
+    m = n // k * k
+    blocks = np.nan_to_num(y[:m]).reshape(-1, k)
+    base = np.arange(blocks.shape[0]) * k
+    keep = [np.array([0, n - 1]), base + np.argmin(blocks, axis=1), base + np.argmax(blocks, axis=1)]
+    if m < n:
+        tail = np.nan_to_num(y[m:])
+        keep.append(np.array([m + np.argmin(tail), m + np.argmax(tail)]))
+    return np.unique(np.concatenate(keep))
+
+
+def _line(ax, t, y, max_points, *args, **kw):
+    """``ax.plot(t, y)`` through :func:`thin_indices`."""
+    k = thin_indices(y, max_points)
+    return ax.plot(np.asarray(t)[k], np.asarray(y)[k], *args, **kw)
+
+
+def _shade_settle(ax, settle_s, label=True):
+    """Grey band over the unmeasured start of a run."""
+    if settle_s:
+        ax.axvspan(0.0, settle_s, color="0.9", zorder=0,
+                   label="not measured (learning)" if label else None)
 
 
 def save_figure(fig, path, *, dpi=120, format=None):
@@ -44,7 +92,8 @@ def save_figure(fig, path, *, dpi=120, format=None):
     return path
 
 
-def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0):
+def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0, *, target=None,
+                        max_points=None):
     """The paper's Fig. 3: tracking error of one axis with the other axis held and driven.
 
     Parameters
@@ -56,9 +105,13 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0):
     settle_s : float
         Start of the plotted window (and of the RMS in the legend): leaves out the
         start transient.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Thin each line for drawing (:func:`thin_indices`).
     """
     i = _axis_index(axis)
-    fig, axs = _figure()
+    fig, axs = _figure(target=target)
     ax = axs[0, 0]
     other = _AXES[1 - i]
     for res, label in ((result_without_y, f"{other} held"), (result_with_y, f"{other} actuated")):
@@ -67,7 +120,7 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0):
             raise ConfigError(f"settle_s = {settle_s} leaves no samples of a {res.t_s[-1]:g} s run")
         e = res.error_um[sel, i]
         rms = float(np.sqrt(np.mean(e ** 2)))
-        ax.plot(res.t_s[sel], e, lw=0.8, label=f"{label} (RMS {rms:.3g} {UM})")
+        _line(ax, res.t_s[sel], e, max_points, lw=0.8, label=f"{label} (RMS {rms:.3g} {UM})")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{_AXES[i]} tracking error ({UM})")
     ax.set_title(f"Effect of axis coupling on the {_AXES[i]} tracking error")
@@ -76,57 +129,174 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0):
     return fig
 
 
-def fig_tracking(result, axis=0):
-    """Reference and position (top) and tracking error (bottom), Figs. 11-13 style."""
+def fig_tracking(result, axis=0, *, target=None, max_points=None, settle_s=None, title=None):
+    """Reference and position (top) and tracking error (bottom), Figs. 11-13 style.
+
+    ``settle_s`` shades the start of the run that the metrics leave out; ``title``
+    replaces the default "controller: reference".
+    """
     i = _axis_index(axis)
-    fig, axs = _figure(2, 1, size=(7.0, 5.0), sharex=True)
+    fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
     top, bottom = axs[0, 0], axs[1, 0]
     name = _AXES[i]
-    top.plot(result.t_s, result.ref_um[:, i, 0], "k--", lw=1.0, label="reference")
-    top.plot(result.t_s, result.x_um[:, i], lw=0.9, label="position")
+    _line(top, result.t_s, result.ref_um[:, i, 0], max_points, "k--", lw=1.0, label="reference")
+    _line(top, result.t_s, result.x_um[:, i], max_points, lw=0.9, label="position")
     top.set_ylabel(f"{name} position ({UM})")
-    top.legend(loc="best")
-    top.set_title(f"{result.controller or 'controller'}: {result.reference or 'reference'}")
-    bottom.plot(result.t_s, result.error_um[:, i], lw=0.8, color="C3", label="error")
+    top.set_title(title or f"{result.controller or 'controller'}: {result.reference or 'reference'}")
+    _line(bottom, result.t_s, result.error_um[:, i], max_points, lw=0.8, color="C3", label="error")
     bottom.set_ylabel(f"{name} tracking error ({UM})")
     bottom.set_xlabel("time (s)")
-    bottom.legend(loc="best")
     for ax in (top, bottom):
+        _shade_settle(ax, settle_s, label=ax is bottom)
         ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
     return fig
 
 
-def fig_voltage(result):
-    """Commanded and applied voltage of each axis (Fig. 14)."""
-    fig, axs = _figure(2, 1, size=(7.0, 5.0), sharex=True)
+def fig_voltage(result, *, target=None, max_points=None, settle_s=None, v_range_V=None, title=None):
+    """Commanded and applied voltage of each axis (Fig. 14); ``v_range_V`` marks the amplifier range."""
+    fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
     for i in range(2):
         ax = axs[i, 0]
-        ax.plot(result.t_s, result.v_cmd_V[:, i], lw=0.9, label="commanded")
-        ax.plot(result.t_s, result.v_applied_V[:, i], lw=0.8, ls="--", label="applied")
+        _line(ax, result.t_s, result.v_cmd_V[:, i], max_points, lw=0.9, label="commanded")
+        _line(ax, result.t_s, result.v_applied_V[:, i], max_points, lw=0.8, ls="--", label="applied")
+        if v_range_V is not None:
+            for k, v in enumerate(v_range_V):
+                ax.axhline(v, color="0.4", lw=0.8, ls=":", label="amplifier range" if k == 0 else None)
+        _shade_settle(ax, settle_s, label=i == 1)
         ax.set_ylabel(f"{_AXES[i]} voltage (V)")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best")
+        ax.legend(loc="best", fontsize="small")
     axs[1, 0].set_xlabel("time (s)")
-    axs[0, 0].set_title("Control input")
+    axs[0, 0].set_title(title or "Control input")
     return fig
 
 
-def fig_planar(result):
+def fig_planar(result, *, target=None, max_points=None, title=None):
     """Planar trajectory, reference and actual (Fig. 19)."""
-    fig, axs = _figure(size=(5.5, 5.0))
+    fig, axs = _figure(size=(5.5, 5.0), target=target)
     ax = axs[0, 0]
-    ax.plot(result.ref_um[:, 0, 0], result.ref_um[:, 1, 0], "k--", lw=1.0, label="reference")
-    ax.plot(result.x_um[:, 0], result.x_um[:, 1], lw=0.9, label="position")
+    n = result.t_s.size
+    k = slice(None) if max_points is None or n <= max_points else slice(None, None, -(-n // max_points))
+    ax.plot(result.ref_um[k, 0, 0], result.ref_um[k, 1, 0], "k--", lw=1.0, label="reference")
+    ax.plot(result.x_um[k, 0], result.x_um[k, 1], lw=0.9, label="position")
     ax.set_xlabel(f"X ({UM})")
     ax.set_ylabel(f"Y ({UM})")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
-    ax.set_title("Planar trajectory")
+    ax.set_title(title or "Planar trajectory")
     return fig
 
 
-def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600):
+def fig_errors(result, axes=(0, 1), *, target=None, max_points=None, settle_s=None, title=None):
+    """Tracking error of each axis in ``axes``, one panel each (Fig. 20)."""
+    axes = [_axis_index(a) for a in axes]
+    fig, axs = _figure(len(axes), 1, size=(7.0, 2.5 * len(axes)), target=target, sharex=True)
+    for k, i in enumerate(axes):
+        ax = axs[k, 0]
+        _line(ax, result.t_s, result.error_um[:, i], max_points, lw=0.8, color=f"C{3 + k}",
+              label=f"{_AXES[i]} error")
+        _shade_settle(ax, settle_s, label=k == len(axes) - 1)
+        ax.set_ylabel(f"{_AXES[i]} tracking error ({UM})")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[-1, 0].set_xlabel("time (s)")
+    axs[0, 0].set_title(title or f"{result.controller or 'controller'}: axis tracking errors")
+    return fig
+
+
+def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=None,
+                             axis_name="X", title=None):
+    """The open-loop identification input (Fig. 9): voltage against time, training and holdout."""
+    t = np.asarray(t_s, float)
+    v = np.asarray(v_V, float)
+    fig, axs = _figure(size=(7.0, 3.0), target=target)
+    ax = axs[0, 0]
+    if split_s is None:
+        _line(ax, t, v, max_points, lw=1.0, label="input")
+    else:
+        tr = t < split_s
+        _line(ax, t[tr], v[tr], max_points, lw=1.0, label="training")
+        _line(ax, t[~tr], v[~tr], max_points, lw=1.0, label="holdout (not fitted)")
+        ax.axvline(split_s, color="0.3", ls=":", lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"{axis_name} voltage (V)")
+    ax.set_title(title or f"Identification input, {axis_name} axis (open loop)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def fig_hysteresis_fit(t_s, v, y_meas, y_model, split_s=None, *, target=None, max_points=None,
+                       input_label="voltage (V)", output_label=f"displacement ({UM})", title=None,
+                       model_label="identified model"):
+    """The fitted loop against the data (Fig. 10, left) and the model error over time (right).
+
+    ``split_s`` separates training (before) and holdout (after) samples.
+    """
+    t = np.asarray(t_s, float)
+    v, y, ym = (np.asarray(a, float) for a in (v, y_meas, y_model))
+    if not (t.shape == v.shape == y.shape == ym.shape):
+        raise ConfigError("t_s, v, y_meas and y_model must have one shape")
+    fig, axs = _figure(1, 2, size=(9.0, 3.6), target=target, width_ratios=(1.0, 1.25))
+    loop, res = axs[0, 0], axs[0, 1]
+    step = 1 if max_points is None or t.size <= max_points else -(-t.size // max_points)
+    loop.plot(v[::step], y[::step], color="0.55", lw=1.6, label="data")
+    loop.plot(v[::step], ym[::step], color="C1", lw=0.8, ls="--", label=model_label)
+    loop.set_xlabel(input_label)
+    loop.set_ylabel(output_label)
+    loop.grid(True, alpha=0.3)
+    loop.legend(loc="best", fontsize="small")
+    loop.set_title("loop: data and model")
+    e = ym - y
+    if split_s is None:
+        _line(res, t, e, max_points, lw=0.7, label="model - data")
+    else:
+        tr = t < split_s
+        _line(res, t[tr], e[tr], max_points, lw=0.7, label="training")
+        _line(res, t[~tr], e[~tr], max_points, lw=0.7, label="holdout")
+        res.axvline(split_s, color="0.3", ls=":", lw=0.8)
+    res.set_xlabel("time (s)")
+    res.set_ylabel(f"model error ({output_label.split('(')[-1].rstrip(')')})")
+    res.grid(True, alpha=0.3)
+    res.legend(loc="best", fontsize="small")
+    res.set_title("model minus data")
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    return fig
+
+
+def fig_comparison(values, *, target=None, ylabel=f"RMS tracking error ({UM})", log=True, title=None):
+    """Grouped bars: one group per task, one bar per controller.
+
+    Parameters
+    ----------
+    values : dict
+        ``{controller: {label: value}}`` in display order; a missing label leaves a gap.
+    """
+    ctrls = list(values)
+    labels = []
+    for c in ctrls:
+        labels.extend(k for k in values[c] if k not in labels)
+    fig, axs = _figure(size=(7.0, 3.5), target=target)
+    ax = axs[0, 0]
+    width = 0.8 / max(len(ctrls), 1)
+    x = np.arange(len(labels))
+    for k, c in enumerate(ctrls):
+        h = [values[c].get(lab, np.nan) for lab in labels]
+        ax.bar(x + (k - (len(ctrls) - 1) / 2) * width, h, width, label=c, color=f"C{k}")
+    ax.set_xticks(x, labels)
+    if log:
+        ax.set_yscale("log")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(loc="upper left", fontsize="small", ncols=min(len(ctrls), 3))
+    ax.set_title(title or "Every controller on every task")
+    return fig
+
+
+def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600, target=None, title=None):
     """Bode plot (magnitude in dB, phase in degrees, frequency in Hz) of an LTI system.
 
     Parameters
@@ -138,6 +308,8 @@ def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600):
         margins (when finite) from ``control.stability_margins``.
     freq_range_Hz : (float, float), optional
         Default from two decades below to one above the system's poles and zeros.
+    target : Figure or SubFigure, optional
+    title : str, optional
     """
     import control
 
@@ -157,7 +329,7 @@ def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600):
     resp = control.frequency_response(sys, 2 * np.pi * f)
     mag = np.asarray(resp.magnitude).reshape(sys.noutputs, sys.ninputs, -1)
     ph = np.asarray(resp.phase).reshape(sys.noutputs, sys.ninputs, -1)
-    fig, axs = _figure(2, 1, size=(7.0, 5.0), sharex=True)
+    fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
     am, ap = axs[0, 0], axs[1, 0]
     siso = sys.ninputs == 1 and sys.noutputs == 1
     for o in range(sys.noutputs):
@@ -181,5 +353,73 @@ def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600):
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize="small")
-    am.set_title(f"Bode plot: {sys.name}")
+    am.set_title(title or f"Bode plot: {sys.name}")
     return fig
+
+
+# ---------------------------------------------------------------- text and tables
+def draw_text(ax, y, text, *, fontsize=9.0, height_in, width_chars=100, weight="normal",
+              family=None, color="black", indent=0.0):
+    """Write ``text`` (wrapped at ``width_chars``) on an axes used as a page, from ``y`` down.
+
+    ``y`` is in axes fraction (1 = top); ``height_in`` is the axes' height in inches, so
+    that lines are spaced in points.  Paragraphs are separated by blank lines in ``text``.
+    Returns the ``y`` below the text.
+    """
+    line_h = fontsize * 1.38 / 72.0 / height_in
+    for para in str(text).split("\n"):
+        lines = textwrap.wrap(para, width_chars) if para.strip() else [""]
+        for ln in lines:
+            ax.text(indent, y, ln, transform=ax.transAxes, fontsize=fontsize, va="top", ha="left",
+                    weight=weight, family=family, color=color)
+            y -= line_h
+    return y
+
+
+def draw_table(ax, y, columns, rows, *, height_in, fontsize=8.0, col_widths=None, align=None,
+               highlight=None):
+    """Draw a table on an axes used as a page, its top at ``y`` (axes fraction).
+
+    Parameters
+    ----------
+    columns : sequence of str
+        Header cells.
+    rows : sequence of sequences of str
+        Body cells, already formatted.
+    height_in : float
+        Height of the axes in inches (rows are spaced in points).
+    col_widths : sequence of float, optional
+        Fractions of the axes width (default: from the longest text of each column).
+    align : sequence of {"left", "right", "center"}, optional
+        Per column (default: first column left, others right).
+    highlight : sequence of bool, optional
+        Rows to draw on a light red background (e.g. a failed condition).
+
+    Returns the ``y`` below the table.
+    """
+    ncol = len(columns)
+    if any(len(r) != ncol for r in rows):
+        raise ConfigError(f"every row must have {ncol} cells")
+    if col_widths is None:
+        lens = [max([len(str(columns[c]))] + [len(str(r[c])) for r in rows]) + 2 for c in range(ncol)]
+        total = float(sum(lens))
+        col_widths = [n / total for n in lens]
+    if align is None:
+        align = ["left"] + ["right"] * (ncol - 1)
+    row_h = fontsize * 1.75 / 72.0 / height_in
+    n = len(rows) + 1
+    table = ax.table(cellText=[list(map(str, r)) for r in rows] or None, colLabels=list(columns),
+                     colWidths=list(col_widths), bbox=[0.0, y - n * row_h, sum(col_widths), n * row_h],
+                     cellLoc="right", edges="horizontal")
+    table.auto_set_font_size(False)
+    table.set_fontsize(fontsize)
+    for (r, c), cell in table.get_celld().items():
+        cell.set_linewidth(0.4)
+        cell.get_text().set_horizontalalignment(align[c])
+        cell.PAD = 0.03
+        if r == 0:
+            cell.get_text().set_weight("bold")
+            cell.set_facecolor("0.92")
+        elif highlight is not None and highlight[r - 1]:
+            cell.set_facecolor("#fbdcdc")
+    return y - n * row_h

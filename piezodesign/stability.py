@@ -186,7 +186,7 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
         band = gain * w_rad_s ** 2 * gains.eta2_um * dt_s * (1 + delay_samples)
         limit = gains.lambda_per_s * max(bound, 1e-12)
         checks.append(Check(f"{axis}: sampling: sgn chatter band (um/s)", band, limit, band < limit,
-                            f"band = w^2 eta2 dt (1 + delay), limit lambda (|P| + delta_eps)",
+                            "band = w^2 eta2 dt (1 + delay), limit lambda (|P| + delta_eps)",
                             sense="<"))
     report = BoundReport(tuple(checks), perturbation, float(delta_eps_um),
                          {"w_rad_s": w_rad_s, "zeta": zeta, "dt_s": dt_s, "delay_samples": delay_samples})

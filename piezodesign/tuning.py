@@ -43,12 +43,12 @@ this plant, can only be placed above the resonance (below it the loop needs phas
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import number as _num
 from .errors import ConfigError, DesignError
 from .pid import PIDGains, discrete_coefficients
 from .plant import axis_model, discretize
@@ -58,28 +58,6 @@ __all__ = ["TuningResult", "loop_plant", "pid_tf", "analyze_loop", "tune_pi", "t
 
 
 # ---------------------------------------------------------------- validation
-def _num(name, x, *, positive=False, nonneg=False, above=None, optional=False):
-    if x is None:
-        if optional:
-            return None
-        raise ConfigError(f"{name} is required")
-    if isinstance(x, bool):
-        raise ConfigError(f"{name} must be a number, got {x!r}")
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number, got {x!r}") from None
-    if not math.isfinite(x):
-        raise ConfigError(f"{name} must be finite, got {x!r}")
-    if positive and x <= 0:
-        raise ConfigError(f"{name} must be positive, got {x!r}")
-    if nonneg and x < 0:
-        raise ConfigError(f"{name} must not be negative, got {x!r}")
-    if above is not None and x <= above:
-        raise ConfigError(f"{name} must be above {above:g}, got {x!r}")
-    return x
-
-
 def _delay(delay_samples):
     if isinstance(delay_samples, bool) or not isinstance(delay_samples, (int, np.integer)) \
             or delay_samples < 0:

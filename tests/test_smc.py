@@ -7,7 +7,7 @@ import pytest
 import scipy.signal
 
 from piezodesign.errors import ConfigError, DesignError
-from piezodesign.experiments import CONTROLLERS, TASKS, compare, controllers_of, design_study, run_task
+from piezodesign.experiments import CONTROLLERS, TASKS, compare, controllers_of, design_study
 from piezodesign.plant import linear_part, p615_like
 from piezodesign.rbf import SubNetwork
 from piezodesign.simulate import sine_with_y_drive, simulate

@@ -1,0 +1,36 @@
+"""Argument validation shared by the modules: one place that says what a valid number is."""
+
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = ["number"]
+
+
+def number(name, x, *, positive=False, nonneg=False, above=None, optional=False):
+    """``x`` as a finite float, or :class:`ConfigError` naming ``name``.
+
+    Booleans are not numbers.  ``positive``: ``> 0``; ``nonneg``: ``>= 0``; ``above``:
+    ``> above``; ``optional``: ``None`` passes through.
+    """
+    if x is None:
+        if optional:
+            return None
+        raise ConfigError(f"{name} is required")
+    if isinstance(x, (bool, np.bool_)):
+        raise ConfigError(f"{name} must be a number, got {x!r}")
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a number, got {x!r}") from None
+    if not math.isfinite(x):
+        raise ConfigError(f"{name} must be finite, got {x!r}")
+    if positive and x <= 0:
+        raise ConfigError(f"{name} must be positive, got {x!r}")
+    if nonneg and x < 0:
+        raise ConfigError(f"{name} must not be negative, got {x!r}")
+    if above is not None and x <= above:
+        raise ConfigError(f"{name} must be above {above:g}, got {x!r}")
+    return x
