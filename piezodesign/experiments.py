@@ -214,7 +214,7 @@ class StudyDesign:
         return tuple(a.identification.model for a in self.axes)
 
 
-def _visited(stage, lam):
+def _visited(stage):
     """Network inputs over every task: (x_d, xd_dot, xd_ddot, x_other) per axis."""
     t = np.arange(0.0, 2 * np.pi, 1e-3)
     out = [[], []]
@@ -242,7 +242,7 @@ def design_study(stage, spec=None):
     spec = DesignSpec() if spec is None else spec
     axes = []
     dt = stage.control_period_s
-    vis_all = _visited(stage, 0.0)
+    vis_all = _visited(stage)
     for i in range(2):
         ident = identify_hysteresis_on_stage(stage, i, n_operators=spec.n_operators,
                                              seed=spec.seed + 1 + i)

@@ -27,7 +27,7 @@ from .fileio import write_atomic
 
 __all__ = ["fig_coupling_effect", "fig_tracking", "fig_voltage", "fig_planar", "fig_bode",
            "fig_identification_input", "fig_hysteresis_fit", "fig_errors", "fig_comparison",
-           "draw_table", "draw_text", "thin_indices", "save_figure"]
+           "fig_error_overlay", "draw_table", "draw_text", "thin_indices", "save_figure"]
 
 UM = "\u00b5m"
 _AXES = "XY"
@@ -206,6 +206,30 @@ def fig_errors(result, axes=(0, 1), *, target=None, max_points=None, settle_s=No
     return fig
 
 
+def fig_error_overlay(results, axis=0, *, labels=None, target=None, max_points=None, settle_s=None,
+                      title=None):
+    """Tracking errors of several runs of one axis on one axes (e.g. Fig. 18 against Figs. 16-17).
+
+    ``results`` is a sequence of SimulationResult; ``labels`` default to their controllers.
+    """
+    i = _axis_index(axis)
+    labels = [r.controller for r in results] if labels is None else list(labels)
+    if len(labels) != len(results):
+        raise ConfigError("give one label per result")
+    fig, axs = _figure(size=(7.0, 3.5), target=target)
+    ax = axs[0, 0]
+    for k, (res, lab) in enumerate(zip(results, labels)):
+        _line(ax, res.t_s, res.error_um[:, i], max_points, lw=0.8, color=f"C{k}", label=lab,
+              zorder=3 + len(results) - k)
+    _shade_settle(ax, settle_s)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"{_AXES[i]} tracking error ({UM})")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title or f"{_AXES[i]} tracking error")
+    return fig
+
+
 def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=None,
                              axis_name="X", title=None):
     """The open-loop identification input (Fig. 9): voltage against time, training and holdout."""
@@ -376,50 +400,58 @@ def draw_text(ax, y, text, *, fontsize=9.0, height_in, width_chars=100, weight="
     return y
 
 
-def draw_table(ax, y, columns, rows, *, height_in, fontsize=8.0, col_widths=None, align=None,
-               highlight=None):
+def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align=None,
+               highlight=None, char_width_em=0.56):
     """Draw a table on an axes used as a page, its top at ``y`` (axes fraction).
 
     Parameters
     ----------
+    ax : matplotlib Axes
+        An axes with its axis off, covering the text part of a page.
+    y : float
+        Top of the table in axes fraction.
     columns : sequence of str
         Header cells.
     rows : sequence of sequences of str
-        Body cells, already formatted.
-    height_in : float
-        Height of the axes in inches (rows are spaced in points).
-    col_widths : sequence of float, optional
-        Fractions of the axes width (default: from the longest text of each column).
+        Body cells, already formatted (the numbers a report prints).
+    height_in, width_in : float
+        Size of the axes in inches: rows are spaced and columns sized in points, so a
+        table looks the same on any page.
     align : sequence of {"left", "right", "center"}, optional
-        Per column (default: first column left, others right).
+        Per column (default: first column left, the others right).
     highlight : sequence of bool, optional
-        Rows to draw on a light red background (e.g. a failed condition).
+        Rows drawn on a light red background (e.g. a failed condition).
 
     Returns the ``y`` below the table.
     """
+    from matplotlib.table import Table
+
     ncol = len(columns)
+    rows = [[str(c) for c in r] for r in rows]
     if any(len(r) != ncol for r in rows):
         raise ConfigError(f"every row must have {ncol} cells")
-    if col_widths is None:
-        lens = [max([len(str(columns[c]))] + [len(str(r[c])) for r in rows]) + 2 for c in range(ncol)]
-        total = float(sum(lens))
-        col_widths = [n / total for n in lens]
     if align is None:
         align = ["left"] + ["right"] * (ncol - 1)
-    row_h = fontsize * 1.75 / 72.0 / height_in
+    chars = [max([len(str(columns[c]))] + [len(r[c]) for r in rows]) + 2 for c in range(ncol)]
+    widths = np.array(chars, float) * char_width_em * fontsize / 72.0 / width_in
+    if widths.sum() > 1.0:
+        widths /= widths.sum()
+    row_h = fontsize * 1.8 / 72.0 / height_in
     n = len(rows) + 1
-    table = ax.table(cellText=[list(map(str, r)) for r in rows] or None, colLabels=list(columns),
-                     colWidths=list(col_widths), bbox=[0.0, y - n * row_h, sum(col_widths), n * row_h],
-                     cellLoc="right", edges="horizontal")
+    table = Table(ax, bbox=[0.0, y - n * row_h, float(widths.sum()), n * row_h])
+    for r, cells in enumerate([list(map(str, columns))] + rows):
+        for c, text in enumerate(cells):
+            cell = table.add_cell(r, c, width=float(widths[c]), height=row_h, text=text,
+                                  loc=align[c], edgecolor="0.6")
+            cell.visible_edges = "BT" if r == 0 else "B"
+            cell.set_linewidth(0.4)
+            cell.PAD = 0.02
+            if r == 0:
+                cell.get_text().set_weight("bold")
+                cell.set_facecolor("0.92")
+            elif highlight is not None and highlight[r - 1]:
+                cell.set_facecolor("#fbdcdc")
     table.auto_set_font_size(False)
     table.set_fontsize(fontsize)
-    for (r, c), cell in table.get_celld().items():
-        cell.set_linewidth(0.4)
-        cell.get_text().set_horizontalalignment(align[c])
-        cell.PAD = 0.03
-        if r == 0:
-            cell.get_text().set_weight("bold")
-            cell.set_facecolor("0.92")
-        elif highlight is not None and highlight[r - 1]:
-            cell.set_facecolor("#fbdcdc")
+    ax.add_table(table)
     return y - n * row_h

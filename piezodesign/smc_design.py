@@ -53,11 +53,11 @@ class OperatingSet:
     intervals: tuple  # four (lo, hi)
 
     @classmethod
-    def from_references(cls, results_or_arrays, lam, velocity_noise_um_per_s=0.0, margin=0.1):
+    def from_references(cls, references, lam, velocity_noise_um_per_s=0.0, margin=0.1):
         """From reference arrays: a sequence of ``(x_d, xd_dot, xd_ddot, x_other)`` arrays."""
         lo = np.full(4, np.inf)
         hi = np.full(4, -np.inf)
-        for xd, xdd, xddd, xo in results_or_arrays:
+        for xd, xdd, xddd, xo in references:
             zs = [xddd, xdd, xd, xo]
             for k, z in enumerate(zs):
                 lo[k] = min(lo[k], np.min(z))
