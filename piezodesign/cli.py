@@ -122,7 +122,8 @@ def _parser():
     parser = argparse.ArgumentParser(
         prog="piezodesign",
         description="Control design for piezoelectric nanopositioners: identify hysteresis "
-                    "models from measured data.",
+                    "models, design and validate controllers, simulate the paper's experiments "
+                    "and write the design report.",
         epilog="exit codes: 0 success, 1 a check failed, 2 bad input.  "
                "Run 'piezodesign COMMAND --help' for a command's options.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -200,6 +201,9 @@ def _parser():
                    help="keep every N-th sample in the written series (default: %(default)s, 1 kHz)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.set_defaults(handler=_cmd_simulate)
+
+    from . import report
+    report.add_parser(sub)
     return parser
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import textwrap
+import warnings
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -80,7 +81,7 @@ def _shade_settle(ax, settle_s, label=True):
     """Grey band over the unmeasured start of a run."""
     if settle_s:
         ax.axvspan(0.0, settle_s, color="0.9", zorder=0,
-                   label="not measured (learning)" if label else None)
+                   label="not measured (first period)" if label else None)
 
 
 def save_figure(fig, path, *, dpi=120, format=None):
@@ -219,8 +220,7 @@ def fig_error_overlay(results, axis=0, *, labels=None, target=None, max_points=N
     fig, axs = _figure(size=(7.0, 3.5), target=target)
     ax = axs[0, 0]
     for k, (res, lab) in enumerate(zip(results, labels)):
-        _line(ax, res.t_s, res.error_um[:, i], max_points, lw=0.8, color=f"C{k}", label=lab,
-              zorder=3 + len(results) - k)
+        _line(ax, res.t_s, res.error_um[:, i], max_points, lw=0.8, color=f"C{k}", label=lab, zorder=3 + k)
     _shade_settle(ax, settle_s)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{_AXES[i]} tracking error ({UM})")
@@ -315,7 +315,7 @@ def fig_comparison(values, *, target=None, ylabel=f"RMS tracking error ({UM})", 
         ax.set_yscale("log")
     ax.set_ylabel(ylabel)
     ax.grid(True, axis="y", which="both", alpha=0.3)
-    ax.legend(loc="upper left", fontsize="small", ncols=min(len(ctrls), 3))
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
     ax.set_title(title or "Every controller on every task")
     return fig
 
@@ -362,8 +362,11 @@ def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600, target=None
             am.semilogx(f, 20 * np.log10(mag[o, i]), lw=1.0, label=label)
             ap.semilogx(f, np.degrees(np.unwrap(ph[o, i])), lw=1.0, label=label)
     if margins and siso:
-        # (gain margin, phase margin, stability margin, and the frequencies of each)
-        gm, pm, _, wcg, wcp, _ = control.stability_margins(sys)
+        # (gain margin, phase margin, stability margin, and the frequencies of each); the
+        # fall-back to the frequency-response method is what a plot wants anyway
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="stability_margins: Falling back", category=UserWarning)
+            gm, pm, _, wcg, wcp, _ = control.stability_margins(sys)
         if np.isfinite(gm) and np.isfinite(wcg) and wcg > 0:
             am.axvline(wcg / (2 * np.pi), color="C3", ls=":", lw=1.0,
                        label=f"gain margin {20 * np.log10(gm):.1f} dB at {wcg / (2 * np.pi):.3g} Hz")
@@ -424,6 +427,7 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
 
     Returns the ``y`` below the table.
     """
+    from matplotlib.patches import Rectangle
     from matplotlib.table import Table
 
     ncol = len(columns)
@@ -432,8 +436,10 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
         raise ConfigError(f"every row must have {ncol} cells")
     if align is None:
         align = ["left"] + ["right"] * (ncol - 1)
-    chars = [max([len(str(columns[c]))] + [len(r[c]) for r in rows]) + 2 for c in range(ncol)]
-    widths = np.array(chars, float) * char_width_em * fontsize / 72.0 / width_in
+    em = fontsize / 72.0 / width_in                   # one em as a fraction of the width
+    widths = np.array([max(len(str(columns[c])) * (char_width_em + 0.08),
+                           max([len(r[c]) for r in rows] or [0]) * char_width_em) + 1.6
+                       for c in range(ncol)]) * em
     if widths.sum() > 1.0:
         widths /= widths.sum()
     row_h = fontsize * 1.8 / 72.0 / height_in
@@ -443,14 +449,16 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
         for c, text in enumerate(cells):
             cell = table.add_cell(r, c, width=float(widths[c]), height=row_h, text=text,
                                   loc=align[c], edgecolor="0.6")
-            cell.visible_edges = "BT" if r == 0 else "B"
+            cell.visible_edges = "BT" if r == 0 else "B"      # rules only: cells with open edges do not fill
             cell.set_linewidth(0.4)
             cell.PAD = 0.02
             if r == 0:
                 cell.get_text().set_weight("bold")
-                cell.set_facecolor("0.92")
-            elif highlight is not None and highlight[r - 1]:
-                cell.set_facecolor("#fbdcdc")
+        shade = "0.92" if r == 0 else ("#fbdcdc" if highlight is not None and highlight[r - 1] else None)
+        if shade:
+            ax.add_patch(Rectangle((0.0, y - (r + 1) * row_h), float(widths.sum()), row_h, transform=ax.transAxes,
+                                   facecolor=shade, edgecolor="none", zorder=0.5, gid="table-shade"))
+    table.set_zorder(1.0)                                     # above the shading
     table.auto_set_font_size(False)
     table.set_fontsize(fontsize)
     ax.add_table(table)

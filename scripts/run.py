@@ -1,6 +1,7 @@
 """Set up a virtual environment with piezodesign and run its main job or its tests.
 
-    python3 scripts/run.py identify   # identify the real DBO data (main job for now)
+    python3 scripts/run.py report     # the paper's design report (the main job)
+    python3 scripts/run.py identify   # identify the real DBO actuator data
     python3 scripts/run.py test       # the whole test suite
 
 The environment lives in ``.venv`` at the top of the checkout and is created (and the
@@ -31,7 +32,7 @@ def ensure_env():
 
 
 def main(argv):
-    if not argv or argv[0] not in ("identify", "test"):
+    if not argv or argv[0] not in ("report", "identify", "test"):
         print(__doc__)
         return 2
     ensure_env()
@@ -39,6 +40,8 @@ def main(argv):
     env = dict(os.environ, MPLBACKEND="Agg")
     if job == "test":
         cmd = [str(PY), "-m", "pytest", "-q", *rest]
+    elif job == "report":
+        cmd = [str(PY), "-m", "piezodesign", "report", *rest]
     else:
         cmd = [str(PY), str(ROOT / "scripts" / "identify_dbo.py"), *rest]
     return subprocess.call(cmd, cwd=ROOT, env=env)

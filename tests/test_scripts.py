@@ -1,0 +1,53 @@
+"""The design scripts a user would copy, run as a user runs them."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from piezodesign.data import default_dbo_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args, timeout=600):
+    return subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.mark.skipif(default_dbo_dir() is None, reason="the DBO data folder ../shared/data/dbo is absent")
+def test_identify_dbo_writes_its_model(tmp_path):
+    out = tmp_path / "dbo.json"
+    proc = _run("scripts/identify_dbo.py", "-o", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "holdout RMS" in proc.stdout and out.exists()
+
+
+def test_identify_dbo_names_a_missing_data_folder(tmp_path):
+    proc = _run("scripts/identify_dbo.py", "--data", tmp_path / "nowhere")
+    assert proc.returncode != 0
+    assert "nowhere" in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_design_stage_writes_controllers_and_a_report(tmp_path):
+    cfg = tmp_path / "my_stage.toml"
+    cfg.write_text((ROOT / "reports" / "p615_default.toml").read_text()
+                   + "\n[design]\ngain_margin_dB = 8\n")
+    out = tmp_path / "out"
+    proc = _run("scripts/design_stage.py", cfg, "-o", out, "--task", "circle", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["pd.json", "pi.json", "report.json",
+                                                      "report.pdf", "smc_rbf.json"]
+    assert "eta2 > |P| + delta_eps" in proc.stdout
+    assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
+
+
+@pytest.mark.slow
+def test_reproduce_paper_builds_the_report(tmp_path):
+    out = tmp_path / "paper.pdf"
+    proc = _run("scripts/reproduce_paper.py", "-o", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert out.exists() and out.with_suffix(".json").exists()
+    assert "pages written to" in proc.stdout
