@@ -3,31 +3,33 @@
 The pipeline of the paper, on a stage whose "true" hysteresis, creep, coupling, noise
 and delay differ from what the controllers are designed with (reading note 8):
 
-1. identify the hysteresis of each axis from the Fig. 9 input (triangular, 100 V,
-   0.125 Hz), on the simulated stage, with a held-out cycle;
-2. identify each axis' linear dynamics from a small-signal chirp through the identified
-   inverse (the compensated plant of Eq. 10);
+1. identify each axis' hysteresis on the stage from the Fig. 9 input followed by minor
+   loops, validated on other minor loops (:func:`identify_hysteresis_on_stage`);
+2. identify each axis' linear dynamics and small-signal gain through the identified
+   inverse from chirps (:func:`identify_dynamics_on_stage`), and the axes coupling from a
+   sweep of the other axis (:func:`identify_coupling_on_stage`);
 3. design SMC+RBF from those (:func:`piezodesign.smc_design.design_smc`), with ``|P|``
-   from the held-out hysteresis error and ``delta_eps`` from the offline network fit;
-4. run every controller on every task of Sections 4.1-4.3 and measure.
+   from the held-out hysteresis error and ``delta_eps`` from the offline network fit,
+   and check every stability condition (:func:`design_study`);
+4. run every controller on every task of Sections 4.1-4.3 and measure (:func:`compare`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import dataclasses
+from dataclasses import dataclass, field
 
 import control
 import numpy as np
 
+from .controllers import OpenLoop
 from .data import Measurement
-from .errors import ConfigError
 from .dynamics_fit import excite_stage, fit_dynamics
+from .errors import ConfigError
 from .hysteresis import pi_evaluate
 from .identification import fit_hysteresis
-from .simulate import circle, multisine, simulate, sine_with_y_drive, voltage_path
 from .pid import PID
+from .simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
 from .smc import SlidingModeController
 from .smc_design import OperatingSet, design_smc, paper_gains
 from .stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
@@ -115,7 +117,7 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
     ``min_slope_fraction`` of the mean slope.
     """
     ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
-    res = simulate(stage, _VoltageOnly(stage), ref, float(knots[-1]), seed=seed)
+    res = simulate(stage, _voltage_only(stage), ref, float(knots[-1]), seed=seed)
     v = res.v_applied_V[::decimate, axis]
     y = res.y_meas_um[::decimate, axis]
     rate = 1.0 / (stage.control_period_s * decimate)
@@ -128,17 +130,9 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
                           initial_history="auto", min_slope=min_slope_fraction * mean_slope)
 
 
-class _VoltageOnly:
-    """A controller that never acts (every axis is voltage-driven by the reference)."""
-
-    def __init__(self, stage):
-        from .controllers import OpenLoop
-        self._ol = OpenLoop((1.0, 1.0), (0.0, 0.0), stage.control_period_s)
-        self.kernel, self.log_names, self.name = self._ol.kernel, self._ol.log_names, "voltage"
-        self.dt_s = stage.control_period_s
-
-    def setup(self, y0_um=(0.0, 0.0)):
-        return self._ol.setup(y0_um)
+def _voltage_only(stage):
+    """A controller for runs where the reference drives every axis by voltage."""
+    return OpenLoop((1.0, 1.0), (0.0, 0.0), stage.control_period_s)
 
 
 def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 50.0, 80.0)):
@@ -173,9 +167,8 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
     ref, knots = voltage_path((0, 100, 0), 25.0, axes=(j == 0, j == 1))
     hold = ref.voltage
     volt = lambda t: np.where(np.arange(2)[None, :] == axis, 50.0, hold(t))  # noqa: E731
-    from .simulate import Reference
     ref = Reference("coupling", ref.position, ref.velocity, ref.acceleration, volt)
-    res = simulate(stage, _VoltageOnly(stage), ref, float(knots[-1]), seed=seed)
+    res = simulate(stage, _voltage_only(stage), ref, float(knots[-1]), seed=seed)
     L = stage.travel_um
     xi = res.y_meas_um[::10, axis]
     xj = res.y_meas_um[::10, j] / L

@@ -5,7 +5,7 @@ import pytest
 from scipy.optimize import nnls
 
 from piezodesign import fileio
-from piezodesign.data import Measurement, default_dbo_dir, load_dbo
+from piezodesign.data import Measurement, load_dbo
 from piezodesign.errors import DataError, IdentificationError
 from piezodesign.hysteresis import PrandtlIshlinskii, play_bank
 from piezodesign.identification import (
@@ -213,10 +213,8 @@ def test_result_is_strict_json_and_validates_options():
 
 # ---------------------------------------------------------------- real data (DBO)
 @pytest.fixture(scope="module")
-def dbo_fits():
-    if default_dbo_dir() is None:
-        pytest.skip("DBO data not found (set PIEZODESIGN_DBO_DIR to shared/data/dbo)")
-    data = load_dbo()["model"]
+def dbo_fits(dbo_dir):
+    data = load_dbo(dbo_dir)["model"]
     # rows 11..4150 (1-based): after the ten-row start-up transient, ~20.7 cycles;
     # rows 4151..8027: ~19.4 cycles never fitted, starting at an input minimum.
     train, holdout = data.slice(10, 4150), data.slice(4150, len(data))
@@ -232,4 +230,4 @@ def test_dbo_asymmetric_model_validates_on_held_out_cycles(dbo_fits):
     assert asym.holdout_rms_pct <= plain.holdout_rms_pct
     assert asym.n_holdout > 3800
     asym.model.check_invertible()
-    assert 1 <= asym.lag_samples <= 3          # the README: a lag of one or two fits better
+    assert asym.lag_samples in (1, 2, 3)       # the README: a lag of one or two fits better

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import pytest
 
-from piezodesign.data import default_dbo_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,8 +15,7 @@ def _run(*args, timeout=600):
                           timeout=timeout, cwd=ROOT)
 
 
-@pytest.mark.skipif(default_dbo_dir() is None, reason="the DBO data folder ../shared/data/dbo is absent")
-def test_identify_dbo_writes_its_model(tmp_path):
+def test_identify_dbo_writes_its_model(tmp_path, dbo_dir):
     out = tmp_path / "dbo.json"
     proc = _run("scripts/identify_dbo.py", "-o", out)
     assert proc.returncode == 0, proc.stderr
