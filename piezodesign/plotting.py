@@ -230,6 +230,17 @@ def fig_error_overlay(results, axis=0, *, labels=None, target=None, max_points=N
     return fig
 
 
+def _split_lines(ax, t, y, split_s, max_points, lw, labels):
+    """``y`` over ``t`` as one line (``labels[0]``), or training and holdout parts split at ``split_s``."""
+    if split_s is None:
+        _line(ax, t, y, max_points, lw=lw, label=labels[0])
+        return
+    tr = t < split_s
+    _line(ax, t[tr], y[tr], max_points, lw=lw, label=labels[1])
+    _line(ax, t[~tr], y[~tr], max_points, lw=lw, label=labels[2])
+    ax.axvline(split_s, color="0.3", ls=":", lw=0.8)
+
+
 def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=None,
                              axis_name="X", title=None):
     """The open-loop identification input (Fig. 9): voltage against time, training and holdout."""
@@ -237,13 +248,7 @@ def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=
     v = np.asarray(v_V, float)
     fig, axs = _figure(size=(7.0, 3.0), target=target)
     ax = axs[0, 0]
-    if split_s is None:
-        _line(ax, t, v, max_points, lw=1.0, label="input")
-    else:
-        tr = t < split_s
-        _line(ax, t[tr], v[tr], max_points, lw=1.0, label="training")
-        _line(ax, t[~tr], v[~tr], max_points, lw=1.0, label="holdout (not fitted)")
-        ax.axvline(split_s, color="0.3", ls=":", lw=0.8)
+    _split_lines(ax, t, v, split_s, max_points, 1.0, ("input", "training", "holdout (not fitted)"))
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{axis_name} voltage (V)")
     ax.set_title(title or f"Identification input, {axis_name} axis (open loop)")
@@ -274,13 +279,7 @@ def fig_hysteresis_fit(t_s, v, y_meas, y_model, split_s=None, *, target=None, ma
     loop.legend(loc="best", fontsize="small")
     loop.set_title("loop: data and model")
     e = ym - y
-    if split_s is None:
-        _line(res, t, e, max_points, lw=0.7, label="model - data")
-    else:
-        tr = t < split_s
-        _line(res, t[tr], e[tr], max_points, lw=0.7, label="training")
-        _line(res, t[~tr], e[~tr], max_points, lw=0.7, label="holdout")
-        res.axvline(split_s, color="0.3", ls=":", lw=0.8)
+    _split_lines(res, t, e, split_s, max_points, 0.7, ("model - data", "training", "holdout"))
     res.set_xlabel("time (s)")
     res.set_ylabel(f"model error ({output_label.split('(')[-1].rstrip(')')})")
     res.grid(True, alpha=0.3)
