@@ -1,26 +1,87 @@
 """piezodesign: control design for multi-axis piezoelectric nanopositioners.
 
+The user-facing names are re-exported here (:data:`__all__`) and imported on first use,
+so ``import piezodesign`` (and ``import piezodesign.runtime``) stays light.
+
 The compiled kernels are cached by numba.  numba invalidates a cached function only
 when its own file changes, not when a function it calls (in another module) does, so
-the cache lives in a folder named after a hash of the modules that hold kernels
-(:data:`KERNEL_MODULES`; a module that adds one belongs there): any change to any of
+the cache lives in a folder named after a hash of every module of the package that
+compiles a kernel (found by reading the sources, no list to keep): any change to any of
 them starts a fresh cache.  ``NUMBA_CACHE_DIR`` sets the parent folder.
 """
 
 import hashlib
+import importlib
 import os
 from pathlib import Path
 
+__version__ = "0.1.0"
 
-KERNEL_MODULES = ("hysteresis", "rbf", "controllers", "smc", "pid", "simulate", "identification")
+_EXPORTS = {
+    # hysteresis
+    "PrandtlIshlinskii": "piezodesign.hysteresis.model",
+    "fit_hysteresis": "piezodesign.hysteresis.identification",
+    # stage
+    "Stage": "piezodesign.stage.plant",
+    "Axis": "piezodesign.stage.plant",
+    "p615_like": "piezodesign.stage.plant",
+    "linearize": "piezodesign.stage.plant",
+    "axis_model": "piezodesign.stage.plant",
+    "simulate": "piezodesign.stage.simulate",
+    "Reference": "piezodesign.stage.simulate",
+    "fit_dynamics": "piezodesign.stage.dynamics_fit",
+    # controllers
+    "SlidingModeController": "piezodesign.controllers.smc",
+    "SMCGains": "piezodesign.controllers.smc",
+    "PID": "piezodesign.controllers.pid",
+    "PIDGains": "piezodesign.controllers.pid",
+    "DesignSpec": "piezodesign.controllers.spec",
+    "design_smc": "piezodesign.controllers.smc_design",
+    "check_design": "piezodesign.controllers.stability",
+    # io
+    "load_measurement": "piezodesign.io.data",
+    "load_config": "piezodesign.io.config",
+    "load_stage": "piezodesign.io.config",
+    "save_controller": "piezodesign.io.artefacts",
+    "load_controller": "piezodesign.io.artefacts",
+    # study
+    "TASKS": "piezodesign.study.experiments",
+    "design_study": "piezodesign.study.experiments",
+    "validate_study": "piezodesign.study.experiments",
+    "compare": "piezodesign.study.experiments",
+    "run_task": "piezodesign.study.experiments",
+    "build_report": "piezodesign.study.report",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name):
+    """Import a re-exported name on first use (PEP 562)."""
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'piezodesign' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
+
+def _kernel_sources():
+    """The package's source files that compile a kernel, in a fixed order."""
+    here = Path(__file__).resolve().parent
+    return [f for f in sorted(here.rglob("*.py")) if "@njit" in f.read_text(encoding="utf-8")]
 
 
 def _kernel_cache_dir():
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for name in KERNEL_MODULES:
-        f = here / f"{name}.py"
-        h.update(f.name.encode())
+    for f in _kernel_sources():
+        h.update(f.relative_to(here).as_posix().encode())
         h.update(f.read_bytes())
     base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
@@ -34,4 +95,3 @@ def _set_kernel_cache():
 
 
 _set_kernel_cache()
-__version__ = "0.1.0"

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError
+from piezodesign.errors import ConfigError
 
 __all__ = ["number"]
 

@@ -4,7 +4,7 @@ Every function builds its axes on a :class:`matplotlib.figure.Figure` of its own
 ``target=``, on a given ``Figure`` or ``SubFigure``, e.g. one part of a report page) and
 returns that figure: no pyplot, no global state, nothing shown.  Save with
 :func:`save_figure` (atomic write) or ``fig.savefig``; assemble reports with ``PdfPages``
-(see :mod:`piezodesign.report`).  Positions are in um, voltages in V, time in s; axes are
+(see :mod:`piezodesign.study.report`).  Positions are in um, voltages in V, time in s; axes are
 labelled with their units.
 
 Long time series can be thinned for drawing with ``max_points``: each line keeps, in each
@@ -23,8 +23,8 @@ import warnings
 import numpy as np
 from matplotlib.figure import Figure
 
-from .errors import ConfigError
-from .fileio import write_atomic
+from piezodesign.errors import ConfigError
+from piezodesign.io.files import write_atomic
 
 __all__ = ["fig_coupling_effect", "fig_tracking", "fig_voltage", "fig_planar", "fig_bode",
            "fig_identification_input", "fig_hysteresis_fit", "fig_errors", "fig_comparison",

@@ -38,7 +38,7 @@ def assert_bound_holds(design):
 
 def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, boundary_um_per_s=None):
     """The Lyapunov function logged in ``result`` does not increase outside the boundary."""
-    from .stability import lyapunov_check
+    from piezodesign.controllers.stability import lyapunov_check
     c = lyapunov_check(result, axis, boundary_um_per_s=boundary_um_per_s, gains=gains, w_rad_s=w_rad_s)
     if not c.ok:
         raise AssertionError(

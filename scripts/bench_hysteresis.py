@@ -13,8 +13,8 @@ import time
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from piezodesign.hysteresis import play_bank
-from piezodesign.identification import QP_SOLVERS, default_thresholds, fit_weights_qp
+from piezodesign.hysteresis.model import play_bank
+from piezodesign.hysteresis.identification import QP_SOLVERS, default_thresholds, fit_weights_qp
 
 
 def best_time(fn, repeats):

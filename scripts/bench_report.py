@@ -24,8 +24,8 @@ def main():
     args = parser.parse_args()
 
     t = time.perf_counter()
-    from piezodesign import report
-    import piezodesign.experiments  # noqa: F401  (control, casadi, numba: the import cost)
+    from piezodesign.study import report
+    import piezodesign.study.experiments  # noqa: F401  (control, casadi, numba: the import cost)
     t_import = time.perf_counter() - t
 
     progress = report.Progress(enabled=False)

@@ -7,13 +7,13 @@ for 10 s at 10 kHz (100k periods), and measures in the same run:
 
 1. ``simulate`` with its compiled (numba) loop, after compilation; target <= 0.3 s;
 2. the *same* loop as plain Python: the simulator's ``_loop`` and every compiled function
-   it calls (controller step, ``pi_step``, ``pi_inverse_step``, ...) re-bound to their
+   it calls (controller step, ``hyst_step``, ``hyst_inverse_step``, ...) re-bound to their
    ``py_func`` sources, so the per-step maths is identical; run on a shorter horizon and
    extrapolated; target speed-up >= 25x;
 3. python-control: the same period written as the update function of a discrete-time
    ``control.nlsys`` and run by ``control.input_output_response`` on a shorter horizon,
    extrapolated; once with plain-Python kernels in the update, once with the compiled
-   controller step and ``pi_step`` called from it (python-control's own per-step cost).
+   controller step and ``hyst_step`` called from it (python-control's own per-step cost).
 
 Both references are checked against the compiled run on their horizon (maximum position
 difference), so the table compares the same computation.
@@ -60,17 +60,17 @@ def pure_python(func, memo=None):
 def setup(controller="pi"):
     """The default stage, the controller, the circle reference.
 
-    ``"pi"``: the PI comparator with inverse feedforward (``piezodesign.pid``; kp = 0.05,
+    ``"pi"``: the PI comparator with inverse feedforward (``piezodesign.controllers.pid``; kp = 0.05,
     ki = 100 /s, clipped to the amplifier), a closed loop on both axes;
     ``"feedforward"``: the inverse feedforward alone.
     """
-    from piezodesign.controllers import InverseFeedforward
-    from piezodesign.plant import p615_like
-    from piezodesign.simulate import circle
+    from piezodesign.controllers.base import InverseFeedforward
+    from piezodesign.stage.plant import p615_like
+    from piezodesign.stage.simulate import circle
     stage = p615_like()
     models = [a.hysteresis for a in stage.axes]
     if controller == "pi":
-        from piezodesign.pid import PID, PIDGains
+        from piezodesign.controllers.pid import PID, PIDGains
         ctrl = PID.for_stage(stage, models, PIDGains(kp=0.05, ki=100.0, name="PI"))
     else:
         ctrl = InverseFeedforward(models, stage.control_period_s)
@@ -79,7 +79,7 @@ def setup(controller="pi"):
 
 def run_with_loop(loop, stage, ctrl, ref, duration_s):
     """``simulate`` with its loop function replaced by ``loop`` (same setup, same arguments)."""
-    from piezodesign import simulate as sim
+    from piezodesign.stage import simulate as sim
     real = sim._loop
     sim._loop = loop
     try:
@@ -90,7 +90,7 @@ def run_with_loop(loop, stage, ctrl, ref, duration_s):
 
 def capture_loop_arguments(stage, ctrl, ref, duration_s):
     """The arguments ``simulate`` hands its loop, by name (copied before the loop runs)."""
-    from piezodesign import simulate as sim
+    from piezodesign.stage import simulate as sim
     real = sim._loop
     names = list(inspect.signature(real.py_func).parameters)
     captured = {}
@@ -106,18 +106,18 @@ def capture_loop_arguments(stage, ctrl, ref, duration_s):
 def python_control_run(a, duration_s, pure=False):
     """One loop period as a discrete ``nlsys`` update; run by ``input_output_response``.
 
-    The update calls the compiled controller step and ``pi_step`` (``pure=False``) or
+    The update calls the compiled controller step and ``hyst_step`` (``pure=False``) or
     their plain-Python copies (``pure=True``).
     """
     import control
 
-    from piezodesign.hysteresis import pi_step
+    from piezodesign.hysteresis.model import hyst_step
 
     step = a["step"]
-    a_pi_step = pi_step
+    a_pi_step = hyst_step
     if pure:
         memo = {}
-        step, a_pi_step = pure_python(step, memo), pure_python(pi_step, memo)
+        step, a_pi_step = pure_python(step, memo), pure_python(hyst_step, memo)
     cp, hp0, hp1 = a["cp"], a["hp0"], a["hp1"]
     Ad, Bd, dt, d = a["Ad"], a["Bd"], a["dt"], int(a["delay"])
     creep_w, creep_a, coup_nl = a["creep_w"], a["creep_a"], a["coup_nl"]
@@ -209,7 +209,7 @@ def main(argv=None):
                     help="PI + inverse feedforward (default) or the feedforward alone")
     args = ap.parse_args(argv)
 
-    from piezodesign import simulate as sim
+    from piezodesign.stage import simulate as sim
     stage, ctrl, ref = setup(args.controller)
     dt = stage.control_period_s
     n = int(round(args.duration / dt))

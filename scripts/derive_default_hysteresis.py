@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from piezodesign.data import default_dbo_dir, load_dbo
-from piezodesign.fileio import dumps_json, write_atomic
-from piezodesign.hysteresis import PrandtlIshlinskii
-from piezodesign.identification import fit_hysteresis
+from piezodesign.io.data import default_dbo_dir, load_dbo
+from piezodesign.io.files import dumps_json, write_atomic
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.hysteresis.identification import fit_hysteresis
 
 IN_SCALE = 100.0 / 3.6       # DAQ volts -> amplifier volts
 GAIN_UM_PER_V = 3.0          # 420 um over the -20..120 V range

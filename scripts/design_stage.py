@@ -5,7 +5,7 @@ Run:  python scripts/design_stage.py STAGE.toml [-o DIR] [--task ID ...] [--quie
 Copy reports/p615_default.toml, change what differs on your stage (its schema is in
 piezodesign/config.py), and run this.  It identifies the stage, designs SMC+RBF from the
 plant's own scale, tunes PD and PI, checks every stability condition, writes the three
-controllers as JSON artefacts (load them with piezodesign.artefacts.load_controller) and
+controllers as JSON artefacts (load them with piezodesign.io.artefacts.load_controller) and
 the design report with its metrics into DIR.  Exits 1 when a stability condition fails.
 """
 
@@ -13,12 +13,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from piezodesign.artefacts import save_controller
-from piezodesign.config import load_config
+from piezodesign.io.artefacts import save_controller
+from piezodesign.io.config import load_config
 from piezodesign.errors import PiezoDesignError
-from piezodesign.experiments import controllers_of, design_study
-from piezodesign.fileio import safe_output_path
-from piezodesign.report import build_report
+from piezodesign.study.experiments import controllers_of, design_study
+from piezodesign.io.files import safe_output_path
+from piezodesign.study.report import build_report
 
 
 def main():

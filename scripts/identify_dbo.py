@@ -10,10 +10,10 @@ figures side by side and writes the asymmetric model as JSON.
 import argparse
 import sys
 
-from piezodesign import fileio
-from piezodesign.data import default_dbo_dir, load_dbo
+from piezodesign.io import files as fileio
+from piezodesign.io.data import default_dbo_dir, load_dbo
 from piezodesign.errors import DataError
-from piezodesign.identification import fit_hysteresis
+from piezodesign.hysteresis.identification import fit_hysteresis
 
 # 1-based rows 11..4150 train (after the ten-row start-up transient), rows 4151..8027
 # validate; the split is at an input minimum, 200 samples per 1 Hz cycle.
@@ -23,7 +23,7 @@ TRAIN_ROWS, HOLDOUT_START = (10, 4150), 4150
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", metavar="DIR", help="folder with Model_Vi_Do.dat "
-                        "(default: found by piezodesign.data.default_dbo_dir)")
+                        "(default: found by piezodesign.io.data.default_dbo_dir)")
     parser.add_argument("-o", "--out", default="reports/out/dbo_asymmetric.json", metavar="OUT.json",
                         help="where to write the asymmetric model (default: %(default)s)")
     args = parser.parse_args()

@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from piezodesign.errors import PiezoDesignError
-from piezodesign.report import DEFAULT_OUT, build_report
+from piezodesign.study.report import DEFAULT_OUT, build_report
 
 
 def main():

@@ -21,7 +21,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "piezodesign"))
 @pytest.fixture(scope="session")
 def dbo_dir():
     """The measured DBO data folder; absent data skips locally but fails on CI, which has it."""
-    from piezodesign.data import default_dbo_dir
+    from piezodesign.io.data import default_dbo_dir
     d = default_dbo_dir()
     if d is None:
         msg = "DBO data not found (set PIEZODESIGN_DBO_DIR to shared/data/dbo)"

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from piezodesign.artefacts import controller_from_dict, controller_to_dict, load_controller
+from piezodesign.io.artefacts import controller_from_dict, controller_to_dict, load_controller
 from piezodesign.cli import main
 from piezodesign.errors import ConfigError
-from piezodesign.experiments import controllers_of, design_study, run_task
-from piezodesign.plant import p615_like
+from piezodesign.study.experiments import controllers_of, design_study, run_task
+from piezodesign.stage.plant import p615_like
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_simulate_rejects_bad_output_and_artefact(tmp_path, capsys):
 
 
 def test_artefact_errors_name_the_key():
-    from piezodesign.pid import PID, PIDGains
+    from piezodesign.controllers.pid import PID, PIDGains
     st = p615_like()
     c = PID.for_stage(st, [a.hysteresis for a in st.axes], PIDGains(ki=100.0, name="PI"), name="PI")
     d = controller_to_dict(c)

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from piezodesign import fileio
+from piezodesign.io import files as fileio
 from piezodesign.cli import main
-from piezodesign.hysteresis import PrandtlIshlinskii
+from piezodesign.hysteresis.model import PrandtlIshlinskii
 
 FS = 500.0
 KEYS = {"train_rms_pct", "train_max_pct", "holdout_rms_pct", "holdout_max_pct", "solve_s",

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from piezodesign import config
-from piezodesign.config import SCHEMA, load_stage, stage_from_dict, validate
+from piezodesign.io import config
+from piezodesign.io.config import SCHEMA, load_stage, stage_from_dict, validate
 from piezodesign.errors import ConfigError
-from piezodesign.fileio import dumps_json
-from piezodesign.hysteresis import PrandtlIshlinskii
-from piezodesign.plant import Stage, p615_like
+from piezodesign.io.files import dumps_json
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.stage.plant import Stage, p615_like
 
 DEFAULT_TOML = Path(__file__).resolve().parents[1] / "reports" / "p615_default.toml"
 

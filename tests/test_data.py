@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from piezodesign import data
-from piezodesign.data import Measurement, default_dbo_dir, load_dbo, load_measurement
+from piezodesign.io import data
+from piezodesign.io.data import Measurement, default_dbo_dir, load_dbo, load_measurement
 from piezodesign.errors import DataError, PiezoDesignError
 
 N = 60

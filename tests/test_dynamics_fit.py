@@ -6,9 +6,9 @@ import control
 import numpy as np
 import pytest
 
-from piezodesign.dynamics_fit import MIN_SAMPLES, DynamicsFit, arx_fit, excite_stage, fit_dynamics
+from piezodesign.stage.dynamics_fit import MIN_SAMPLES, DynamicsFit, arx_fit, excite_stage, fit_dynamics
 from piezodesign.errors import ConfigError, DataError
-from piezodesign.plant import Axis, p615_like
+from piezodesign.stage.plant import Axis, p615_like
 
 CHIRP = dict(kind="chirp", amplitude_V=0.5, duration_s=0.5, f0_Hz=20.0, f1_Hz=2000.0)
 STEP = dict(kind="step", amplitude_V=1.0, duration_s=0.1)

@@ -4,9 +4,9 @@ import os
 import numpy as np
 import pytest
 
-from piezodesign import fileio
+from piezodesign.io import files as fileio
 from piezodesign.errors import DataError, PiezoDesignError
-from piezodesign.fileio import dumps_json, load_json, loads_json, safe_output_path, write_atomic
+from piezodesign.io.files import dumps_json, load_json, loads_json, safe_output_path, write_atomic
 
 
 def test_write_atomic_creates_parents_and_replaces(tmp_path):

@@ -1,4 +1,4 @@
-"""Property tests for piezodesign.hysteresis (Prandtl–Ishlinskii models and kernels)."""
+"""Property tests for piezodesign.hysteresis.model (Prandtl–Ishlinskii models and kernels)."""
 
 import json
 
@@ -7,10 +7,10 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from piezodesign import hysteresis as hmod
+from piezodesign.hysteresis import model as hmod
 from piezodesign.errors import ModelError, NotInvertibleError, PiezoDesignError
-from piezodesign.hysteresis import (
-    INITIAL_HISTORIES, PrandtlIshlinskii, pi_evaluate, pi_inverse_step, pi_invert, pi_step,
+from piezodesign.hysteresis.model import (
+    INITIAL_HISTORIES, PrandtlIshlinskii, hyst_evaluate, hyst_inverse_step, hyst_invert, hyst_step,
     play_bank, play_operator, state_size,
 )
 
@@ -201,7 +201,7 @@ def test_initial_state_consistent(model, v0, history):
     assert s[r.size] == v0 and s[r.size + 1] == 0.0
     # consistency means the first sample at v0 moves no operator
     s2 = s.copy()
-    pi_step(model.pack(), s2, v0, DT)
+    hyst_step(model.pack(), s2, v0, DT)
     np.testing.assert_array_equal(s2[: r.size], s[: r.size])
 
 
@@ -379,8 +379,8 @@ def test_invert_checks_before_computing(monkeypatch):
     def boom(*args, **kwargs):
         raise AssertionError("computed something before checking invertibility")
 
-    monkeypatch.setattr(hmod, "pi_invert", boom)
-    monkeypatch.setattr(hmod, "pi_inverse_step", boom)
+    monkeypatch.setattr(hmod, "hyst_invert", boom)
+    monkeypatch.setattr(hmod, "hyst_inverse_step", boom)
     monkeypatch.setattr(PrandtlIshlinskii, "pack", boom)
     monkeypatch.setattr(PrandtlIshlinskii, "initial_state", boom)
     bad = PrandtlIshlinskii([0.0, 1.0], [1.0, -2.0])
@@ -557,8 +557,8 @@ def test_pi_step_loop_equals_pi_evaluate(model, v, history):
     hp = model.pack()
     s_loop = model.initial_state(v[0], history)
     s_vec = s_loop.copy()
-    y_loop = np.array([pi_step(hp, s_loop, vk, DT) for vk in v])
-    y_vec = pi_evaluate(hp, s_vec, v, DT)
+    y_loop = np.array([hyst_step(hp, s_loop, vk, DT) for vk in v])
+    y_vec = hyst_evaluate(hp, s_vec, v, DT)
     np.testing.assert_array_equal(y_loop, y_vec)
     np.testing.assert_array_equal(s_loop, s_vec)
     np.testing.assert_array_equal(y_vec, model.evaluate(v, dt=DT, history=history))
@@ -570,8 +570,8 @@ def test_pi_inverse_step_loop_equals_pi_invert(model, y, v0, history):
     hp = model.pack()
     s_loop = model.initial_state(v0, history)
     s_vec = s_loop.copy()
-    v_loop = np.array([pi_inverse_step(hp, s_loop, yk, DT) for yk in y])
-    v_vec = pi_invert(hp, s_vec, y, DT)
+    v_loop = np.array([hyst_inverse_step(hp, s_loop, yk, DT) for yk in y])
+    v_vec = hyst_invert(hp, s_vec, y, DT)
     np.testing.assert_array_equal(v_loop, v_vec)
     np.testing.assert_array_equal(s_loop, s_vec)
     np.testing.assert_array_equal(v_vec, model.invert(y, dt=DT, v0=v0, history=history))
@@ -584,8 +584,8 @@ def test_inverse_step_leaves_forward_state(model, y, v0):
     s_inv = model.initial_state(v0)
     s_fwd = s_inv.copy()
     for yk in y:
-        vk = pi_inverse_step(hp, s_inv, yk, DT)
-        yk_back = pi_step(hp, s_fwd, vk, DT)
+        vk = hyst_inverse_step(hp, s_inv, yk, DT)
+        yk_back = hyst_step(hp, s_fwd, vk, DT)
         assert abs(yk_back - yk) <= 1e-9 * scale_of(y)
         np.testing.assert_allclose(s_inv, s_fwd, rtol=0, atol=1e-9 * scale_of(y))
         s_fwd[:] = s_inv  # keep them in lock-step (no drift across samples)

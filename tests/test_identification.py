@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from scipy.optimize import nnls
 
-from piezodesign import fileio
-from piezodesign.data import Measurement, load_dbo
+from piezodesign.io import files as fileio
+from piezodesign.io.data import Measurement, load_dbo
 from piezodesign.errors import DataError, IdentificationError
-from piezodesign.hysteresis import PrandtlIshlinskii, play_bank
-from piezodesign.identification import (
+from piezodesign.hysteresis.model import PrandtlIshlinskii, play_bank
+from piezodesign.hysteresis.identification import (
     QP_SOLVERS, default_thresholds, fit_hysteresis, fit_weights_qp, model_error)
 
 FS = 1000.0

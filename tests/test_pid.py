@@ -1,4 +1,4 @@
-"""The PD/PI comparator kernel (piezodesign.pid) in closed loop with the simulated stage.
+"""The PD/PI comparator kernel (piezodesign.controllers.pid) in closed loop with the simulated stage.
 
 "PI" is the Proportional–Integral controller here (paper.md, reading note 1).
 """
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from piezodesign.errors import ConfigError
-from piezodesign.hysteresis import PrandtlIshlinskii
-from piezodesign.pid import PID, PIDGains, discrete_coefficients
-from piezodesign.plant import EFFECTS, axis_model, p615_like
-from piezodesign.simulate import Reference, simulate, step_reference
-from piezodesign import tuning
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.controllers.pid import PID, PIDGains, discrete_coefficients
+from piezodesign.stage.plant import EFFECTS, axis_model, p615_like
+from piezodesign.stage.simulate import Reference, simulate, step_reference
+from piezodesign.controllers import tuning
 
 # A small classical hysteresis model, so these tests do not depend on the default stage's data.
 HYST = PrandtlIshlinskii([0.0, 5.0, 10.0, 20.0], [2.0, 0.3, 0.2, 0.1], offset=1.0)

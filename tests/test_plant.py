@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from piezodesign.controllers import OpenLoop
+from piezodesign.controllers.base import OpenLoop
 from piezodesign.errors import ConfigError
-from piezodesign.hysteresis import PrandtlIshlinskii
-from piezodesign.plant import (EFFECTS, Axis, Stage, axis_model, coupling_gain, discretize,
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.stage.plant import (EFFECTS, Axis, Stage, axis_model, coupling_gain, discretize,
                                linear_part, linearize, p615_like)
-from piezodesign.simulate import Reference, simulate
+from piezodesign.stage.simulate import Reference, simulate
 
 
 @pytest.fixture(scope="module")

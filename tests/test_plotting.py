@@ -7,7 +7,7 @@ from matplotlib.figure import Figure
 
 from piezodesign import plotting
 from piezodesign.errors import ConfigError
-from piezodesign.simulate import SimulationResult
+from piezodesign.stage.simulate import SimulationResult
 
 UM = "\u00b5m"
 

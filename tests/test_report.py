@@ -21,7 +21,9 @@ from pathlib import Path
 
 import pytest
 
-from piezodesign import fileio, report
+from piezodesign.io import files as fileio
+from piezodesign.cli import report as report_cli
+from piezodesign.study import report
 from piezodesign.errors import ConfigError, DataError
 
 EPOCH = 1_700_000_000                     # 2023-11-14 22:13:20 UTC
@@ -37,7 +39,7 @@ SECTIONS = ("Summary", "1. The stage", "2. The linearised model", "3. Hysteresis
 
 _TWIN = """
 import sys
-from piezodesign.report import build_report
+from piezodesign.study.report import build_report
 r = build_report(out=sys.argv[1], quiet=True)
 print(r.n_pages)
 """
@@ -281,7 +283,7 @@ def test_a_failed_run_leaves_the_earlier_report_untouched(built, tmp_path, monke
 
     # an early step raises (the study itself): nothing is written either
     monkeypatch.undo()
-    from piezodesign import experiments
+    from piezodesign.study import experiments
 
     def fail(*a, **kw):
         raise RuntimeError("injected failure in the design")
@@ -366,10 +368,10 @@ def test_progress_lines_only_when_enabled():
 def test_cli_parser_and_command(monkeypatch, capsys, tmp_path):
     parser = argparse.ArgumentParser(prog="piezodesign")
     sub = parser.add_subparsers(dest="command")
-    report.add_parser(sub)
+    report_cli.add_parser(sub)
     args = parser.parse_args(["report", "my.toml", "-o", "x/y.pdf", "--quiet", "--task", "circle",
                               "--no-ablation"])
-    assert args.handler is report.cmd_report
+    assert args.handler is report_cli.run
     assert (args.config, args.out, args.quiet, args.task, args.no_ablation) == ("my.toml", "x/y.pdf", True,
                                                                                  ["circle"], True)
     args = parser.parse_args(["report"])
@@ -385,14 +387,14 @@ def test_cli_parser_and_command(monkeypatch, capsys, tmp_path):
         seen.update(config=config, out=out, **kw)
         return fake_result
 
-    monkeypatch.setattr(report, "build_report", fake)
-    assert report.cmd_report(args) == 0
+    monkeypatch.setattr(report_cli, "build_report", fake)
+    assert report_cli.run(args) == 0
     out = capsys.readouterr().out
     assert "(2 pages)" in out and "1 agree with the paper" in out and "claim B" in out
     assert seen == {"config": None, "out": str(report.DEFAULT_OUT), "tasks": None, "dbo_dir": None,
                     "ablation": True, "quiet": False}
-    assert report.cmd_report(parser.parse_args(["report", "--json"])) == 0
+    assert report_cli.run(parser.parse_args(["report", "--json"])) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["pages"] == 2 and doc["summary"] == statements
     with pytest.raises(DataError, match="not a folder"):
-        report.cmd_report(parser.parse_args(["report", "--data", str(tmp_path / "none")]))
+        report_cli.run(parser.parse_args(["report", "--data", str(tmp_path / "none")]))

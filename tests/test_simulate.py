@@ -9,11 +9,11 @@ import pytest
 from numba import njit
 
 from piezodesign import plotting
-from piezodesign.controllers import Controller, InverseFeedforward, OpenLoop, hysteresis_views
+from piezodesign.controllers.base import Controller, InverseFeedforward, OpenLoop, hysteresis_views
 from piezodesign.errors import SimulationError
-from piezodesign.hysteresis import pi_inverse_step
-from piezodesign.plant import EFFECTS, linear_part, linearize, p615_like
-from piezodesign.simulate import (Reference, SimulationResult, circle, multisine, simulate,
+from piezodesign.hysteresis.model import hyst_inverse_step
+from piezodesign.stage.plant import EFFECTS, linear_part, linearize, p615_like
+from piezodesign.stage.simulate import (Reference, SimulationResult, circle, multisine, simulate,
                                   sine_with_y_drive, step_reference, tracking_metrics,
                                   triangle_voltage)
 
@@ -36,7 +36,7 @@ def open_loop(stage):
 
 
 # ---------------------------------------------------------------- a test controller
-# not cached: a cached kernel keeps the pi_inverse_step it was compiled with when
+# not cached: a cached kernel keeps the hyst_inverse_step it was compiled with when
 # hysteresis.py changes (numba does not track that dependency)
 @njit(cache=False)
 def _integral_step(p, s, t, y_meas, ref, v_out, log):
@@ -51,8 +51,8 @@ def _integral_step(p, s, t, y_meas, ref, v_out, log):
     bias = p[po + 2]
     for i in range(2):
         s[so + i] += ki * dt * (ref[i, 0] - y_meas[i])
-    v_out[0] = pi_inverse_step(hp0, hs0, ref[0, 0] + s[so], dt) + bias
-    v_out[1] = pi_inverse_step(hp1, hs1, ref[1, 0] + s[so + 1], dt) + bias
+    v_out[0] = hyst_inverse_step(hp0, hs0, ref[0, 0] + s[so], dt) + bias
+    v_out[1] = hyst_inverse_step(hp1, hs1, ref[1, 0] + s[so + 1], dt) + bias
     log[0] = s[so]
     log[1] = s[so + 1]
 

@@ -7,12 +7,12 @@ import pytest
 import scipy.signal
 
 from piezodesign.errors import ConfigError, DesignError
-from piezodesign.experiments import CONTROLLERS, TASKS, compare, controllers_of, design_study
-from piezodesign.plant import linear_part, p615_like
-from piezodesign.rbf import SubNetwork
-from piezodesign.simulate import sine_with_y_drive, simulate
-from piezodesign.smc import SlidingModeController, SMCGains
-from piezodesign.smc_design import OperatingSet, design_smc, paper_gains
+from piezodesign.study.experiments import CONTROLLERS, TASKS, compare, controllers_of, design_study
+from piezodesign.stage.plant import linear_part, p615_like
+from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.stage.simulate import sine_with_y_drive, simulate
+from piezodesign.controllers.smc import SlidingModeController, SMCGains
+from piezodesign.controllers.smc_design import OperatingSet, design_smc, paper_gains
 
 
 def _nets():

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from piezodesign.errors import ConfigError, StabilityConditionError
-from piezodesign.plant import linear_part, p615_like
-from piezodesign.rbf import SubNetwork
-from piezodesign.simulate import circle, simulate
-from piezodesign.smc import SlidingModeController, SMCGains
-from piezodesign.stability import (check_design, estimate_delta_eps, estimate_perturbation,
+from piezodesign.stage.plant import linear_part, p615_like
+from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.stage.simulate import circle, simulate
+from piezodesign.controllers.smc import SlidingModeController, SMCGains
+from piezodesign.controllers.stability import (check_design, estimate_delta_eps, estimate_perturbation,
                                    identified_G, lyapunov_check)
 
 W_N = 2 * np.pi * 450.0
@@ -109,7 +109,7 @@ W_SLOW = 2 * np.pi * 20.0
 
 @pytest.fixture(scope="module")
 def slow_stage():
-    from piezodesign.plant import Axis
+    from piezodesign.stage.plant import Axis
     st = p615_like()
     axes = tuple(Axis.from_modal(20.0, 0.05, 0.1, linear_part(a.hysteresis), a.name) for a in st.axes)
     st = dataclasses.replace(st, axes=axes, perturbation_um=(0.3, 0.3), perturbation_freq_Hz=(3.0, 4.0))

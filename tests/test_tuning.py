@@ -1,4 +1,4 @@
-"""PD/PI tuning with python-control (piezodesign.tuning) on the discrete loop with delay.
+"""PD/PI tuning with python-control (piezodesign.controllers.tuning) on the discrete loop with delay.
 
 "PI" is the Proportional–Integral controller here (paper.md, reading note 1).
 """
@@ -9,10 +9,10 @@ import control
 import numpy as np
 import pytest
 
-from piezodesign import tuning
+from piezodesign.controllers import tuning
 from piezodesign.errors import ConfigError, DesignError
-from piezodesign.pid import PIDGains
-from piezodesign.plant import axis_model, linearize, p615_like
+from piezodesign.controllers.pid import PIDGains
+from piezodesign.stage.plant import axis_model, linearize, p615_like
 
 DT = 1e-4
 

@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 
 from piezodesign.cli import main
-from piezodesign.config import design_from_dict, load_config
+from piezodesign.io.config import design_from_dict, load_config
 from piezodesign.errors import ConfigError
-from piezodesign.experiments import DesignSpec
-from piezodesign.simulate import circle, simulate
-from piezodesign.stability import BoundReport, Check, PerturbationBound
+from piezodesign.controllers.spec import DesignSpec
+from piezodesign.stage.simulate import circle, simulate
+from piezodesign.controllers.stability import BoundReport, Check, PerturbationBound
 from piezodesign.testing import assert_bound_holds, assert_tracks
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,8 +84,8 @@ def test_assert_bound_holds_says_what_failed():
 
 
 def test_assert_tracks_names_the_axis_and_the_number():
-    from piezodesign.controllers import InverseFeedforward
-    from piezodesign.plant import p615_like
+    from piezodesign.controllers.base import InverseFeedforward
+    from piezodesign.stage.plant import p615_like
     st = p615_like()
     r = simulate(st, InverseFeedforward([a.hysteresis for a in st.axes], st.control_period_s),
                  circle(), 0.2)

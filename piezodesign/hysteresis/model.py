@@ -25,7 +25,7 @@ and the dead-zone part inverted the same way.  The inverse operators' state is d
 from the forward play-operator state at every sample, ``q_i = s_i p_i + sum_{j>i} w_j p_j``,
 so forward model and inverse share one state and the inverse always starts consistent.
 
-The sample-by-sample kernels (:func:`pi_step`, :func:`pi_inverse_step`) are the single
+The sample-by-sample kernels (:func:`hyst_step`, :func:`hyst_inverse_step`) are the single
 implementation used by the simulator, the controllers and the runtime module.  They take
 the model packed into one float array (see :meth:`PrandtlIshlinskii.pack`).
 """
@@ -37,11 +37,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .errors import ModelError, NotInvertibleError
+from piezodesign.errors import ModelError, NotInvertibleError
 
 __all__ = [
-    "PrandtlIshlinskii", "play_operator", "play_bank", "pi_step", "pi_inverse_step",
-    "pi_evaluate", "pi_invert", "state_size", "INITIAL_HISTORIES",
+    "PrandtlIshlinskii", "play_operator", "play_bank", "hyst_step", "hyst_inverse_step",
+    "hyst_evaluate", "hyst_invert", "state_size", "INITIAL_HISTORIES",
 ]
 
 # Packed layout: header, then arrays.
@@ -126,7 +126,7 @@ def _advance(hp, state, v, dt):
 
 
 @njit(cache=True)
-def pi_step(hp, state, v, dt):
+def hyst_step(hp, state, v, dt):
     """Forward model, one sample: apply input ``v``, update ``state``, return the output."""
     n = int(hp[0])
     m = int(hp[1])
@@ -145,10 +145,10 @@ def pi_step(hp, state, v, dt):
 
 
 @njit(cache=True)
-def pi_inverse_step(hp, state, y, dt):
+def hyst_inverse_step(hp, state, y, dt):
     """Inverse model, one sample: the input ``v`` whose forward output is ``y``.
 
-    Updates ``state`` exactly as :func:`pi_step` would with that ``v``, so forward
+    Updates ``state`` exactly as :func:`hyst_step` would with that ``v``, so forward
     and inverse stay one consistent state machine.
     """
     n = int(hp[0])
@@ -193,20 +193,20 @@ def pi_inverse_step(hp, state, y, dt):
 
 
 @njit(cache=True)
-def pi_evaluate(hp, state, v, dt):
+def hyst_evaluate(hp, state, v, dt):
     """Forward model over a signal (updates ``state``)."""
     y = np.empty(v.shape[0])
     for k in range(v.shape[0]):
-        y[k] = pi_step(hp, state, v[k], dt)
+        y[k] = hyst_step(hp, state, v[k], dt)
     return y
 
 
 @njit(cache=True)
-def pi_invert(hp, state, y, dt):
+def hyst_invert(hp, state, y, dt):
     """Inverse model over a signal (updates ``state``)."""
     v = np.empty(y.shape[0])
     for k in range(y.shape[0]):
-        v[k] = pi_inverse_step(hp, state, y[k], dt)
+        v[k] = hyst_inverse_step(hp, state, y[k], dt)
     return v
 
 
@@ -348,7 +348,7 @@ class PrandtlIshlinskii:
 
     # ---- packing for the compiled kernels
     def pack(self):
-        """The model as one float array for :func:`pi_step` / :func:`pi_inverse_step`.
+        """The model as one float array for :func:`hyst_step` / :func:`hyst_inverse_step`.
 
         Layout: ``[n, m, offset, a, rate_max, tau, r(n), w(n), d(m), g(m), d'(m), g'(m)]``
         where ``d', g'`` describe the inverse dead-zone part (zeros when not invertible).
@@ -403,9 +403,9 @@ class PrandtlIshlinskii:
         dt = 1e-3
         hp = self.pack()
         state = self.initial_state(v_rest, history)
-        y_rest = pi_step(hp, state.copy(), v_rest, dt)
-        v = pi_invert(hp, state, np.linspace(y_rest, float(y_target), int(ramp_s / dt)), dt)
-        y = pi_evaluate(hp, state, np.full(int(hold_s / dt), v[-1]), dt)
+        y_rest = hyst_step(hp, state.copy(), v_rest, dt)
+        v = hyst_invert(hp, state, np.linspace(y_rest, float(y_target), int(ramp_s / dt)), dt)
+        y = hyst_evaluate(hp, state, np.full(int(hold_s / dt), v[-1]), dt)
         return state, float(y[-1])
 
     def _dt(self, dt):
@@ -428,7 +428,7 @@ class PrandtlIshlinskii:
         """
         v = np.ascontiguousarray(v, dtype=float)
         s = self.initial_state(v[0], history) if state is None else np.array(state, dtype=float)
-        return pi_evaluate(self.pack(), s, v, self._dt(dt))
+        return hyst_evaluate(self.pack(), s, v, self._dt(dt))
 
     def invert(self, y, dt=None, state=None, v0=None, history="relaxed"):
         """Input signal that makes the model output ``y`` (the inverse feedforward).
@@ -445,12 +445,12 @@ class PrandtlIshlinskii:
             if v0 is None:
                 v0 = self._start_input(y[0], history, hp, dt)
             state = self.initial_state(v0, history)
-        return pi_invert(hp, np.array(state, dtype=float), y, dt)
+        return hyst_invert(hp, np.array(state, dtype=float), y, dt)
 
     def _start_input(self, y0, history, hp, dt):
         """The input ``v0`` at which :meth:`initial_state` of ``history`` outputs ``y0``."""
         if history == "virgin":
-            return pi_inverse_step(hp, self.initial_state(0.0, "relaxed"), y0, dt)
+            return hyst_inverse_step(hp, self.initial_state(0.0, "relaxed"), y0, dt)
         n, m = self.thresholds.size, self.deadzone_thresholds.size
         base = _HDR + 2 * n + 2 * m
         u = y0 - self.offset

@@ -6,7 +6,7 @@ identified axis (natural frequency ``w``, damping ``zeta``, control period ``dt`
 computation delay) to gains with the mapping below, and checks the result on the
 linearised discrete loop with python-control.
 
-The mapping.  In the controller's displacement-equivalent units (see :mod:`piezodesign.smc`)
+The mapping.  In the controller's displacement-equivalent units (see :mod:`piezodesign.controllers.smc`)
 the sliding variable obeys ``(1/w^2) S' + eta S = ...`` within the boundary layer, where
 ``eta = eta1 + eta2 / phi``; the networks act on ``S`` like an integrator of gain
 ``K_I = 4 gamma_bias + sum_sub K_sub sum_l sigma_l^2`` (``sum_l sigma_l^2 ~ sqrt(pi)``
@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError, DesignError
-from .rbf import SubNetwork
-from .smc import SMCGains
+from piezodesign.errors import ConfigError, DesignError
+from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.controllers.smc import SMCGains
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
            "smc_loop", "design_smc", "SUM_SIGMA2"]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataError
+from piezodesign.errors import DataError
 
 __all__ = ["write_atomic", "dumps_json", "loads_json", "load_json", "safe_output_path"]
 

@@ -1,7 +1,7 @@
 """The paper report: every experiment of the paper on a stage, as one PDF and one metrics file.
 
-``build_report()`` runs the paper's study (:mod:`piezodesign.experiments`) on the default
-P-615-like stage, or on the stage and design of a TOML file (:func:`piezodesign.config.load_config`),
+``build_report()`` runs the paper's study (:mod:`piezodesign.study.experiments`) on the default
+P-615-like stage, or on the stage and design of a TOML file (:func:`piezodesign.io.config.load_config`),
 and writes
 
 * ``OUT.pdf``, a multi-page report (matplotlib ``PdfPages``): the stage and its
@@ -23,7 +23,7 @@ Both files are written to temporary files in the output folder and moved into pl
 only when everything has succeeded: a failed or interrupted run leaves an earlier report
 untouched.  With ``SOURCE_DATE_EPOCH`` set, two runs give the same bytes.
 
-Command line (wired into :mod:`piezodesign.cli` by :func:`add_parser`)::
+Command line (:mod:`piezodesign.cli.report`)::
 
     piezodesign report                          # the paper's study on the default stage
     piezodesign report my_stage.toml -o out/my_stage.pdf
@@ -46,15 +46,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, fileio
-from .errors import ConfigError, DataError, SimulationError
+from piezodesign import __version__
+from piezodesign.io import files as fileio
+from piezodesign.errors import ConfigError, DataError, SimulationError
 
 __all__ = ["build_report", "compute_report", "render_report", "resolve_outputs", "dbo_identification",
-           "ReportData", "ReportResult", "Progress", "THRESHOLDS", "SCHEMA", "DEFAULT_OUT", "add_parser",
+           "ReportData", "ReportResult", "Progress", "THRESHOLDS", "SCHEMA", "DEFAULT_OUT",
            "cmd_report", "get_path"]
 
 #: Identifier of the metrics file layout (``metrics["schema"]``); see ``reports/metrics_schema.md``.
-SCHEMA = "piezodesign.report.metrics/1"
+SCHEMA = "piezodesign.study.report.metrics/1"
 #: Where ``piezodesign report`` writes without ``-o`` (relative to the working folder).
 DEFAULT_OUT = Path("reports") / "out" / "paper_report.pdf"
 
@@ -217,7 +218,7 @@ def resolve_outputs(out=None, out_dir=None, config=None):
 
     ``out`` is the PDF's path (default :data:`DEFAULT_OUT`); with ``out_dir``, ``out`` is a
     name inside that folder.  Either way the name is resolved inside its folder with
-    :func:`piezodesign.fileio.safe_output_path`: a name that leads outside it (``..``, an
+    :func:`piezodesign.io.files.safe_output_path`: a name that leads outside it (``..``, an
     absolute name with ``out_dir``, a symbolic link pointing elsewhere) is refused, as is a
     name not ending in ``.pdf`` or one that would overwrite ``config``.
     """
@@ -274,12 +275,10 @@ def _poles(sys_):
 def _identification_record(stage, axis, seed, decimate=10):
     """The open-loop record :func:`experiments.identify_hysteresis_on_stage` fits (same input,
     same seed): ``(t_s, v_V, y_um, split_index)``, for Figs. 9 and 10."""
-    from .controllers import OpenLoop
-    from .experiments import IDENT_HOLDOUT_V, IDENT_TRAIN_V
-    from .simulate import simulate, voltage_path
+    from piezodesign.study.experiments import IDENT_HOLDOUT_V, IDENT_TRAIN_V
+    from piezodesign.stage.simulate import simulate, voltage_path
     ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
-    ctrl = OpenLoop((1.0, 1.0), (0.0, 0.0), stage.control_period_s)   # never acts: voltage-driven
-    res = simulate(stage, ctrl, ref, float(knots[-1]), seed=seed)
+    res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
     v = res.v_applied_V[::decimate, axis]
     y = res.y_meas_um[::decimate, axis]
     rate = 1.0 / (stage.control_period_s * decimate)
@@ -290,8 +289,8 @@ def _identification_record(stage, axis, seed, decimate=10):
 def _prediction(model, meas, lag, history=None):
     """Model output on a measurement (``history`` None: the best initial history, as the
     identification estimates the holdout's state); ``(y_model, y_aligned, history)``."""
-    from .hysteresis import INITIAL_HISTORIES
-    from .identification import model_error
+    from piezodesign.hysteresis.model import INITIAL_HISTORIES
+    from piezodesign.hysteresis.identification import model_error
     best = None
     for h in ((history,) if history else INITIAL_HISTORIES):
         rms, _, res = model_error(model, meas, lag, h)
@@ -358,12 +357,12 @@ def dbo_identification(dbo_dir=None):
     """Identify the classical and asymmetric models on the measured DBO data, as
     ``scripts/identify_dbo.py`` does.
 
-    ``dbo_dir`` None: :func:`piezodesign.data.default_dbo_dir`; False: skip.  Returns
+    ``dbo_dir`` None: :func:`piezodesign.io.data.default_dbo_dir`; False: skip.  Returns
     ``(metrics dict, Fig. 10 record or None)``; when the data are not there the dict says
     so (``available`` false, ``skipped`` the reason) instead of raising.
     """
-    from .data import default_dbo_dir, load_dbo
-    from .identification import fit_hysteresis
+    from piezodesign.io.data import default_dbo_dir, load_dbo
+    from piezodesign.hysteresis.identification import fit_hysteresis
     if dbo_dir is False:
         return {"available": False, "skipped": "skipped on request (no measured data used)"}, None
     folder = default_dbo_dir() if dbo_dir is None else Path(dbo_dir)
@@ -389,13 +388,13 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     Parameters
     ----------
     config : str or path-like, optional
-        A stage TOML file (:func:`piezodesign.config.load_config`); default the P-615-like
-        default stage and :class:`~piezodesign.experiments.DesignSpec`.
+        A stage TOML file (:func:`piezodesign.io.config.load_config`); default the P-615-like
+        default stage and :class:`~piezodesign.controllers.spec.DesignSpec`.
     tasks : sequence of str, optional
-        Task ids of :data:`piezodesign.experiments.TASKS` (default all): a reduced report
+        Task ids of :data:`piezodesign.study.experiments.TASKS` (default all): a reduced report
         runs fewer experiments through the same code and leaves out the pages of the others.
     dbo_dir : path-like or False, optional
-        The DBO data folder (default :func:`piezodesign.data.default_dbo_dir`); False skips
+        The DBO data folder (default :func:`piezodesign.io.data.default_dbo_dir`); False skips
         the measured-data identification (the report says so).
     ablation : bool
         Run the rate-independent ablation.
@@ -405,9 +404,9 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     -------
     ReportData
     """
-    from . import experiments as ex
-    from .config import load_config
-    from .plant import axis_model, linearize, p615_like
+    from piezodesign.study import experiments as ex
+    from piezodesign.io.config import load_config
+    from piezodesign.stage.plant import axis_model, linearize, p615_like
 
     progress = Progress(False) if progress is None else progress
     all_tasks = list(ex.TASKS)
@@ -423,7 +422,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     progress.total = 9 + len(tasks) + (1 if ablation else 0)
 
     if config is None:
-        stage, spec, source = p615_like(), ex.DesignSpec(), "default P-615-like stage (piezodesign.plant.p615_like)"
+        stage, spec, source = p615_like(), ex.DesignSpec(), "default P-615-like stage (piezodesign.stage.plant.p615_like)"
     else:
         stage, spec = load_config(config)
         source = str(config)
@@ -447,7 +446,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
 
     # ---- identification on the simulated stage (Figs. 9, 10)
     with progress.step("identification records (Figs. 9, 10)"):
-        from .data import Measurement
+        from piezodesign.io.data import Measurement
         ident = {}
         records = {}
         for i, name in enumerate("xy"):
@@ -457,7 +456,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
             train = Measurement(t[:split], v[:split], y[:split], rate, "train", "v", "y")
             hold = Measurement(t[split:], v[split:], y[split:], rate, "holdout", "v", "y")
             records[name], h_ho = _fit_record(r, train, hold)
-            from .identification import model_error
+            from piezodesign.hysteresis.identification import model_error
             rms_check = model_error(r.model, train, r.lag_samples, r.initial_history)[0]
             d = _ident_dict(r)
             d.update({
@@ -484,7 +483,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
 
     # ---- linearised models
     with progress.step("linearised models (python-control)"):
-        from .smc_design import smc_loop
+        from piezodesign.controllers.smc_design import smc_loop
         lin = {"operating_point_um": list(LINEAR_OP_UM), "axes": {}, "smc_loop": {}}
         sys2 = linearize(stage, LINEAR_OP_UM)
         lin["coupled_poles"] = _poles(sys2)
@@ -509,7 +508,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
         M["linear_model"] = lin
 
     # ---- gains
-    from .smc_design import PAPER_TABLE1, PAPER_TABLE2, paper_gains
+    from piezodesign.controllers.smc_design import PAPER_TABLE1, PAPER_TABLE2, paper_gains
     design = {"paper_table1": {"K": list(PAPER_TABLE1["K"]), "lambda": PAPER_TABLE1["lambda"],
                                "eta1": PAPER_TABLE1["eta1"], "eta2": PAPER_TABLE1["eta2"]},
               "paper_table2": {k: list(v) for k, v in PAPER_TABLE2.items()}, "axes": {}}
@@ -550,7 +549,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     rows.sort(key=lambda r: (order[r[0]], tasks.index(r[1])))     # experiments.compare's order
 
     with progress.step("inverse feedforward alone"):
-        from .controllers import InverseFeedforward
+        from piezodesign.controllers.base import InverseFeedforward
         ff = InverseFeedforward(study.models, stage.control_period_s)
         ff_metrics = {}
         for task in tasks:
@@ -579,7 +578,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
 
     # ---- stability
     with progress.step("stability bound and Lyapunov check (validate_study)"):
-        from .stability import check_design
+        from piezodesign.controllers.stability import check_design
         task_v = "circle" if "circle" in tasks else tasks[0]
         val = ex.validate_study(study, task_v)
         vd = val.to_dict()
@@ -601,9 +600,9 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
 
     # ---- Fig. 3
     with progress.step("coupling effect (Fig. 3)"):
-        from .pid import PID, PIDGains
-        from .plant import linear_part
-        from .simulate import simulate, sine_with_y_drive
+        from piezodesign.controllers.pid import PID, PIDGains
+        from piezodesign.stage.plant import linear_part
+        from piezodesign.stage.simulate import simulate, sine_with_y_drive
         straight = tuple(linear_part(m) for m in study.models)
         loop = PID.for_stage(stage, straight, PIDGains(ki=FIG3_KI_PER_S, name="I"), name="I + straight-line inverse")
         held = simulate(stage, loop, sine_with_y_drive(y_drive=(50.0, 0.0, 10.0)), FIG3_DURATION_S, seed=spec.seed)
@@ -937,7 +936,7 @@ class _Page:
         self.text(s, size=10.0, weight="bold")
 
     def table(self, columns, rows, **kw):
-        from .plotting import draw_table
+        from piezodesign.plotting import draw_table
         kw.setdefault("fontsize", 8.0)
         columns = [_units(c) for c in columns]
         rows = [[_units(c) for c in r] for r in rows]
@@ -965,7 +964,7 @@ def _units(s):
 
 
 def _draw_text(page, s, size, width, **kw):
-    from .plotting import draw_text
+    from piezodesign.plotting import draw_text
     return draw_text(page.ax, page.y, s, fontsize=size, height_in=page.height_in, width_chars=width, **kw)
 
 
@@ -990,7 +989,7 @@ _RUN_COLS = ["controller", "axis", "RMS error (um)", "max error (um)", "chatteri
 
 def _pages(data, M, N):
     """The report's pages: a list of ``(title, plot_frac, draw(page))``."""
-    from . import plotting as P
+    from piezodesign import plotting as P
     ex_tasks = M["report"]["tasks"]
     st = M["stage"]
     R = data.results
@@ -1479,7 +1478,7 @@ def render_report(data, pdf_path, metrics_path, *, progress=None):
     M["report"]["n_pages"] = len(titles)
     date = _source_date()
     meta = {"Title": f"piezodesign paper report: {M['report']['stage_source']}",
-            "Author": "piezodesign", "Creator": f"piezodesign {__version__} (piezodesign.report)",
+            "Author": "piezodesign", "Creator": f"piezodesign {__version__} (piezodesign.study.report)",
             "Subject": "Robust control with unknown dynamic estimation for multi-axial piezoelectric actuators: "
                        "the paper's experiments in simulation",
             "Keywords": "piezo, hysteresis, Prandtl-Ishlinskii, sliding mode, RBF, report"}
@@ -1592,68 +1591,3 @@ def build_report(config=None, out=None, *, out_dir=None, tasks=None, dbo_dir=Non
 
 
 # ---------------------------------------------------------------- command line
-_REPORT_HELP = """\
-Run the paper's study on a stage and write a multi-page PDF report with a metrics file
-beside it (same name, .json): the stage and its assumptions, the linearised model, the
-hysteresis identification (simulated stage and the measured DBO data), inverse
-feedforward alone, the designed gains beside the paper's Tables 1 and 2, the stability
-bound and the Lyapunov check, Fig. 3, the experiments of Sections 4.1-4.3 (Figs. 11-20),
-a comparison of every controller on every task, a rate-dependence ablation, and a
-summary of where the simulation agrees with the paper, generated from the numbers.
-
-Without CONFIG.toml: the default P-615-like stage.  The files are replaced only when the
-whole run succeeds.  Progress goes to stderr on a terminal.  With SOURCE_DATE_EPOCH set,
-two runs give identical files.
-"""
-
-_REPORT_EXAMPLE = """\
-examples:
-  piezodesign report
-  piezodesign report my_stage.toml -o reports/out/my_stage.pdf --quiet
-  piezodesign report --task circle --no-ablation -o /tmp/quick.pdf
-"""
-
-
-def add_parser(subparsers):
-    """Add the ``report`` subcommand to an ``argparse`` subparsers object; returns its parser."""
-    import argparse
-    from .experiments import TASKS
-    p = subparsers.add_parser("report", help="build the paper report (PDF) and its metrics (JSON)",
-                              description=_REPORT_HELP, epilog=_REPORT_EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("config", metavar="CONFIG.toml", nargs="?",
-                   help="stage and design file (default: the P-615-like default stage)")
-    p.add_argument("-o", "--out", default=str(DEFAULT_OUT), metavar="OUT.pdf",
-                   help="report path; the metrics go to OUT.json (default: %(default)s)")
-    p.add_argument("--data", metavar="DIR",
-                   help="folder of the measured DBO data (default: $PIEZODESIGN_DBO_DIR or ../shared/data/dbo; "
-                        "skipped with a note when absent)")
-    p.add_argument("--task", action="append", choices=list(TASKS), metavar="TASK",
-                   help=f"run only this task (repeatable; default all: {', '.join(TASKS)})")
-    p.add_argument("--no-ablation", action="store_true", help="leave out the rate-dependence ablation")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--json", action="store_true",
-                   help="print the paths, page count and summary as one JSON object")
-    p.set_defaults(handler=cmd_report)
-    return p
-
-
-def cmd_report(args) -> int:
-    """The ``report`` subcommand: 0 when the report is written (errors raise PiezoDesignError)."""
-    if args.data is not None and not Path(args.data).is_dir():
-        raise DataError(f"--data {args.data}: not a folder")
-    r = build_report(args.config, args.out, tasks=args.task, dbo_dir=args.data,
-                     ablation=not args.no_ablation, quiet=args.quiet)
-    S = r.metrics["summary"]
-    if args.json:
-        print(fileio.dumps_json({"command": "report", "config": args.config, "pdf": str(r.pdf_path),
-                                 "metrics": str(r.metrics_path), "pages": r.n_pages,
-                                 "summary": S["statements"]}))
-    else:
-        print(f"report written to {r.pdf_path} ({r.n_pages} pages), metrics to {r.metrics_path}")
-        print(f"summary: {S['n_agree']} agree with the paper, {S['n_differ']} differ, "
-              f"{S['n_not_judged']} not judged")
-        for s in S["statements"]:
-            tag = {True: "agrees ", False: "differs", None: "n/j    "}[s["agrees"]]
-            print(f"  [{tag}] {s['paper']}")
-    return 0

@@ -1,7 +1,7 @@
 """Tuning of the PD and PI comparator controllers with python-control.
 
 Naming (paper.md, reading note 1): "PI" here is the Proportional–Integral controller of
-:mod:`piezodesign.pid`, never the Prandtl–Ishlinskii hysteresis model.
+:mod:`piezodesign.controllers.pid`, never the Prandtl–Ishlinskii hysteresis model.
 
 The loop that is designed and checked is the **discrete** loop the simulator and a real
 controller run, per axis::
@@ -11,7 +11,7 @@ controller run, per axis::
 with ``G`` the compensated axis of Eq. (10) (``axis_model``), the exact zero-order-hold
 discretisation at the control period (``plant.discretize``), ``d`` periods of computation
 delay as a pure ``z^{-d}`` (no Pade approximation), and ``C(z)`` exactly the backward-Euler
-controller the kernel runs (:func:`piezodesign.pid.discrete_coefficients`).  Every result is
+controller the kernel runs (:func:`piezodesign.controllers.pid.discrete_coefficients`).  Every result is
 checked with ``control.stability_margins`` and the poles of ``control.feedback(L, 1)``.
 
 python-control has no PID auto-tuner, and its margins jump to ``inf``/``nan`` when a
@@ -48,10 +48,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import number as _num
-from .errors import ConfigError, DesignError
-from .pid import PIDGains, discrete_coefficients
-from .plant import axis_model, discretize
+from piezodesign.checks import number as _num
+from piezodesign.errors import ConfigError, DesignError
+from piezodesign.controllers.pid import PIDGains, discrete_coefficients
+from piezodesign.stage.plant import axis_model, discretize
 
 __all__ = ["TuningResult", "loop_plant", "pid_tf", "analyze_loop", "tune_pi", "tune_pd",
            "best_pd", "design_comparators", "default_comparators"]

@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from .checks import number as _finite
-from .errors import ConfigError
-from .hysteresis import PrandtlIshlinskii
+from piezodesign.checks import number as _finite
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis.model import PrandtlIshlinskii
 
 __all__ = ["Axis", "Stage", "EFFECTS", "linearize", "axis_model", "discretize",
            "coupling_gain", "linear_part", "p615_like"]
@@ -299,7 +299,7 @@ def discretize(sys, dt_s, method="zoh"):
 # ---------------------------------------------------------------- the default stage
 def p615_like(hysteresis=None):
     """A P-615-NanoCube-like stage (see ``notes`` for where each figure comes from)."""
-    from .default_stage import default_hysteresis
+    from piezodesign.stage.default import default_hysteresis
     h = default_hysteresis() if hysteresis is None else hysteresis
     notes = {
         "travel_um": "420 um in X and Y: the paper, Section 4 (P-615 NanoCube).",

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .errors import ConfigError
+from piezodesign.errors import ConfigError
 
 __all__ = ["SubNetwork", "rbf_activations", "fit_offline", "SUBNETS"]
 

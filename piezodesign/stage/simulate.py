@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .errors import ConfigError, SimulationError
-from .hysteresis import pi_evaluate, pi_step
+from piezodesign.errors import ConfigError, SimulationError
+from piezodesign.hysteresis.model import hyst_evaluate, hyst_step
 
 __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
            "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "voltage_path",
@@ -181,8 +181,8 @@ def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
         for i in range(2):
             dv = min(dv_max, max(-dv_max, queue[0, i] - v_amp[i]))
             v_amp[i] = min(v_hi, max(v_lo, v_amp[i] + dv))
-        uh0 = pi_step(hp0, hs0, v_amp[0], dt)
-        uh1 = pi_step(hp1, hs1, v_amp[1], dt)
+        uh0 = hyst_step(hp0, hs0, v_amp[0], dt)
+        uh1 = hyst_step(hp1, hs1, v_amp[1], dt)
         for i in range(2):
             uh = uh0 if i == 0 else uh1
             acc = (1.0 - nc * creep_w[0]) * uh if nc > 0 else uh
@@ -215,10 +215,30 @@ def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
     return N
 
 
+@njit(cache=True)
+def _voltage_only_step(p, s, t, y_meas, ref, v_out, log):
+    v_out[0] = 0.0
+    v_out[1] = 0.0
+
+
+class _VoltageOnly:
+    """No controller: the reference's voltage override, 0 V where it has none."""
+
+    kernel = staticmethod(_voltage_only_step)
+    log_names = ()
+    name = "voltage drive"
+
+    def __init__(self, dt_s):
+        self.dt_s = dt_s
+
+    def setup(self, y0_um=(0.0, 0.0)):
+        return np.zeros(1), np.zeros(1)
+
+
 def _advanced(model, ramp, v_hold, hold=50):
     """``(state, output)`` of ``model`` after ``ramp`` from 'falling' at 0 V, then ``hold`` ms at ``v_hold``."""
     state = model.initial_state(0.0, "falling")
-    y = pi_evaluate(model.pack(), state, np.concatenate([ramp, np.full(hold, v_hold)]), 1e-3)
+    y = hyst_evaluate(model.pack(), state, np.concatenate([ramp, np.full(hold, v_hold)]), 1e-3)
     return state, float(y[-1])
 
 
@@ -283,8 +303,11 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
 
     Parameters
     ----------
-    stage : piezodesign.plant.Stage
-    controller : piezodesign.controllers.Controller
+    stage : piezodesign.stage.plant.Stage
+    controller : piezodesign.controllers.base.Controller or None
+        Any object with ``kernel``, ``setup``, ``dt_s``, ``log_names`` and ``name`` (the
+        controller interface); ``None`` for an open-loop run on the reference's voltage
+        override, axes without one held at 0 V.
     reference : Reference
     duration_s : float
     seed : int
@@ -306,6 +329,10 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     dt = stage.control_period_s
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"duration_s must be positive and finite, got {duration_s!r}")
+    if controller is None:
+        if reference.voltage is None:
+            raise ConfigError("controller=None needs a reference with a voltage override")
+        controller = _VoltageOnly(dt)
     if abs(controller.dt_s - dt) > 1e-12 * dt:
         raise ConfigError(f"the controller runs at {controller.dt_s} s but the stage at {dt} s")
     n = int(round(duration_s / dt))

@@ -34,7 +34,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
-from .errors import ConfigError, DataError
+from piezodesign.errors import ConfigError, DataError
 
 __all__ = ["DynamicsFit", "fit_dynamics", "arx_fit", "excite_stage", "MIN_SAMPLES"]
 
@@ -109,8 +109,8 @@ class DynamicsFit:
         return m, 2 * self.damping_ratio * w * m, m * w * w
 
     def to_axis(self, hysteresis, *, mass_kg=None, stiffness_N_per_m=None, name="x"):
-        """A :class:`~piezodesign.plant.Axis` with the fitted dynamics."""
-        from .plant import Axis
+        """A :class:`~piezodesign.stage.plant.Axis` with the fitted dynamics."""
+        from piezodesign.stage.plant import Axis
         m, c, k = self.mck(mass_kg, stiffness_N_per_m)
         return Axis(m, c, k, hysteresis, name)
 
@@ -342,8 +342,7 @@ def excite_stage(stage, kind="chirp", amplitude_V=1.0, duration_s=0.5, f0_Hz=10.
         For a bad argument, or an excitation the amplifier would distort (outside its
         range or faster than its slew limit).
     """
-    from .controllers import OpenLoop
-    from .simulate import Reference, simulate
+    from piezodesign.stage.simulate import Reference, simulate
 
     dt = stage.control_period_s
     if kind not in ("chirp", "step"):
@@ -399,7 +398,6 @@ def excite_stage(stage, kind="chirp", amplitude_V=1.0, duration_s=0.5, f0_Hz=10.
     zeros = lambda t: np.zeros((t.size, 2))  # noqa: E731
     ref = Reference(f"{kind} excitation", zeros, zeros, zeros, voltage,
                     f"{kind} of {amplitude_V:g} V around {operating_V:g} V on axis {'xy'[axis]}")
-    ctrl = OpenLoop((1.0, 1.0), (0.0, 0.0), dt)
-    res = simulate(stage, ctrl, ref, settle_s + duration_s, seed=seed)
+    res = simulate(stage, None, ref, settle_s + duration_s, seed=seed)
     sel = res.t_s >= t_on - 0.5 * dt
     return res.t_s[sel] - res.t_s[sel][0], res.v_cmd_V[sel, axis].copy(), res.y_meas_um[sel, axis].copy()

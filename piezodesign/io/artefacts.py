@@ -3,19 +3,19 @@ same controller (same kernel, same parameter arrays) by :func:`load_controller`.
 
 Format ``piezodesign.controller/1``: an object with ``format``, ``kind`` (``"smc"`` or
 ``"pid"``), ``name``, ``dt_s``, ``models`` (two hysteresis models, see
-:meth:`~piezodesign.hysteresis.PrandtlIshlinskii.to_dict`) and the kind's own keys.
+:meth:`~piezodesign.hysteresis.model.PrandtlIshlinskii.to_dict`) and the kind's own keys.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .errors import ConfigError, ModelError
-from .fileio import dumps_json, load_json, write_atomic
-from .hysteresis import PrandtlIshlinskii
-from .pid import PID, PIDGains
-from .rbf import SubNetwork
-from .smc import SMCGains, SlidingModeController
+from piezodesign.errors import ConfigError, ModelError
+from piezodesign.io.files import dumps_json, load_json, write_atomic
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.controllers.pid import PID, PIDGains
+from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.controllers.smc import SMCGains, SlidingModeController
 
 __all__ = ["FORMAT", "controller_to_dict", "controller_from_dict", "save_controller", "load_controller"]
 

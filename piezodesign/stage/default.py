@@ -5,11 +5,11 @@
 says how it was rescaled; the package ships the model, not the data.
 """
 
+import json
 from functools import lru_cache
 from pathlib import Path
 
-from .fileio import load_json
-from .hysteresis import PrandtlIshlinskii
+from piezodesign.hysteresis.model import PrandtlIshlinskii
 
 __all__ = ["default_hysteresis"]
 
@@ -19,4 +19,4 @@ _PATH = Path(__file__).with_name("default_hysteresis.json")
 @lru_cache(maxsize=1)
 def default_hysteresis():
     """The P-615-like stage's true hysteresis (V to um): asymmetric, rate-dependent, 40 operators."""
-    return PrandtlIshlinskii.from_dict(load_json(_PATH)["model"], source=str(_PATH))
+    return PrandtlIshlinskii.from_dict(json.loads(_PATH.read_text())["model"], source=str(_PATH))

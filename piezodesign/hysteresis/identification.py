@@ -1,6 +1,6 @@
 """Identification of Prandtl–Ishlinskii hysteresis models from measured input/output data.
 
-:func:`fit_hysteresis` fits a :class:`~piezodesign.hysteresis.PrandtlIshlinskii` model in
+:func:`fit_hysteresis` fits a :class:`~piezodesign.hysteresis.model.PrandtlIshlinskii` model in
 two stages:
 
 1. **Weight QP.**  With the play thresholds fixed, the output is linear in the weights,
@@ -38,8 +38,8 @@ from numba import njit
 from scipy.optimize import minimize_scalar
 from scipy.signal import lfilter
 
-from .errors import DataError, IdentificationError
-from .hysteresis import INITIAL_HISTORIES, PrandtlIshlinskii, play_bank
+from piezodesign.errors import DataError, IdentificationError
+from piezodesign.hysteresis.model import INITIAL_HISTORIES, PrandtlIshlinskii, play_bank
 
 __all__ = ["KINDS", "QP_SOLVERS", "WeightFit", "IdentificationResult", "fit_weights_qp",
            "fit_hysteresis", "model_error", "default_thresholds"]
@@ -252,7 +252,7 @@ def model_error(model, measurement, lag_samples=0, initial_history="relaxed", *,
     measurement : Measurement
     lag_samples : int
     initial_history : str
-        One of :data:`~piezodesign.hysteresis.INITIAL_HISTORIES`.
+        One of :data:`~piezodesign.hysteresis.model.INITIAL_HISTORIES`.
     warmup_samples : int
         Leading samples of the residual left out of the figures.
 
@@ -441,7 +441,7 @@ def fit_hysteresis(train, holdout=None, *, kind="classical", n_operators=10, n_d
         Output sample ``k`` responds to input sample ``k - lag``.  None: try 0..3 and
         keep the best training fit.
     initial_history : str
-        One of :data:`~piezodesign.hysteresis.INITIAL_HISTORIES`, or ``"auto"``: try
+        One of :data:`~piezodesign.hysteresis.model.INITIAL_HISTORIES`, or ``"auto"``: try
         each on the training data and keep the best; the holdout's initial state is
         then estimated the same way (a state, not a parameter, as in the usual
         validation practice) and named in `notes`.

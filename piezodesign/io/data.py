@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataError
+from piezodesign.errors import DataError
 
 __all__ = ["Measurement", "load_measurement", "default_dbo_dir", "load_dbo"]
 

@@ -8,7 +8,7 @@ and delay differ from what the controllers are designed with (reading note 8):
 2. identify each axis' linear dynamics and small-signal gain through the identified
    inverse from chirps (:func:`identify_dynamics_on_stage`), and the axes coupling from a
    sweep of the other axis (:func:`identify_coupling_on_stage`);
-3. design SMC+RBF from those (:func:`piezodesign.smc_design.design_smc`), with ``|P|``
+3. design SMC+RBF from those (:func:`piezodesign.controllers.smc_design.design_smc`), with ``|P|``
    from the held-out hysteresis error and ``delta_eps`` from the offline network fit,
    and check every stability condition (:func:`design_study`);
 4. run every controller on every task of Sections 4.1-4.3 and measure (:func:`compare`).
@@ -22,18 +22,18 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from .controllers import OpenLoop
-from .data import Measurement
-from .dynamics_fit import excite_stage, fit_dynamics
-from .errors import ConfigError
-from .hysteresis import pi_evaluate
-from .identification import fit_hysteresis
-from .pid import PID
-from .simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
-from .smc import SlidingModeController
-from .smc_design import OperatingSet, design_smc, paper_gains
-from .stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
-from .tuning import best_pd, tune_pi
+from piezodesign.io.data import Measurement
+from piezodesign.controllers.spec import DesignSpec
+from piezodesign.stage.dynamics_fit import excite_stage, fit_dynamics
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis.model import hyst_evaluate
+from piezodesign.hysteresis.identification import fit_hysteresis
+from piezodesign.controllers.pid import PID
+from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
+from piezodesign.controllers.smc import SlidingModeController
+from piezodesign.controllers.smc_design import OperatingSet, design_smc, paper_gains
+from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
+from piezodesign.controllers.tuning import best_pd, tune_pi
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
            "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "design_study",
@@ -66,37 +66,6 @@ TASKS = {
 CONTROLLERS = ("SMC+RBF", "SMC alone", "SMC+RBF paper gains", "PD", "PI")
 
 
-@dataclass(frozen=True)
-class DesignSpec:
-    """What the design aims for, and optional overrides of the designed SMC gains.
-
-    Parameters
-    ----------
-    gain_margin_dB, phase_margin_deg : float
-        Margins of the SMC+RBF loop (and of the PD; the PI uses ``gain_margin_dB`` and a
-        peak sensitivity of 2).
-    bias_share, eta2_factor, n_centres, sigma_mod_per_s :
-        See :func:`piezodesign.smc_design.design_smc`.
-    n_operators : int
-        Play operators of the identified hysteresis models.
-    eta2_um, lambda_per_s, eta1_s : float, optional
-        Replace the designed values (to check a gain of one's own).
-    seed : int
-    """
-
-    gain_margin_dB: float = 6.0
-    phase_margin_deg: float = 30.0
-    bias_share: float = 0.5
-    eta2_factor: float = 1.5
-    n_centres: int = 30
-    sigma_mod_per_s: float = 0.05
-    n_operators: int = 20
-    eta2_um: float | None = None
-    lambda_per_s: float | None = None
-    eta1_s: float | None = None
-    seed: int = 0
-
-
 #: Identification input: two periods of Fig. 9 (0-100 V triangle, 0.125 Hz), minor loops
 #: closing in on 50 V and a full fall to 0 V (training); from there, where the full fall has
 #: set every operator's state, a different set of minor loops (holdout).
@@ -117,7 +86,7 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
     ``min_slope_fraction`` of the mean slope.
     """
     ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
-    res = simulate(stage, _voltage_only(stage), ref, float(knots[-1]), seed=seed)
+    res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
     v = res.v_applied_V[::decimate, axis]
     y = res.y_meas_um[::decimate, axis]
     rate = 1.0 / (stage.control_period_s * decimate)
@@ -128,11 +97,6 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
     mean_slope = float(np.ptp(train.output) / np.ptp(train.input))
     return fit_hysteresis(train, hold, kind=kind, n_operators=n_operators, lag_samples=0,
                           initial_history="auto", min_slope=min_slope_fraction * mean_slope)
-
-
-def _voltage_only(stage):
-    """A controller for runs where the reference drives every axis by voltage."""
-    return OpenLoop((1.0, 1.0), (0.0, 0.0), stage.control_period_s)
 
 
 def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 50.0, 80.0)):
@@ -149,8 +113,8 @@ def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 
         t, v, y = excite_stage(stage, "chirp", amplitude_V=0.5, duration_s=0.5, f0_Hz=10.0,
                                f1_Hz=2000.0, seed=seed + k, axis=axis, operating_V=v_op)
         state = model.initial_state(0.0, "falling")
-        pi_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
-        u = pi_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
+        hyst_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
+        u = hyst_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
         fits.append(fit_dynamics(u, y, stage.control_period_s, delay_samples="auto"))
     return tuple(fits)
 
@@ -168,7 +132,7 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
     hold = ref.voltage
     volt = lambda t: np.where(np.arange(2)[None, :] == axis, 50.0, hold(t))  # noqa: E731
     ref = Reference("coupling", ref.position, ref.velocity, ref.acceleration, volt)
-    res = simulate(stage, _voltage_only(stage), ref, float(knots[-1]), seed=seed)
+    res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
     L = stage.travel_um
     xi = res.y_meas_um[::10, axis]
     xj = res.y_meas_um[::10, j] / L
@@ -358,7 +322,7 @@ class Validation:
 
 def validate_study(study, task="circle"):
     """Check the design's conditions, and the Lyapunov function along one simulated task."""
-    from .stability import lyapunov_check
+    from piezodesign.controllers.stability import lyapunov_check
     c = controllers_of(study)["SMC+RBF"]
     res, metrics = run_task(study.stage, c, task, seed=study.spec.seed)
     checks = []

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError, StabilityConditionError
-from .rbf import SUBNETS, fit_offline
+from piezodesign.errors import ConfigError, StabilityConditionError
+from piezodesign.controllers.rbf import SUBNETS, fit_offline
 
 __all__ = ["PerturbationBound", "estimate_perturbation", "NetworkFit", "estimate_delta_eps",
            "identified_G", "Check", "BoundReport", "check_design", "LyapunovCheck", "lyapunov_check"]
@@ -153,7 +153,7 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
     strict : bool
         Raise :class:`StabilityConditionError` (carrying the report) when a check fails.
     """
-    from .smc_design import SUM_SIGMA2, smc_loop
+    from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
     import control
 
     checks = []

@@ -1,8 +1,8 @@
 """Stage description files (TOML): the schema, loading and validation.
 
-A stage file describes a 2-axis stage (:class:`piezodesign.plant.Stage`).  Every key is
+A stage file describes a 2-axis stage (:class:`piezodesign.stage.plant.Stage`).  Every key is
 optional: a missing section or key takes the value of the P-615-like default stage
-(:func:`piezodesign.plant.p615_like`), so an empty file is the default stage.
+(:func:`piezodesign.stage.plant.p615_like`), so an empty file is the default stage.
 ``reports/p615_default.toml`` is that default written out in full, with where each
 figure comes from.
 
@@ -69,7 +69,7 @@ got -1``; an unknown key comes with a did-you-mean suggestion, a TOML syntax err
 its line.
 
 ``[design]`` is read by :func:`design_from_dict` into a
-:class:`~piezodesign.experiments.DesignSpec`; every key is optional.
+:class:`~piezodesign.controllers.spec.DesignSpec`; every key is optional.
 
 Extending the schema
 --------------------
@@ -91,10 +91,11 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ConfigError, DataError, ModelError
-from .fileio import load_json
-from .hysteresis import PrandtlIshlinskii
-from .plant import EFFECTS, Axis, Stage, p615_like
+from piezodesign.errors import ConfigError, DataError, ModelError
+from piezodesign.io.files import load_json
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.controllers.spec import DesignSpec
+from piezodesign.stage.plant import EFFECTS, Axis, Stage, p615_like
 
 __all__ = ["Key", "SCHEMA", "STAGE_KEYS", "AXIS_KEYS", "AXIS_NAMES", "DESIGN_KEYS", "read_toml",
            "validate", "load_stage", "stage_from_dict", "design_from_dict", "load_config"]
@@ -406,7 +407,7 @@ def _update_notes(stage, default, source, effects_off):
 
 
 def stage_from_dict(d, source="<dict>", *, base_dir=None):
-    """A :class:`~piezodesign.plant.Stage` from a parsed stage document.
+    """A :class:`~piezodesign.stage.plant.Stage` from a parsed stage document.
 
     Parameters
     ----------
@@ -484,8 +485,7 @@ def load_stage(path):
 
 
 def design_from_dict(d, source="<dict>"):
-    """The :class:`~piezodesign.experiments.DesignSpec` of a document's ``[design]`` section."""
-    from .experiments import DesignSpec
+    """The :class:`~piezodesign.controllers.spec.DesignSpec` of a document's ``[design]`` section."""
     cfg = validate(d, source).get("design", {})
     if cfg.get("bias_share", 0.0) > 1.0:
         raise ConfigError(f"{source}: design.bias_share must be at most 1, got {cfg['bias_share']:g}")

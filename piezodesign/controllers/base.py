@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .errors import ConfigError
-from .hysteresis import PrandtlIshlinskii, pi_inverse_step
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis.model import PrandtlIshlinskii, hyst_inverse_step
 
 __all__ = ["Controller", "OpenLoop", "InverseFeedforward", "pack_controller",
            "hysteresis_views"]
@@ -44,8 +44,8 @@ def hysteresis_views(p, s):
 def pack_controller(models, own_params, own_state, y0_um):
     """Parameter and state arrays: two packed inverse models, then the controller's own.
 
-    The hysteresis states start as the stage does in :func:`piezodesign.simulate.simulate`
-    (:meth:`~piezodesign.hysteresis.PrandtlIshlinskii.settled_state` at ``y0_um``), so the
+    The hysteresis states start as the stage does in :func:`piezodesign.stage.simulate.simulate`
+    (:meth:`~piezodesign.hysteresis.model.PrandtlIshlinskii.settled_state` at ``y0_um``), so the
     inverse starts on the same branch as the stage it compensates.
     """
     hp = [m.pack() for m in models]
@@ -94,8 +94,8 @@ class Controller:
 def _feedforward_step(p, s, t, y_meas, ref, v_out, log):
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po]
-    v_out[0] = pi_inverse_step(hp0, hs0, ref[0, 0], dt)
-    v_out[1] = pi_inverse_step(hp1, hs1, ref[1, 0], dt)
+    v_out[0] = hyst_inverse_step(hp0, hs0, ref[0, 0], dt)
+    v_out[1] = hyst_inverse_step(hp1, hs1, ref[1, 0], dt)
     log[0] = ref[0, 0] - y_meas[0]
     log[1] = ref[1, 0] - y_meas[1]
 

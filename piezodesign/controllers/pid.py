@@ -24,7 +24,7 @@ Discretisation: **backward Euler** for both dynamic terms of
 Backward Euler keeps the derivative filter's pole at ``a`` in ``[0, 1)`` for every
 ``tf_s`` (Tustin puts it on the negative real axis for ``tf_s < T/2``, which rings at
 the Nyquist frequency) and adds no delay to the integral.  The design in
-:mod:`piezodesign.tuning` uses exactly this ``C(z)`` (:func:`discrete_coefficients`),
+:mod:`piezodesign.controllers.tuning` uses exactly this ``C(z)`` (:func:`discrete_coefficients`),
 so no approximation sits between the tuned margins and the kernel.
 
 Saturation: the voltage is clipped to the amplifier range the controller is given and,
@@ -47,10 +47,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .controllers import Controller, hysteresis_views
-from .checks import number
-from .errors import ConfigError
-from .hysteresis import pi_inverse_step, pi_step
+from piezodesign.controllers.base import Controller, hysteresis_views
+from piezodesign.checks import number
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis.model import hyst_inverse_step, hyst_step
 
 __all__ = ["PIDGains", "PID", "discrete_coefficients"]
 
@@ -155,13 +155,13 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, 
     m = hs.shape[0]
     for j in range(m):
         scratch[j] = hs[j]
-    v = pi_inverse_step(hp, hs, u, dt)
+    v = hyst_inverse_step(hp, hs, u, dt)
     if v > v_hi or v < v_lo:
         vc = v_hi if v > v_hi else v_lo
         # rewind the compensator and move it with the voltage that is really applied
         for j in range(m):
             hs[j] = scratch[j]
-        pi_step(hp, hs, vc, dt)
+        hyst_step(hp, hs, vc, dt)
         if aw and ((v > v_hi and kiT * e > 0.0) or (v < v_lo and kiT * e < 0.0)):
             i_new = s[sb]  # clamping: no integration further into the limit
         v = vc

@@ -1,6 +1,6 @@
 """Sliding-mode control: model-based (Eq. 12), with RBF estimation (Eqs. 16-22, 28, 30-31), alone.
 
-Units.  The plant is written per unit stiffness (see :mod:`piezodesign.plant`), so the
+Units.  The plant is written per unit stiffness (see :mod:`piezodesign.stage.plant`), so the
 controller's command ``u`` and everything added to it are displacement-equivalent (um):
 ``G``, ``eta2``, ``|P|`` and ``delta_eps`` in um, ``eta1`` in s (it multiplies ``S`` in
 um/s), ``lambda`` in 1/s, the adaptation gains ``Gamma`` dimensionless.  A gain given
@@ -21,7 +21,7 @@ with ``Gamma_sub = diag(gamma_bias, K_sub, ..., K_sub)`` (Eq. 31 has ``gamma_bia
 Model-based ``G`` uses the consistent sign of the coupling (reading note 2):
 ``G = (1/w^2)(xdd_d - lambda de) + (2 zeta / w) xdot + x - C_i(x_j)``.
 
-Practical options, all off in :func:`piezodesign.smc_design.paper_gains`: network inputs
+Practical options, all off in :func:`piezodesign.controllers.smc_design.paper_gains`: network inputs
 taken from the reference; a boundary layer ``sat(S / phi)`` in
 place of ``sgn(S)``; a first-order filtered velocity in place of the raw backward
 difference; sigma-modification and a weight bound (bounded adaptation); adaptation
@@ -35,10 +35,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba import njit
 
-from .controllers import Controller, hysteresis_views
-from .errors import ConfigError
-from .hysteresis import pi_inverse_step
-from .rbf import SUBNETS, SubNetwork, rbf_activations
+from piezodesign.controllers.base import Controller, hysteresis_views
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis.model import hyst_inverse_step
+from piezodesign.controllers.rbf import SUBNETS, SubNetwork, rbf_activations
 
 __all__ = ["SMCGains", "SlidingModeController", "smc_layout"]
 
@@ -214,7 +214,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     else:
         sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
     u = ghat - p[1] * S - p[2] * sw
-    v = pi_inverse_step(hp, hs, u, dt)
+    v = hyst_inverse_step(hp, hs, u, dt)
     # adaptation (28), with the optional bounds
     wnorm = 0.0
     if p[4] != 0.0:

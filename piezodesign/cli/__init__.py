@@ -1,0 +1,53 @@
+"""The ``piezodesign`` command line: one module per subcommand.
+
+Each subcommand module has ``add_parser(subparsers)`` and ``run(args)``, which returns
+the exit code: 0 success, 1 a check failed, 2 bad input (any piezodesign error, or a
+file that cannot be read or written: the message goes to stderr as
+``piezodesign: error: ...``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from piezodesign.cli import design, identify, report, simulate, validate
+from piezodesign.cli.common import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
+from piezodesign.errors import PiezoDesignError
+
+__all__ = ["main", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT"]
+
+#: the subcommands, in ``--help`` order
+SUBCOMMANDS = (identify, validate, design, simulate, report)
+
+
+def main(argv=None) -> int:
+    """Run the command line; return the exit code."""
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        return args.handler(args)
+    except (PiezoDesignError, OSError) as exc:
+        print(f"piezodesign: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="piezodesign",
+        description="Control design for piezoelectric nanopositioners: identify hysteresis "
+                    "models, design and validate controllers, simulate the paper's experiments "
+                    "and write the design report.",
+        epilog="exit codes: 0 success, 1 a check failed, 2 bad input.  "
+               "Run 'piezodesign COMMAND --help' for a command's options.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    for module in SUBCOMMANDS:
+        module.add_parser(sub)
+    return parser

@@ -1,0 +1,38 @@
+"""What a design aims for: margins, network size, and optional gain overrides."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["DesignSpec"]
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """What the design aims for, and optional overrides of the designed SMC gains.
+
+    Parameters
+    ----------
+    gain_margin_dB, phase_margin_deg : float
+        Margins of the SMC+RBF loop (and of the PD; the PI uses ``gain_margin_dB`` and a
+        peak sensitivity of 2).
+    bias_share, eta2_factor, n_centres, sigma_mod_per_s :
+        See :func:`piezodesign.controllers.smc_design.design_smc`.
+    n_operators : int
+        Play operators of the identified hysteresis models.
+    eta2_um, lambda_per_s, eta1_s : float, optional
+        Replace the designed values (to check a gain of one's own).
+    seed : int
+    """
+
+    gain_margin_dB: float = 6.0
+    phase_margin_deg: float = 30.0
+    bias_share: float = 0.5
+    eta2_factor: float = 1.5
+    n_centres: int = 30
+    sigma_mod_per_s: float = 0.05
+    n_operators: int = 20
+    eta2_um: float | None = None
+    lambda_per_s: float | None = None
+    eta1_s: float | None = None
+    seed: int = 0

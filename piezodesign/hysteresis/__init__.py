@@ -1,0 +1,1 @@
+"""Hysteresis: play operators, Prandtl–Ishlinskii models and their inverses, identification."""
