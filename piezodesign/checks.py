@@ -12,8 +12,31 @@ __all__ = ["number"]
 def number(name, x, *, positive=False, nonneg=False, above=None, optional=False):
     """``x`` as a finite float, or :class:`ConfigError` naming ``name``.
 
-    Booleans are not numbers.  ``positive``: ``> 0``; ``nonneg``: ``>= 0``; ``above``:
-    ``> above``; ``optional``: ``None`` passes through.
+    Parameters
+    ----------
+    name : str
+        The argument's name (or dotted key) as the message should show it.
+    x : object
+        The value; anything ``float()`` accepts except booleans.
+    positive : bool, optional
+        Require ``x > 0``.
+    nonneg : bool, optional
+        Require ``x >= 0``.
+    above : float, optional
+        Require ``x > above``.
+    optional : bool, optional
+        Let ``None`` pass through (returned as ``None``).
+
+    Returns
+    -------
+    float or None
+        ``x`` as a float (``None`` when ``optional`` and ``x`` is ``None``).
+
+    Raises
+    ------
+    ConfigError
+        If ``x`` is missing, not a number (booleans included), not finite, or out of the
+        range asked for; the message names ``name`` and the value.
     """
     if x is None:
         if optional:

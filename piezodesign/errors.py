@@ -33,7 +33,15 @@ class NotInvertibleError(ModelError):
 
 
 class IdentificationError(PiezoDesignError, RuntimeError):
-    """A solver that failed or returned no valid solution; carries its status."""
+    """A solver that failed or returned no valid solution; carries its status.
+
+    Parameters
+    ----------
+    message : str
+        What failed, naming the solver and the problem.
+    status : str, optional
+        The solver's return status, kept as :attr:`status`.
+    """
 
     def __init__(self, message, status=None):
         super().__init__(message)
@@ -45,7 +53,15 @@ class DesignError(PiezoDesignError, ValueError):
 
 
 class StabilityConditionError(PiezoDesignError, ValueError):
-    """A design that violates a stability condition; carries the checks."""
+    """A design that violates a stability condition; carries the checks.
+
+    Parameters
+    ----------
+    message : str
+        Which conditions fail and by how much.
+    checks : list of Check, optional
+        Every condition evaluated, kept as :attr:`checks`.
+    """
 
     def __init__(self, message, checks=None):
         super().__init__(message)
@@ -53,7 +69,15 @@ class StabilityConditionError(PiezoDesignError, ValueError):
 
 
 class SimulationError(PiezoDesignError, RuntimeError):
-    """A simulation that went unhealthy (non-finite state); carries the samples so far."""
+    """A simulation that went unhealthy (non-finite state); carries the samples so far.
+
+    Parameters
+    ----------
+    message : str
+        When and where the state stopped being finite.
+    partial : object, optional
+        The result up to that sample, kept as :attr:`partial`.
+    """
 
     def __init__(self, message, partial=None):
         super().__init__(message)

@@ -28,7 +28,20 @@ def _reports(obj):
 
 
 def assert_bound_holds(design):
-    """Every stability condition holds (``eta2 > |P| + delta_eps`` and its companions)."""
+    """Every stability condition holds (``eta2 > |P| + delta_eps`` and its companions).
+
+    Parameters
+    ----------
+    design : BoundReport, AxisDesign, StudyDesign or Validation
+        The design whose stability conditions are judged (every axis of a study).
+
+    Raises
+    ------
+    AssertionError
+        Listing each failing condition, its value, limit and shortfall.
+    TypeError
+        If ``design`` is none of the types above.
+    """
     failed = [c for r in _reports(design) for c in r.checks if not c.ok]
     if failed:
         lines = [f"  {c.name}: {c.value:.6g} {c.sense} {c.limit:.6g} fails by {-c.margin:.6g}"
@@ -37,7 +50,31 @@ def assert_bound_holds(design):
 
 
 def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, boundary_um_per_s=None):
-    """The Lyapunov function logged in ``result`` does not increase outside the boundary."""
+    """The Lyapunov function logged in ``result`` does not increase outside the boundary.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of an SMC controller that logs its Lyapunov function.
+    axis : int
+        0 (X) or 1 (Y).
+    gains : SMCGains
+        The controller's gains (for the boundary band ``2 w^2 eta2 dt``).
+    w_rad_s : float
+        The axis' natural frequency (rad/s).
+    boundary_um_per_s : float, optional
+        Judge only samples with ``|S|`` above this; default from ``gains`` and ``w_rad_s``.
+
+    Returns
+    -------
+    LyapunovCheck
+        The check, when it passes.
+
+    Raises
+    ------
+    AssertionError
+        Saying on how many samples V increased, when first and by how much.
+    """
     from piezodesign.controllers.stability import lyapunov_check
     c = lyapunov_check(result, axis, boundary_um_per_s=boundary_um_per_s, gains=gains, w_rad_s=w_rad_s)
     if not c.ok:
@@ -49,7 +86,26 @@ def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, boundary_um_per_
 
 
 def assert_tracks(result, *, rms_um, max_um=None, max_dv_V=None, settle_s=0.0):
-    """Tracking after ``settle_s`` within ``rms_um`` RMS (and ``max_um``, ``max_dv_V``) on each axis."""
+    """Tracking after ``settle_s`` within ``rms_um`` RMS (and ``max_um``, ``max_dv_V``) on each axis.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run to judge.
+    rms_um : float
+        Largest RMS tracking error allowed per axis (um).
+    max_um : float, optional
+        Largest absolute tracking error allowed (um).
+    max_dv_V : float, optional
+        Largest change of the command in one control period (V).
+    settle_s : float, optional
+        Samples before this time are not judged (s).
+
+    Raises
+    ------
+    AssertionError
+        Naming the controller, the reference and each axis and bound that fails.
+    """
     problems = []
     for axis, m in result.metrics(settle_s).items():
         if m["rms_um"] > rms_um:

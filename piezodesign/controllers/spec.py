@@ -16,13 +16,20 @@ class DesignSpec:
     gain_margin_dB, phase_margin_deg : float
         Margins of the SMC+RBF loop (and of the PD; the PI uses ``gain_margin_dB`` and a
         peak sensitivity of 2).
-    bias_share, eta2_factor, n_centres, sigma_mod_per_s :
-        See :func:`piezodesign.controllers.smc_design.design_smc`.
+    bias_share : float
+        Share of the adaptation bandwidth carried by the four network biases (0 to 1).
+    eta2_factor : float
+        ``eta2 = eta2_factor * (|P| + delta_eps)``, above 1 for a margin.
+    n_centres : int
+        Gaussian centres per RBF sub-network.
+    sigma_mod_per_s : float
+        Sigma-modification of the weight law (1/s).
     n_operators : int
         Play operators of the identified hysteresis models.
     eta2_um, lambda_per_s, eta1_s : float, optional
         Replace the designed values (to check a gain of one's own).
     seed : int
+        Seed of the random parts of the design (noise of the identification runs).
     """
 
     gain_margin_dB: float = 6.0

@@ -187,7 +187,24 @@ _NOTE_FIELDS = {
 
 # ---------------------------------------------------------------- reading
 def read_toml(path):
-    """Parse a TOML file; I/O and syntax errors become :class:`ConfigError` with file and line."""
+    """Parse a TOML file; I/O and syntax errors become :class:`ConfigError` with file and line.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The TOML file, UTF-8.
+
+    Returns
+    -------
+    dict
+        The parsed document, unchecked (see :func:`validate`).
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, unreadable, not UTF-8, or not valid TOML (with line and
+        column).
+    """
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -333,9 +350,26 @@ def _check_table(table, spec, path, source, schema):
 def validate(doc, source="<dict>", schema=None):
     """Check a parsed document against ``schema`` (default :data:`SCHEMA`).
 
-    Returns the same nesting with numbers as floats (integers for ``"integer"`` keys)
-    and arrays as tuples.  Unknown sections and keys, wrong types, non-finite and
-    out-of-range values raise :class:`ConfigError` naming ``source`` and the dotted key.
+    Parameters
+    ----------
+    doc : dict
+        The parsed document (sections of keys).
+    source : str, optional
+        Name used in the messages (the file name).
+    schema : dict, optional
+        Sections to :class:`Key` tables; default :data:`SCHEMA`.
+
+    Returns
+    -------
+    dict
+        The same nesting with numbers as floats (integers for ``"integer"`` keys) and
+        arrays as tuples.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown section or key (with the nearest valid name), a wrong type, a
+        non-finite or out-of-range value, naming ``source`` and the dotted key.
     """
     schema = SCHEMA if schema is None else schema
     if not isinstance(doc, dict):
@@ -419,9 +453,16 @@ def stage_from_dict(d, source="<dict>", *, base_dir=None):
         Folder against which relative hysteresis paths resolve; default the current
         working directory.
 
+    Returns
+    -------
+    Stage
+        The stage, its figures' provenance in ``notes``; effects named in
+        ``stage.effects_off`` are switched off.
+
     Raises
     ------
     ConfigError
+        Naming ``source`` and the dotted key at fault.
     """
     cfg = validate(d, source)
     cfg.pop("design", None)   # read by design_from_dict
@@ -475,6 +516,16 @@ def load_stage(path):
 
     Hysteresis model paths are relative to the file's folder.
 
+    Parameters
+    ----------
+    path : str or path-like
+        The stage TOML file.
+
+    Returns
+    -------
+    Stage
+        The stage the file describes (the default P-615-like stage where it is silent).
+
     Raises
     ------
     ConfigError
@@ -485,7 +536,25 @@ def load_stage(path):
 
 
 def design_from_dict(d, source="<dict>"):
-    """The :class:`~piezodesign.controllers.spec.DesignSpec` of a document's ``[design]`` section."""
+    """The :class:`~piezodesign.controllers.spec.DesignSpec` of a document's ``[design]`` section.
+
+    Parameters
+    ----------
+    d : dict
+        The parsed document; only ``[design]`` is used (the rest is still validated).
+    source : str, optional
+        Name used in the messages (the file name).
+
+    Returns
+    -------
+    DesignSpec
+        The defaults, replaced by the keys the section gives.
+
+    Raises
+    ------
+    ConfigError
+        For a bad key or value in the document, naming ``source`` and the dotted key.
+    """
     cfg = validate(d, source).get("design", {})
     if cfg.get("bias_share", 0.0) > 1.0:
         raise ConfigError(f"{source}: design.bias_share must be at most 1, got {cfg['bias_share']:g}")
@@ -493,7 +562,23 @@ def design_from_dict(d, source="<dict>"):
 
 
 def load_config(path):
-    """``(stage, design_spec)`` from a TOML file with ``[stage]``, ``[axis.*]`` and ``[design]``."""
+    """``(stage, design_spec)`` from a TOML file with ``[stage]``, ``[axis.*]`` and ``[design]``.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The TOML file; hysteresis model paths are relative to its folder.
+
+    Returns
+    -------
+    (Stage, DesignSpec)
+        The stage and the design specification the file describes.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the dotted key (or the line of a syntax error).
+    """
     path = Path(path)
     doc = read_toml(path)
     return (stage_from_dict(doc, source=str(path), base_dir=path.parent),

@@ -36,7 +36,7 @@ _DBO_FILES = {"model": "Model_Vi_Do.dat", "test": "Test_Vi_Do_Di.dat"}
 class Measurement:
     """A measured input/output record sampled at a constant rate.
 
-    Attributes
+    Parameters
     ----------
     time_s : ndarray
         Sample times in seconds (from 0, or the file's own times).
@@ -48,6 +48,11 @@ class Measurement:
         Path of the file the data came from.
     input_name, output_name : str
         Column names (header name, or ``"column N"``).
+
+    Raises
+    ------
+    DataError
+        If ``time_s``, ``input`` and ``output`` are not 1-D arrays of one length.
     """
 
     time_s: np.ndarray
@@ -75,6 +80,16 @@ class Measurement:
     def slice(self, start_row, stop_row):
         """Return rows ``[start_row:stop_row]`` (0-based, Python slice rules).
 
+        Parameters
+        ----------
+        start_row, stop_row : int or None
+            Slice bounds, 0-based; negative values count from the end.
+
+        Returns
+        -------
+        Measurement
+            The selected samples, same rate and source.
+
         Raises
         ------
         DataError
@@ -95,6 +110,11 @@ class Measurement:
         ----------
         holdout_fraction : float
             Share of the samples kept for validation, strictly between 0 and 1.
+
+        Returns
+        -------
+        (Measurement, Measurement)
+            The training part (first samples) and the held-out part.
 
         Raises
         ------

@@ -23,8 +23,15 @@ def write_atomic(path, data):
     Parameters
     ----------
     path : str or path-like
+        The file to write.
     data : bytes or str
-        A str is written as UTF-8.
+        The content; a str is written as UTF-8.
+
+    Raises
+    ------
+    OSError
+        If the folder cannot be created or the file cannot be written (the earlier file,
+        if any, is left as it was).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -42,6 +49,19 @@ def write_atomic(path, data):
 
 def dumps_json(obj, *, sort_keys=False):
     """Serialise to strict JSON (indent 2); numpy scalars and arrays become Python values.
+
+    Parameters
+    ----------
+    obj : object
+        Nested dicts, lists and tuples of str, int, float, bool, None, numpy scalars and
+        arrays; int (and numpy int) dict keys become their decimal text.
+    sort_keys : bool, optional
+        Sort the keys of every dict.
+
+    Returns
+    -------
+    str
+        The JSON text.
 
     Raises
     ------
@@ -97,6 +117,18 @@ class _NonFinite:
 def loads_json(text, source="<string>"):
     """Parse strict JSON: no NaN/Infinity (nor overflowing numbers), no duplicate keys.
 
+    Parameters
+    ----------
+    text : str
+        The JSON text.
+    source : str, optional
+        What the text came from (a file name), used in the messages.
+
+    Returns
+    -------
+    object
+        The parsed value.
+
     Raises
     ------
     DataError
@@ -139,6 +171,16 @@ def _reject_non_finite(obj, path, source):
 def load_json(path):
     """Read a strict JSON file (see :func:`loads_json`).
 
+    Parameters
+    ----------
+    path : str or path-like
+        The file, UTF-8.
+
+    Returns
+    -------
+    object
+        The parsed value.
+
     Raises
     ------
     DataError
@@ -155,6 +197,13 @@ def load_json(path):
 
 def safe_output_path(folder, name):
     """Resolve ``folder/name``, refusing names that escape `folder`.
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The output folder.
+    name : str or path-like
+        A relative file name inside it (may contain sub-folders).
 
     Returns
     -------

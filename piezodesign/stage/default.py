@@ -18,5 +18,16 @@ _PATH = Path(__file__).with_name("default_hysteresis.json")
 
 @lru_cache(maxsize=1)
 def default_hysteresis():
-    """The P-615-like stage's true hysteresis (V to um): asymmetric, rate-dependent, 40 operators."""
+    """The P-615-like stage's true hysteresis (V to um): asymmetric, rate-dependent, 40 operators.
+
+    Returns
+    -------
+    PrandtlIshlinskii
+        The model read from ``default_hysteresis.json`` (cached: one object per process).
+
+    Raises
+    ------
+    ModelError
+        If the shipped file does not describe a valid model.
+    """
     return PrandtlIshlinskii.from_dict(json.loads(_PATH.read_text())["model"], source=str(_PATH))
