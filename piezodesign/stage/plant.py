@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from piezodesign.checks import number as _finite
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 
@@ -44,6 +44,13 @@ class Axis:
     hysteresis : PrandtlIshlinskii
         The "true" voltage-to-displacement hysteresis (V to um).
     name : str
+        Axis name used in messages (``"x"`` or ``"y"``).
+
+    Raises
+    ------
+    ConfigError
+        If a figure is not a finite number in its range, or ``hysteresis`` is not a
+        :class:`PrandtlIshlinskii` model.
     """
 
     mass_kg: float
@@ -53,11 +60,11 @@ class Axis:
     name: str = "x"
 
     def __post_init__(self):
-        object.__setattr__(self, "mass_kg", _finite(f"{self.name}.mass_kg", self.mass_kg, positive=True))
+        object.__setattr__(self, "mass_kg", number(f"{self.name}.mass_kg", self.mass_kg, positive=True))
         object.__setattr__(self, "damping_N_s_per_m",
-                           _finite(f"{self.name}.damping_N_s_per_m", self.damping_N_s_per_m, nonneg=True))
+                           number(f"{self.name}.damping_N_s_per_m", self.damping_N_s_per_m, nonneg=True))
         object.__setattr__(self, "stiffness_N_per_m",
-                           _finite(f"{self.name}.stiffness_N_per_m", self.stiffness_N_per_m, positive=True))
+                           number(f"{self.name}.stiffness_N_per_m", self.stiffness_N_per_m, positive=True))
         if not isinstance(self.hysteresis, PrandtlIshlinskii):
             raise ConfigError(f"{self.name}.hysteresis must be a PrandtlIshlinskii model")
 
@@ -76,9 +83,33 @@ class Axis:
 
     @classmethod
     def from_modal(cls, natural_freq_Hz, damping_ratio, mass_kg, hysteresis, name="x"):
-        """An axis from natural frequency, damping ratio and moving mass."""
-        w = 2 * np.pi * _finite(f"{name}.natural_freq_Hz", natural_freq_Hz, positive=True)
-        z = _finite(f"{name}.damping_ratio", damping_ratio, nonneg=True)
+        """An axis from natural frequency, damping ratio and moving mass.
+
+        Parameters
+        ----------
+        natural_freq_Hz : float
+            Undamped natural frequency ``sqrt(k/m) / 2 pi`` (Hz), positive.
+        damping_ratio : float
+            ``c / (2 sqrt(k m))``, not negative.
+        mass_kg : float
+            Moving mass ``m`` (kg), positive.
+        hysteresis : PrandtlIshlinskii
+            The "true" hysteresis (V to um).
+        name : str, optional
+            Axis name used in messages.
+
+        Returns
+        -------
+        Axis
+            With ``k = m w^2`` and ``c = 2 zeta w m``.
+
+        Raises
+        ------
+        ConfigError
+            If a figure is not a finite number in its range.
+        """
+        w = 2 * np.pi * number(f"{name}.natural_freq_Hz", natural_freq_Hz, positive=True)
+        z = number(f"{name}.damping_ratio", damping_ratio, nonneg=True)
         return cls(mass_kg, 2 * z * w * mass_kg, w * w * mass_kg, hysteresis, name)
 
 
@@ -89,6 +120,7 @@ class Stage:
     Parameters
     ----------
     axes : tuple of two Axis
+        The X and Y axes.
     control_period_s : float
         Sample time of the controller (default 10 kHz).
     travel_um : float
@@ -110,6 +142,12 @@ class Stage:
         Amplifier output range and slew-rate limit.
     notes : dict
         Where each default figure comes from.
+
+    Raises
+    ------
+    ConfigError
+        If a figure is missing, not finite or out of its range, the coupling or a pair
+        has the wrong length, or the creep adds up to 100 % or more.
     """
 
     axes: tuple
@@ -130,15 +168,15 @@ class Stage:
     def __post_init__(self):
         if len(self.axes) != 2 or not all(isinstance(a, Axis) for a in self.axes):
             raise ConfigError("axes must be two Axis objects")
-        _finite("control_period_s", self.control_period_s, positive=True)
-        _finite("travel_um", self.travel_um, positive=True)
+        number("control_period_s", self.control_period_s, positive=True)
+        number("travel_um", self.travel_um, positive=True)
         if len(self.coupling) != 2:
             raise ConfigError("coupling must have one row per axis")
-        coup = tuple(tuple(_finite(f"coupling[{i}][{p}]", c) for p, c in enumerate(row))
+        coup = tuple(tuple(number(f"coupling[{i}][{p}]", c) for p, c in enumerate(row))
                      for i, row in enumerate(self.coupling))
         object.__setattr__(self, "coupling", coup)
-        _finite("creep_pct_per_decade", self.creep_pct_per_decade, nonneg=True)
-        taus = tuple(_finite(f"creep_time_constants_s[{i}]", t, positive=True)
+        number("creep_pct_per_decade", self.creep_pct_per_decade, nonneg=True)
+        taus = tuple(number(f"creep_time_constants_s[{i}]", t, positive=True)
                      for i, t in enumerate(self.creep_time_constants_s))
         object.__setattr__(self, "creep_time_constants_s", taus)
         if self.creep_pct_per_decade * len(taus) >= 100:
@@ -148,20 +186,37 @@ class Stage:
             if len(vals) != 2:
                 raise ConfigError(f"{name} must have two entries (x, y)")
             object.__setattr__(self, name, tuple(
-                _finite(f"{name}[{i}]", v, nonneg=True) for i, v in enumerate(vals)))
-        _finite("noise_rms_um", self.noise_rms_um, nonneg=True)
+                number(f"{name}[{i}]", v, nonneg=True) for i, v in enumerate(vals)))
+        number("noise_rms_um", self.noise_rms_um, nonneg=True)
         if (isinstance(self.delay_samples, (bool, np.bool_))
                 or not isinstance(self.delay_samples, (int, np.integer)) or self.delay_samples < 0):
             raise ConfigError(f"delay_samples must be a non-negative integer, got {self.delay_samples!r}")
-        lo = _finite("v_min_V", self.v_min_V)
-        hi = _finite("v_max_V", self.v_max_V)
+        lo = number("v_min_V", self.v_min_V)
+        hi = number("v_max_V", self.v_max_V)
         if lo >= hi:
             raise ConfigError(f"v_min_V ({lo}) must be below v_max_V ({hi})")
-        _finite("slew_V_per_s", self.slew_V_per_s, positive=True)
+        number("slew_V_per_s", self.slew_V_per_s, positive=True)
 
     # ---- effects
     def without(self, *effects):
-        """A copy with the named effects switched off (see :data:`EFFECTS`)."""
+        """A copy with the named effects switched off (see :data:`EFFECTS`).
+
+        Parameters
+        ----------
+        *effects : str
+            Names from :data:`EFFECTS`; ``"hysteresis"`` keeps the loop's straight line
+            (:func:`linear_part`), ``"amplifier"`` removes range and slew limits.
+
+        Returns
+        -------
+        Stage
+            The copy.
+
+        Raises
+        ------
+        ConfigError
+            For a name not in :data:`EFFECTS`.
+        """
         unknown = [e for e in effects if e not in EFFECTS]
         if unknown:
             raise ConfigError(f"unknown effect {unknown[0]!r}; effects are {', '.join(EFFECTS)}")
@@ -184,12 +239,36 @@ class Stage:
         return dataclasses.replace(self, **kw)
 
     def coupling_um(self, i, x_other_um):
-        """``C_i(x_j)`` in um for the other axis' position ``x_other_um``."""
+        """``C_i(x_j)`` in um for the other axis' position ``x_other_um``.
+
+        Parameters
+        ----------
+        i : int
+            The axis the coupling acts on (0 X, 1 Y).
+        x_other_um : float or array_like
+            Position of the other axis (um).
+
+        Returns
+        -------
+        float or ndarray
+            ``L sum_p a_ip (x_j / L)^p`` (um), ``L`` the travel.
+        """
         s = np.asarray(x_other_um, dtype=float) / self.travel_um
         return self.travel_um * sum(a * s ** (p + 1) for p, a in enumerate(self.coupling[i]))
 
     def rest_positions(self, u_um):
-        """Static positions ``x = u_x + C_x(y)``, ``y = u_y + C_y(x)`` for the inputs ``u_um``."""
+        """Static positions ``x = u_x + C_x(y)``, ``y = u_y + C_y(x)`` for the inputs ``u_um``.
+
+        Parameters
+        ----------
+        u_um : array_like of two float
+            Compensated commands of X and Y (um-equivalent).
+
+        Returns
+        -------
+        ndarray of two float
+            The rest positions (um), by fixed-point iteration.
+        """
         x = np.asarray(u_um, float).copy()
         for _ in range(100):   # a contraction: the coupling's slope is a few percent
             x_new = np.asarray(u_um, float) + np.array([self.coupling_um(0, x[1]), self.coupling_um(1, x[0])])
@@ -199,14 +278,28 @@ class Stage:
         return x
 
     def creep_weights(self):
-        """Weight of each creep lag (fraction of a step added per decade)."""
+        """Weight of each creep lag (fraction of a step added per decade).
+
+        Returns
+        -------
+        ndarray
+            One weight per entry of ``creep_time_constants_s``.
+        """
         return np.full(len(self.creep_time_constants_s), self.creep_pct_per_decade / 100.0)
 
     # ---- linear part for the simulator
     def continuous_matrices(self, with_coupling=True):
         """``A, B`` of the 4-state model ``[x, x', y, y']`` with inputs ``u`` (um-equivalent).
 
-        The linear part of the coupling (``a_i1``) is included when ``with_coupling``.
+        Parameters
+        ----------
+        with_coupling : bool, optional
+            Include the linear part of the coupling (``a_i1``).
+
+        Returns
+        -------
+        A : ndarray, shape (4, 4)
+        B : ndarray, shape (4, 2)
         """
         A = np.zeros((4, 4))
         B = np.zeros((4, 2))
@@ -221,8 +314,24 @@ class Stage:
         return A, B
 
     def zoh_matrices(self, dt=None):
-        """Exact zero-order-hold ``Ad, Bd`` at the control period (or ``dt``)."""
-        dt = self.control_period_s if dt is None else _finite("dt", dt, positive=True)
+        """Exact zero-order-hold ``Ad, Bd`` at the control period (or ``dt``).
+
+        Parameters
+        ----------
+        dt : float, optional
+            Sample time (s); default ``control_period_s``.
+
+        Returns
+        -------
+        Ad : ndarray, shape (4, 4)
+        Bd : ndarray, shape (4, 2)
+
+        Raises
+        ------
+        ConfigError
+            If ``dt`` is not a positive finite number.
+        """
+        dt = self.control_period_s if dt is None else number("dt", dt, positive=True)
         A, B = self.continuous_matrices()
         M = np.zeros((6, 6))
         M[:4, :4] = A * dt
@@ -235,6 +344,18 @@ def linear_part(model, v_range_V=(0.0, 100.0)):
     """The straight line through ``model``'s loop over ``v_range_V``, as a one-operator model.
 
     Used when hysteresis is switched off: the stage keeps its gain and offset.
+
+    Parameters
+    ----------
+    model : PrandtlIshlinskii
+        The hysteresis model.
+    v_range_V : (float, float), optional
+        Input range cycled twice from the virgin state; the second cycle is fitted.
+
+    Returns
+    -------
+    PrandtlIshlinskii
+        A single zero-threshold operator with the fitted gain and offset.
     """
     lo, hi = v_range_V
     ramp = np.linspace(lo, hi, 500)
@@ -247,7 +368,22 @@ def linear_part(model, v_range_V=(0.0, 100.0)):
 
 # ---------------------------------------------------------------- python-control models
 def coupling_gain(stage, i, x_other_um):
-    """Local slope ``dC_i/dx_j`` at the other axis' position (um/um)."""
+    """Local slope ``dC_i/dx_j`` at the other axis' position (um/um).
+
+    Parameters
+    ----------
+    stage : Stage
+        The stage.
+    i : int
+        The axis the coupling acts on (0 X, 1 Y).
+    x_other_um : float
+        Position of the other axis (um).
+
+    Returns
+    -------
+    float
+        ``sum_p p a_ip (x_j / L)^(p-1)``.
+    """
     s = float(x_other_um) / stage.travel_um
     return float(sum((p + 1) * a * s ** p for p, a in enumerate(stage.coupling[i])))
 
@@ -258,9 +394,26 @@ def linearize(stage, operating_point_um=(0.0, 0.0)):
     Inputs ``u_x, u_y`` are the compensated commands (um), outputs ``x, y`` (um); the
     coupling is linearised at ``operating_point_um``.  Creep, delay and noise are not
     part of this model.
+
+    Parameters
+    ----------
+    stage : Stage
+        The stage.
+    operating_point_um : (float, float), optional
+        Positions of X and Y where the coupling is linearised (um).
+
+    Returns
+    -------
+    control.StateSpace
+        Inputs ``u_x, u_y``, outputs ``x, y``, states ``x, x_dot, y, y_dot``.
+
+    Raises
+    ------
+    ConfigError
+        If an operating point is not finite.
     """
     import control
-    op = [_finite(f"operating_point_um[{i}]", v) for i, v in enumerate(operating_point_um)]
+    op = [number(f"operating_point_um[{i}]", v) for i, v in enumerate(operating_point_um)]
     A, B = stage.continuous_matrices(with_coupling=False)
     for i, ax in enumerate(stage.axes):
         w2 = ax.stiffness_N_per_m / ax.mass_kg
@@ -272,7 +425,22 @@ def linearize(stage, operating_point_um=(0.0, 0.0)):
 
 
 def axis_model(stage, axis=0, form="tf"):
-    """One axis alone, ``w^2 / (s^2 + 2 zeta w s + w^2)`` from ``u`` (um) to position (um)."""
+    """One axis alone, ``w^2 / (s^2 + 2 zeta w s + w^2)`` from ``u`` (um) to position (um).
+
+    Parameters
+    ----------
+    stage : Stage
+        The stage.
+    axis : int, optional
+        0 (X) or 1 (Y).
+    form : {"tf", "ss"}, optional
+        A ``TransferFunction`` or a ``StateSpace``.
+
+    Returns
+    -------
+    control.TransferFunction or control.StateSpace
+        The axis model, without coupling, creep or delay.
+    """
     import control
     ax = stage.axes[axis]
     w2 = ax.stiffness_N_per_m / ax.mass_kg
@@ -283,9 +451,29 @@ def axis_model(stage, axis=0, form="tf"):
 
 
 def discretize(sys, dt_s, method="zoh"):
-    """``control.sample_system`` with the sample time and coefficients checked first."""
+    """``control.sample_system`` with the sample time and coefficients checked first.
+
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+        A continuous-time system.
+    dt_s : float
+        Sample time (s).
+    method : str, optional
+        Discretisation method of ``control.sample_system``.
+
+    Returns
+    -------
+    control.StateSpace or control.TransferFunction
+        The discrete system.
+
+    Raises
+    ------
+    ConfigError
+        If ``dt_s`` is not positive and finite or a coefficient is not finite.
+    """
     import control
-    dt = _finite("dt_s", dt_s, positive=True)
+    dt = number("dt_s", dt_s, positive=True)
     if isinstance(sys, control.StateSpace):
         mats = (sys.A, sys.B, sys.C, sys.D)
     else:
@@ -298,7 +486,20 @@ def discretize(sys, dt_s, method="zoh"):
 
 # ---------------------------------------------------------------- the default stage
 def p615_like(hysteresis=None):
-    """A P-615-NanoCube-like stage (see ``notes`` for where each figure comes from)."""
+    """A P-615-NanoCube-like stage (see ``notes`` for where each figure comes from).
+
+    Parameters
+    ----------
+    hysteresis : PrandtlIshlinskii, optional
+        The true hysteresis of both axes; default
+        :func:`~piezodesign.stage.default.default_hysteresis`.
+
+    Returns
+    -------
+    Stage
+        450 Hz, damping ratio 0.05, 0.1 kg per axis, 420 um travel, and the effects'
+        defaults of :class:`Stage`.
+    """
     from piezodesign.stage.default import default_hysteresis
     h = default_hysteresis() if hysteresis is None else hysteresis
     notes = {
