@@ -34,6 +34,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError, DataError
 
 __all__ = ["DynamicsFit", "fit_dynamics", "arx_fit", "excite_stage", "MIN_SAMPLES"]
@@ -46,17 +47,20 @@ MIN_SAMPLES = 50
 class DynamicsFit:
     """A second-order fit of one axis.
 
-    Attributes
+    Parameters
     ----------
     gain : float
         Static gain from (scaled) input to output (output units per input unit).
     natural_freq_Hz, damping_ratio : float
+        Undamped natural frequency (Hz) and damping ratio of the fitted model.
     fit_rms_pct : float
         RMS output error of the fitted model, in percent of the output's range.
     n_samples : int
+        Samples of the record fitted.
     offset : float
         Output offset (output units): ``y = offset + gain * u`` at rest.
     dt_s : float
+        Sample time of the record (s).
     delay_samples : int
         Input delay assumed (or chosen) by the fit.
     input_gain : float
@@ -98,6 +102,23 @@ class DynamicsFit:
         """``(m, c, k)`` given the moving mass or the static stiffness (exactly one).
 
         ``k = m w^2`` and ``c = 2 zeta w m``; with the stiffness, ``m = k / w^2``.
+
+        Parameters
+        ----------
+        mass_kg : float, optional
+            Moving mass (kg).
+        stiffness_N_per_m : float, optional
+            Static stiffness (N/m).
+
+        Returns
+        -------
+        (float, float, float)
+            ``m`` (kg), ``c`` (N s/m), ``k`` (N/m).
+
+        Raises
+        ------
+        ConfigError
+            If neither or both are given, or the one given is not positive and finite.
         """
         if (mass_kg is None) == (stiffness_N_per_m is None):
             raise ConfigError("give exactly one of mass_kg and stiffness_N_per_m")
@@ -109,14 +130,49 @@ class DynamicsFit:
         return m, 2 * self.damping_ratio * w * m, m * w * w
 
     def to_axis(self, hysteresis, *, mass_kg=None, stiffness_N_per_m=None, name="x"):
-        """A :class:`~piezodesign.stage.plant.Axis` with the fitted dynamics."""
+        """A :class:`~piezodesign.stage.plant.Axis` with the fitted dynamics.
+
+        Parameters
+        ----------
+        hysteresis : PrandtlIshlinskii
+            The axis' hysteresis (V to um).
+        mass_kg, stiffness_N_per_m : float, optional
+            Exactly one, as for :meth:`mck`.
+        name : str, optional
+            Axis name.
+
+        Returns
+        -------
+        Axis
+            ``m, c, k`` from :meth:`mck`.
+
+        Raises
+        ------
+        ConfigError
+            As :meth:`mck`.
+        """
         from piezodesign.stage.plant import Axis
         m, c, k = self.mck(mass_kg, stiffness_N_per_m)
         return Axis(m, c, k, hysteresis, name)
 
     def predict(self, u):
-        """Model output for the input ``u`` (unscaled, as given to :func:`fit_dynamics`),
-        starting at rest at ``u[0]``."""
+        """Model output for the input ``u``, starting at rest at ``u[0]``.
+
+        Parameters
+        ----------
+        u : array_like
+            Input samples, unscaled (as given to :func:`fit_dynamics`).
+
+        Returns
+        -------
+        ndarray
+            The model's output, with the fitted delay, gain and offset.
+
+        Raises
+        ------
+        DataError
+            If ``u`` is not a 1-D array of finite numbers.
+        """
         u = _vector("u", u)
         ud = _delayed(self.input_gain * u, self.delay_samples)
         return _simulate(ud, self.gain, self.omega_rad_s, self.damping_ratio, self.offset,
@@ -212,8 +268,21 @@ def _modal_from_poles(zp, dt):
 
 
 def arx_fit(u, y, dt_s):
-    """Second-order ARX least squares: ``(gain, w_rad_s, zeta, offset)``, or None for w, zeta
-    when the poles describe no stable second-order axis."""
+    """Second-order ARX least squares (step 1 of the fit, equation error).
+
+    Parameters
+    ----------
+    u, y : ndarray
+        Input and output samples, 1-D, of one length, both varying.
+    dt_s : float
+        Sample time (s).
+
+    Returns
+    -------
+    (float, float or None, float or None, float)
+        ``(gain, w_rad_s, zeta, offset)``; ``w_rad_s`` and ``zeta`` are None when the
+        discrete poles describe no stable second-order axis.
+    """
     su, sy = np.std(u), np.std(y)
     uc, yc = (u - u.mean()) / su, (y - y.mean()) / sy
     Phi = np.column_stack([yc[1:-1], yc[:-2], uc[1:-1], uc[:-2], np.ones(u.size - 2)])
@@ -326,6 +395,29 @@ def excite_stage(stage, kind="chirp", amplitude_V=1.0, duration_s=0.5, f0_Hz=10.
     from ``f0_Hz`` to ``f1_Hz`` of amplitude ``amplitude_V``, or a step of
     ``amplitude_V`` at ``step_at_s`` (default a tenth of ``duration_s``).
 
+    Parameters
+    ----------
+    stage : Stage
+        The simulated stage (use one without hysteresis and creep for the linear part).
+    kind : {"chirp", "step"}, optional
+        The excitation.
+    amplitude_V : float, optional
+        Chirp amplitude or step height (V).
+    duration_s : float, optional
+        Length of the record after ``settle_s`` (s).
+    f0_Hz, f1_Hz : float, optional
+        Start and end frequencies of the chirp, ``f0_Hz < f1_Hz <`` Nyquist.
+    seed : int, optional
+        Seed of the sensor noise.
+    axis : int, optional
+        The axis excited and recorded (0 X, 1 Y).
+    operating_V : float, optional
+        Voltage both axes are held at (V).
+    settle_s : float, optional
+        Time at ``operating_V`` before the excitation (s), not recorded.
+    step_at_s : float, optional
+        Time of the step from the start of the record (s).
+
     Returns
     -------
     t : ndarray (N,)
@@ -351,10 +443,8 @@ def excite_stage(stage, kind="chirp", amplitude_V=1.0, duration_s=0.5, f0_Hz=10.
         raise ConfigError(f"axis must be 0 or 1, got {axis!r}")
     for name, val in (("amplitude_V", amplitude_V), ("duration_s", duration_s)):
         _positive(name, val)
-    if not np.isfinite(settle_s) or settle_s < 0:
-        raise ConfigError(f"settle_s must be finite and not negative, got {settle_s!r}")
-    if not np.isfinite(operating_V):
-        raise ConfigError(f"operating_V must be finite, got {operating_V!r}")
+    settle_s = number("settle_s", settle_s, nonneg=True)
+    operating_V = number("operating_V", operating_V)
     if kind == "chirp":
         _positive("f0_Hz", f0_Hz)
         _positive("f1_Hz", f1_Hz)
