@@ -1,7 +1,7 @@
 """Gain design for the sliding-mode controller from the identified plant's own scale.
 
-The paper's Table 1 and 2 gains carry the authors' unstated dSPACE scaling (reading
-note 4); :func:`paper_gains` runs them as written.  :func:`design_smc` maps an
+The paper's Table 1 and 2 gains are given without units, in the scaling of the authors'
+dSPACE set-up, which the paper does not state; :func:`paper_gains` runs them as written.  :func:`design_smc` maps an
 identified axis (natural frequency ``w``, damping ``zeta``, control period ``dt``,
 computation delay) to gains with the mapping below, and checks the result on the
 linearised discrete loop with python-control.
@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError, DesignError
 from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.controllers.smc import SMCGains
@@ -48,13 +49,39 @@ SUM_SIGMA2 = float(np.sqrt(np.pi))
 
 @dataclass(frozen=True)
 class OperatingSet:
-    """The compact set of network inputs the references visit, per sub-network (m, c, k, co)."""
+    """The compact set of network inputs the references visit, per sub-network (m, c, k, co).
+
+    Parameters
+    ----------
+    intervals : tuple of four (float, float)
+        ``(lo, hi)`` of the inputs of the m, c, k and coupling sub-networks: ``x_d''``
+        (um/s^2), ``x_d'`` (um/s), ``x_d`` (um) and the other axis' position (um).
+    """
 
     intervals: tuple  # four (lo, hi)
 
     @classmethod
     def from_references(cls, references, lam, velocity_noise_um_per_s=0.0, margin=0.1):
-        """From reference arrays: a sequence of ``(x_d, xd_dot, xd_ddot, x_other)`` arrays."""
+        """The set the given references visit, widened by a margin and the velocity noise.
+
+        Parameters
+        ----------
+        references : iterable of (ndarray, ndarray, ndarray, ndarray)
+            ``(x_d, xd_dot, xd_ddot, x_other)`` of each task (um, um/s, um/s^2, um).
+        lam : float
+            The sliding-surface gain ``lambda`` (1/s): velocity noise enters the m input
+            as ``lambda`` times the noise.
+        velocity_noise_um_per_s : float, optional
+            RMS noise of the velocity estimate (um/s); three times it widens the m and c
+            intervals.
+        margin : float, optional
+            Fraction of each span added at both ends (spans below 1 count as 1).
+
+        Returns
+        -------
+        OperatingSet
+            The four intervals.
+        """
         lo = np.full(4, np.inf)
         hi = np.full(4, -np.inf)
         for xd, xdd, xddd, xo in references:
@@ -71,11 +98,39 @@ class OperatingSet:
         return cls(tuple(iv))
 
     def networks(self, n_centres=30):
+        """One RBF sub-network per interval, centres one width apart across it.
+
+        Parameters
+        ----------
+        n_centres : int, optional
+            Gaussians per sub-network.
+
+        Returns
+        -------
+        tuple of four SubNetwork
+            The m, c, k and coupling sub-networks.
+        """
         return tuple(SubNetwork.covering(a, b, n_centres) for a, b in self.intervals)
 
 
 def paper_gains(nets, table=1, axis="x"):
-    """The paper's gains as written (Table 1 or 2): ``sgn(S)``, raw velocity, no bounds."""
+    """The paper's gains as written (Table 1 or 2): ``sgn(S)``, raw velocity, no bounds.
+
+    Parameters
+    ----------
+    nets : tuple of four SubNetwork
+        The m, c, k and coupling sub-networks.
+    table : {1, 2}, optional
+        Table 1 (Section 4.1) or Table 2 (Section 4.3, per axis).
+    axis : {"x", "y"}, optional
+        The axis' row of Table 2 (Table 1 has one row).
+
+    Returns
+    -------
+    SMCGains
+        lambda 300, eta1 200, eta2 20, the table's ``K`` and a bias gain of 1, read as
+        the project's units (1/s, s, um, and adaptation gains).
+    """
     K = PAPER_TABLE1["K"] if table == 1 else PAPER_TABLE2[axis]
     return SMCGains(PAPER_TABLE1["lambda"], PAPER_TABLE1["eta1"], PAPER_TABLE1["eta2"], K, nets,
                     gamma_bias=1.0, notes={"source": f"paper Table {table}, as written"})
@@ -87,6 +142,30 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
     The networks are lumped into an integrator of gain ``K_I`` on ``S``; the boundary
     layer is linear (``eta`` includes ``eta2 / phi``); ``gain`` is the compensated plant's
     static gain (1 for a perfect inverse).  Negative feedback on ``y``.
+
+    Parameters
+    ----------
+    w_rad_s, zeta : float
+        Natural frequency (rad/s) and damping ratio of the compensated axis.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    lam : float
+        Sliding-surface gain ``lambda`` (1/s).
+    eta : float
+        Linear reaching gain inside the boundary layer, ``eta1 + eta2 / phi`` (s).
+    K_I : float
+        Integral gain of the lumped networks on ``S`` (1/s).
+    velocity_filter_s : float
+        Time constant of the first-order velocity filter (s).
+    gain : float, optional
+        Static gain of the compensated plant.
+
+    Returns
+    -------
+    control.TransferFunction
+        The discrete loop transfer function, sample time ``dt_s``.
     """
     import control
     z = control.tf([1, 0], [1], dt_s)
@@ -140,7 +219,25 @@ class _FastLoop:
 
 @dataclass(frozen=True)
 class SMCDesign:
-    """A designed SMC+RBF axis: the gains, the loop it was checked on, and the mapping."""
+    """A designed SMC+RBF axis: the gains, the loop it was checked on, and the mapping.
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The designed gains.
+    w_S_rad_s : float
+        Bandwidth of the reaching dynamics, ``eta w^2`` (rad/s).
+    K_I_per_s : float
+        Adaptation bandwidth of the lumped networks (1/s).
+    gain_margin_dB, phase_margin_deg : float
+        Margins of the linearised discrete loop (python-control).
+    max_pole_radius : float
+        Largest closed-loop pole radius (below 1: stable).
+    mapping : dict
+        For each gain, how it follows from the plant (text).
+    gain : float
+        The compensated-plant static gain designed for.
+    """
 
     gains: SMCGains
     w_S_rad_s: float
@@ -158,6 +255,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                gain=1.0):
     """Design SMC+RBF gains for one axis from the plant's scale.
 
+    See the module docstring for the mapping; the result is checked once more with
+    ``control.stability_margins`` on :func:`smc_loop`.
+
     Parameters
     ----------
     w_rad_s, zeta : float
@@ -170,27 +270,46 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         Where the network inputs go (centres and widths are spread over it).
     eta2_bound_um : float
         ``|P| + delta_eps`` (um): ``eta2 = eta2_factor * eta2_bound_um``.
+    n_centres : int, optional
+        Gaussians per sub-network.
     bias_share : float
         Fraction of ``K_I`` carried by the four biases.
+    eta2_factor : float, optional
+        Safety factor on the bound: ``eta2 = eta2_factor * eta2_bound_um``.
+    gm_min_dB, pm_min_deg : float, optional
+        Least gain margin (dB) and phase margin (deg) of the linearised loop.
+    velocity_filter_s : float, optional
+        Time constant of the velocity filter (s); default half a control period.
+    sigma_mod_per_s : float, optional
+        Sigma-modification of the weight law (1/s).
+    v_range_V : (float, float), optional
+        Amplifier range (V); not used by the design at present.
     gain : float
         Largest static gain of the compensated plant the loop must tolerate (1 for a
         perfect inverse; the identified small-signal gain when it is larger).
 
+    Returns
+    -------
+    SMCDesign
+        The gains (with ``reference_inputs`` and freezing on saturation on), the
+        margins and pole radius they were checked with, and the mapping as text.
+
     Raises
     ------
+    ConfigError
+        If ``w_rad_s``, ``dt_s``, ``eta2_bound_um`` or ``gain`` is not positive and
+        finite, ``zeta`` is negative or not finite, or ``bias_share`` is outside [0, 1].
     DesignError
         When no ``(lambda, w_S, K_I)`` in the search meets the margins.
     """
-    for name, x in (("w_rad_s", w_rad_s), ("dt_s", dt_s), ("eta2_bound_um", eta2_bound_um)):
-        if not (np.isfinite(x) and x > 0):
-            raise ConfigError(f"{name} must be positive and finite, got {x!r}")
-    if not (np.isfinite(zeta) and zeta >= 0):
-        raise ConfigError(f"zeta must be finite and non-negative, got {zeta!r}")
-    if not 0.0 <= bias_share <= 1.0:
+    w_rad_s = number("w_rad_s", w_rad_s, positive=True)
+    dt_s = number("dt_s", dt_s, positive=True)
+    eta2_bound_um = number("eta2_bound_um", eta2_bound_um, positive=True)
+    zeta = number("zeta", zeta, nonneg=True)
+    if not 0.0 <= number("bias_share", bias_share) <= 1.0:
         raise ConfigError(f"bias_share must be within [0, 1], got {bias_share!r}")
     tau = 0.5 * dt_s if velocity_filter_s is None else float(velocity_filter_s)
-    if not (np.isfinite(gain) and gain > 0):
-        raise ConfigError(f"gain must be positive and finite, got {gain!r}")
+    gain = number("gain", gain, positive=True)
     loop = _FastLoop(w_rad_s, zeta, dt_s, delay_samples, tau, gain)
     best = None
     for f_lam in (0.02, 0.04, 0.06, 0.1):           # lambda as a fraction of w
