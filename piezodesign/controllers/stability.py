@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError, StabilityConditionError
 from piezodesign.controllers.rbf import SUBNETS, fit_offline
 
@@ -28,7 +29,17 @@ __all__ = ["PerturbationBound", "estimate_perturbation", "NetworkFit", "estimate
 
 @dataclass(frozen=True)
 class PerturbationBound:
-    """``|P|`` and what it was made of (um)."""
+    """``|P|`` and what it was made of (um).
+
+    Parameters
+    ----------
+    hysteresis_um : float
+        Worst held-out error of the identified hysteresis model (um).
+    disturbance_um : float
+        Amplitude of the external perturbation (um).
+    creep_um : float
+        Creep a step leaves uncompensated (um).
+    """
 
     hysteresis_um: float
     disturbance_um: float
@@ -36,25 +47,70 @@ class PerturbationBound:
 
     @property
     def total_um(self):
+        """``|P|``, the sum of the three parts (um)."""
         return self.hysteresis_um + self.disturbance_um + self.creep_um
 
     def to_dict(self):
+        """The parts and the total as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+            ``hysteresis_um``, ``disturbance_um``, ``creep_um``, ``total_um``.
+        """
         return {"hysteresis_um": self.hysteresis_um, "disturbance_um": self.disturbance_um,
                 "creep_um": self.creep_um, "total_um": self.total_um}
 
 
 def estimate_perturbation(holdout_max_pct, output_range_um, disturbance_um=0.0, creep_um=0.0):
-    """``|P|`` from the identification's held-out max error (% of its output range)."""
+    """``|P|`` from the identification's held-out max error (% of its output range).
+
+    Parameters
+    ----------
+    holdout_max_pct : float
+        Largest held-out error of the identified hysteresis model, % of its output range.
+    output_range_um : float
+        That output range (um).
+    disturbance_um : float, optional
+        Amplitude of the external perturbation (um).
+    creep_um : float, optional
+        Creep a step leaves uncompensated (um).
+
+    Returns
+    -------
+    PerturbationBound
+        The three parts, ``holdout_max_pct / 100 * output_range_um`` the first.
+
+    Raises
+    ------
+    ConfigError
+        If a value is negative or not a finite number, naming it.
+    """
     for name, x in (("holdout_max_pct", holdout_max_pct), ("output_range_um", output_range_um),
                     ("disturbance_um", disturbance_um), ("creep_um", creep_um)):
-        if not (np.isfinite(x) and x >= 0):
-            raise ConfigError(f"{name} must be finite and non-negative, got {x!r}")
+        number(name, x, nonneg=True)
     return PerturbationBound(holdout_max_pct / 100.0 * output_range_um, float(disturbance_um),
                              float(creep_um))
 
 
 def identified_G(w_rad_s, zeta, coupling_um):
-    """``G(z) = z_m / w^2 + (2 zeta / w) z_c + z_k - C(z_co)`` of the identified axis (Eq. 14, note 2)."""
+    """``G(z) = z_m / w^2 + (2 zeta / w) z_c + z_k - C(z_co)`` of the identified axis.
+
+    Eq. (14) per unit stiffness: the force-unit ``G`` of the paper divided by ``k``, so
+    ``m -> 1 / w^2`` and ``c -> 2 zeta / w`` (um-equivalent).
+
+    Parameters
+    ----------
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    coupling_um : callable
+        ``C(x_other_um)``, the identified coupling (um).
+
+    Returns
+    -------
+    callable
+        ``G(z_m, z_c, z_k, z_co)`` (um), vectorised over arrays.
+    """
     def G(zm, zc, zk, zco):
         return zm / w_rad_s ** 2 + 2 * zeta / w_rad_s * zc + zk - coupling_um(zco)
     return G
@@ -62,7 +118,19 @@ def identified_G(w_rad_s, zeta, coupling_um):
 
 @dataclass(frozen=True)
 class NetworkFit:
-    """Offline fit of the networks to ``G``: the weights ``W*`` and ``delta_eps``."""
+    """Offline fit of the networks to ``G``: the weights ``W*`` and ``delta_eps``.
+
+    Parameters
+    ----------
+    weights : ndarray, shape (4, L + 1)
+        ``W*`` of the m, c, k and coupling sub-networks (Gaussians, then the bias).
+    delta_eps_um : float
+        Largest residual ``|G - W*^T sigma|`` over the points (um).
+    rms_um : float
+        RMS residual (um).
+    n_samples : int
+        Points per sub-network the fit used.
+    """
 
     weights: np.ndarray        # (4, L + 1)
     delta_eps_um: float
@@ -73,7 +141,22 @@ class NetworkFit:
 def estimate_delta_eps(nets, G, n_samples=20000, seed=0):
     """Fit the sub-networks offline to ``G`` on points drawn over their intervals.
 
-    Returns the ideal weights and ``delta_eps = max |G - W*^T sigma|`` over the points.
+    Parameters
+    ----------
+    nets : tuple of four SubNetwork
+        The m, c, k and coupling sub-networks.
+    G : callable
+        ``G(z_m, z_c, z_k, z_co)`` (um), e.g. from :func:`identified_G`.
+    n_samples : int, optional
+        Uniform random points per sub-network (200 points along each interval, ends
+        included, are added).
+    seed : int, optional
+        Seed of the points.
+
+    Returns
+    -------
+    NetworkFit
+        The ideal weights and ``delta_eps = max |G - W*^T sigma|`` over the points.
     """
     rng = np.random.default_rng(seed)
     zs = [rng.uniform(*n.interval, n_samples) for n in nets]
@@ -88,7 +171,21 @@ def estimate_delta_eps(nets, G, n_samples=20000, seed=0):
 @dataclass(frozen=True)
 class Check:
     """One condition: its value, the limit it must exceed (``sense=">"``) or stay below
-    (``sense="<"``), and the margin by which it does (negative when it fails)."""
+    (``sense="<"``), and the margin by which it does (negative when it fails).
+
+    Parameters
+    ----------
+    name : str
+        The condition, with the axis and the unit.
+    value, limit : float
+        The quantity and the limit it is judged against.
+    ok : bool
+        Whether the condition holds.
+    detail : str, optional
+        What the value was made of.
+    sense : {">", "<"}, optional
+        ``value > limit`` or ``value < limit`` is required.
+    """
 
     name: str
     value: float
@@ -99,16 +196,35 @@ class Check:
 
     @property
     def margin(self):
+        """By how much the condition holds (negative when it fails)."""
         return self.value - self.limit if self.sense == ">" else self.limit - self.value
 
     def to_dict(self):
+        """The condition as a JSON-ready dict (with its margin).
+
+        Returns
+        -------
+        dict
+        """
         return {"name": self.name, "value": self.value, "sense": self.sense, "limit": self.limit,
                 "margin": self.margin, "ok": self.ok, "detail": self.detail}
 
 
 @dataclass(frozen=True)
 class BoundReport:
-    """Every condition of a design, per axis."""
+    """Every condition of a design, per axis.
+
+    Parameters
+    ----------
+    checks : tuple of Check
+        The conditions, in the order checked.
+    perturbation : PerturbationBound
+        ``|P|`` and its parts.
+    delta_eps_um : float
+        The networks' approximation bound (um).
+    inputs : dict, optional
+        The identified axis and timing the checks used.
+    """
 
     checks: tuple
     perturbation: PerturbationBound
@@ -117,9 +233,16 @@ class BoundReport:
 
     @property
     def ok(self):
+        """Whether every condition holds."""
         return all(c.ok for c in self.checks)
 
     def failed(self):
+        """The conditions that fail.
+
+        Returns
+        -------
+        list of Check
+        """
         return [c for c in self.checks if not c.ok]
 
     def table(self):
@@ -131,6 +254,13 @@ class BoundReport:
         return "\n".join(rows)
 
     def to_dict(self):
+        """The report as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+            ``ok``, ``checks``, ``perturbation``, ``delta_eps_um``, ``inputs``.
+        """
         return {"ok": self.ok, "checks": [c.to_dict() for c in self.checks],
                 "perturbation": self.perturbation.to_dict(), "delta_eps_um": self.delta_eps_um,
                 "inputs": self.inputs}
@@ -143,15 +273,35 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
     Parameters
     ----------
     gains : SMCGains
+        The design's gains.
     perturbation : PerturbationBound
+        ``|P|`` and its parts.
     delta_eps_um : float
+        The networks' approximation bound (um).
     visited : sequence of four arrays
         The network inputs the references visit (m, c, k, co), for the coverage check.
-    w_rad_s, zeta, dt_s, delay_samples, gain :
-        The identified axis (and the largest compensated-plant gain) and the loop timing,
-        for the sampling condition.
+    w_rad_s, zeta : float
+        The identified axis' natural frequency (rad/s) and damping ratio.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    axis : str, optional
+        Axis name put in front of each condition's name.
     strict : bool
         Raise :class:`StabilityConditionError` (carrying the report) when a check fails.
+    gain : float, optional
+        The largest compensated-plant static gain, for the sampling condition.
+
+    Returns
+    -------
+    BoundReport
+        Each condition with its value, limit and margin.
+
+    Raises
+    ------
+    StabilityConditionError
+        With ``strict``, when a condition fails.
     """
     from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
     import control
@@ -200,7 +350,25 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
 
 @dataclass(frozen=True)
 class LyapunovCheck:
-    """Where ``V`` increased while ``|S|`` was outside the boundary."""
+    """Where ``V`` increased while ``|S|`` was outside the boundary.
+
+    Parameters
+    ----------
+    boundary_um_per_s : float
+        Only samples with ``|S|`` above this were judged (um/s).
+    settle_s : float
+        Samples before this time were not judged (s).
+    n_outside : int
+        Samples judged.
+    n_increasing : int
+        Samples judged on which ``V`` increased.
+    max_increase : float
+        Largest increase of ``V`` on one of them.
+    first_failure_s : float or None
+        Time of the first, or None.
+    ok : bool
+        No increase outside the boundary.
+    """
 
     boundary_um_per_s: float
     settle_s: float
@@ -211,6 +379,12 @@ class LyapunovCheck:
     ok: bool
 
     def to_dict(self):
+        """The check as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+        """
         return {"boundary_um_per_s": self.boundary_um_per_s, "settle_s": self.settle_s,
                 "n_outside": self.n_outside,
                 "n_increasing": self.n_increasing, "max_increase": self.max_increase,
@@ -225,6 +399,33 @@ def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=N
     ``w^2 (eta2 + |P|) dt`` approximated by ``2 w^2 eta2 dt``.  Samples before
     ``settle_s`` (default: one period of the natural frequency, while the mass has not yet
     answered the first command and Eq. (23) does not hold) are not judged.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of an SMC controller, with the signals ``S_x``/``V_x`` (or ``_y``) logged.
+    axis : int, optional
+        0 (X) or 1 (Y).
+    boundary_um_per_s : float, optional
+        Judge only samples with ``|S|`` above this (um/s).
+    gains : SMCGains, optional
+        The controller's gains, for the default boundary.
+    w_rad_s : float, optional
+        The axis' natural frequency (rad/s), for the default boundary and ``settle_s``.
+    rtol : float, optional
+        An increase counts when above ``rtol`` times ``|V|``.
+    settle_s : float, optional
+        Samples before this time are not judged (s).
+
+    Returns
+    -------
+    LyapunovCheck
+        Samples judged, samples where ``V`` increased, the first and the largest.
+
+    Raises
+    ------
+    ConfigError
+        If neither ``boundary_um_per_s`` nor both ``gains`` and ``w_rad_s`` are given.
     """
     name = "xy"[axis]
     if settle_s is None:
