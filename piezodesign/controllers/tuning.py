@@ -1,7 +1,8 @@
 """Tuning of the PD and PI comparator controllers with python-control.
 
-Naming (paper.md, reading note 1): "PI" here is the Proportional–Integral controller of
-:mod:`piezodesign.controllers.pid`, never the Prandtl–Ishlinskii hysteresis model.
+Naming: in this project "PI" is the proportional-integral controller of
+:mod:`piezodesign.controllers.pid`; the Prandtl–Ishlinskii hysteresis model (which the
+paper also abbreviates "PI") is always called "Prandtl–Ishlinskii" or ``hysteresis``.
 
 The loop that is designed and checked is the **discrete** loop the simulator and a real
 controller run, per axis::
@@ -48,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from piezodesign.checks import number as _num
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError, DesignError
 from piezodesign.controllers.pid import PIDGains, discrete_coefficients
 from piezodesign.stage.plant import axis_model, discretize
@@ -66,15 +67,15 @@ def _delay(delay_samples):
 
 
 def _crossover(name, f_Hz, dt):
-    f = _num(name, f_Hz, positive=True)
+    f = number(name, f_Hz, positive=True)
     if f >= 0.5 / dt:
         raise ConfigError(f"{name} = {f:g} Hz must be below the Nyquist frequency {0.5 / dt:g} Hz")
     return f
 
 
 def _gm_spec(gain_margin_dB, max_sensitivity):
-    gm = _num("gain_margin_dB", gain_margin_dB, nonneg=True, optional=True)
-    ms = _num("max_sensitivity", max_sensitivity, above=1.0, optional=True)
+    gm = number("gain_margin_dB", gain_margin_dB, nonneg=True, optional=True)
+    ms = number("max_sensitivity", max_sensitivity, above=1.0, optional=True)
     return gm, ms
 
 
@@ -84,6 +85,27 @@ def loop_plant(plant_tf, *, dt_s=None, delay_samples):
 
     ``plant_tf`` is a SISO continuous-time system (discretised by zero-order hold at
     ``dt_s``) or a discrete one whose sample time must equal ``dt_s`` (when given).
+
+    Parameters
+    ----------
+    plant_tf : control.LTI
+        The SISO plant, continuous or discrete.
+    dt_s : float, optional
+        Control period (s); required for a continuous plant.
+    delay_samples : int
+        Computation delay ``d`` (periods), appended as ``z^{-d}``.
+
+    Returns
+    -------
+    control.TransferFunction
+        ``ZOH{G}(z) z^{-d}``, input ``u``, output ``y``.
+
+    Raises
+    ------
+    ConfigError
+        If ``plant_tf`` is not a SISO python-control system, the sample times are
+        missing or disagree, ``delay_samples`` is not a non-negative integer, or a
+        coefficient is not finite.
     """
     import control
     if not isinstance(plant_tf, control.LTI):
@@ -94,13 +116,13 @@ def loop_plant(plant_tf, *, dt_s=None, delay_samples):
     if plant_tf.isctime():
         if dt_s is None:
             raise ConfigError("dt_s is required for a continuous-time plant_tf")
-        dt = _num("dt_s", dt_s, positive=True)
+        dt = number("dt_s", dt_s, positive=True)
         Gd = discretize(control.tf(plant_tf), dt, "zoh")
     else:
         pdt = plant_tf.dt
         if pdt is True or pdt is None or not (np.isfinite(pdt) and pdt > 0):
             raise ConfigError(f"a discrete plant_tf needs a numeric sample time, got dt = {pdt!r}")
-        dt = float(pdt) if dt_s is None else _num("dt_s", dt_s, positive=True)
+        dt = float(pdt) if dt_s is None else number("dt_s", dt_s, positive=True)
         if abs(dt - pdt) > 1e-12 * dt:
             raise ConfigError(f"dt_s = {dt:g} s but the discrete plant_tf has dt = {pdt:g} s")
         Gd = control.tf(plant_tf)
@@ -113,7 +135,25 @@ def loop_plant(plant_tf, *, dt_s=None, delay_samples):
 
 
 def pid_tf(gains, dt_s):
-    """The discrete controller ``C(z)`` the kernel runs (backward Euler), as a ``TransferFunction``."""
+    """The discrete controller ``C(z)`` the kernel runs (backward Euler), as a ``TransferFunction``.
+
+    Parameters
+    ----------
+    gains : PIDGains
+        The controller's gains.
+    dt_s : float
+        Control period (s).
+
+    Returns
+    -------
+    control.TransferFunction
+        ``C(z)``, named after ``gains.name``.
+
+    Raises
+    ------
+    ConfigError
+        If a gain or ``dt_s`` is not valid (from ``discrete_coefficients``).
+    """
     import control
     kp, kiT, a, b = discrete_coefficients(gains, dt_s)
     C = control.tf([kp], [1.0], dt_s)
@@ -289,13 +329,15 @@ def _max_gain(loop, make, L0w, gm, ms, pm_min):
 class TuningResult:
     """A tuned controller and what the discrete loop achieves with it.
 
-    Attributes
+    Parameters
     ----------
     gains : PIDGains
+        The controller.
     gain_margin : float
         Gain margin (absolute) from ``control.stability_margins``; ``inf`` if the loop never
         crosses the negative real axis.
     phase_margin_deg : float
+        Phase margin (deg).
     w_gain_margin_rad_s : float
         Phase-crossover frequency (where the gain margin is read).
     w_phase_margin_rad_s : float
@@ -309,10 +351,13 @@ class TuningResult:
     loop, controller, plant : control.TransferFunction
         ``L(z)``, ``C(z)`` and ``P(z) = ZOH{G} z^{-d}``.
     dt_s : float
+        Control period (s).
     delay_samples : int
+        Computation delay (periods).
     spec : dict
         The specification that was asked for.
     notes : tuple of str
+        What the tuning had to give up or found limiting.
     """
 
     gains: PIDGains
@@ -333,6 +378,7 @@ class TuningResult:
 
     @property
     def gain_margin_dB(self):
+        """The gain margin in dB (``-inf`` for a zero margin)."""
         return float(20 * np.log10(self.gain_margin)) if self.gain_margin > 0 else -np.inf
 
     @property
@@ -349,6 +395,7 @@ class TuningResult:
 
     @property
     def spectral_radius(self):
+        """Largest closed-loop pole radius (below 1: stable)."""
         return float(np.max(np.abs(self.closed_loop_poles))) if self.closed_loop_poles.size else 0.0
 
     def _polys(self):
@@ -376,6 +423,12 @@ class TuningResult:
         return control.tf(np.convolve(pd, cd), den, self.dt_s, name="sensitivity")
 
     def summary(self):
+        """One line: the gains, the margins with their frequencies, Ms, the pole radius.
+
+        Returns
+        -------
+        str
+        """
         g = self.gains
         return (f"{g.name}: kp={g.kp:.4g}, ki={g.ki:.4g} 1/s, kd={g.kd:.4g} s, tf={g.tf_s:.3g} s;"
                 f" GM={self.gain_margin_dB:.2f} dB at {self.w_gain_margin_rad_s / 2 / np.pi:.1f} Hz,"
@@ -390,16 +443,27 @@ def analyze_loop(gains, plant_tf, *, dt_s=None, delay_samples, spec=None, notes=
     Parameters
     ----------
     gains : PIDGains
+        The controller to analyse.
     plant_tf : control.LTI
         Continuous plant (discretised by ZOH at ``dt_s``) or the discrete plant.
     dt_s : float, optional
         Control period (required for a continuous plant).
     delay_samples : int
         Computation delay in control periods.
+    spec : dict, optional
+        The specification to record in the result.
+    notes : tuple of str, optional
+        Notes to record in the result.
 
     Returns
     -------
     TuningResult
+        The margins, peak sensitivity and closed-loop poles.
+
+    Raises
+    ------
+    ConfigError
+        If ``gains`` is not :class:`PIDGains`, or as :func:`loop_plant`.
     """
     if not isinstance(gains, PIDGains):
         raise ConfigError(f"gains must be PIDGains, got {type(gains).__name__}")
@@ -571,10 +635,12 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     delay_samples : int
         Computation delay in periods (``stage.delay_samples``).
     name : str
+        Name of the controller.
 
     Returns
     -------
     TuningResult
+        The tuned PI and its loop analysis.
 
     Raises
     ------
@@ -589,7 +655,7 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     dt = float(P.dt)
     gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
     fc = None if crossover_Hz is None else _crossover("crossover_Hz", crossover_Hz, dt)
-    pm = _num("phase_margin_deg", phase_margin_deg, optional=True)
+    pm = number("phase_margin_deg", phase_margin_deg, optional=True)
     if pm is not None and not 0 < pm < 180:
         raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
     if pm is not None and fc is None:
@@ -683,21 +749,50 @@ def tune_pd(plant_tf, crossover_Hz, phase_margin_deg, *, tf_s=None, gain_margin_
     sensitivity are checked.  ``tf_s`` defaults to ``1/(10 w_c)`` (filter corner a decade
     above the crossover).
 
+    Parameters
+    ----------
+    plant_tf : control.LTI
+        The compensated axis ``G`` (continuous, e.g. ``plant.axis_model``) or its ZOH
+        discretisation.
+    crossover_Hz : float
+        Gain-crossover frequency (Hz), below the Nyquist frequency.
+    phase_margin_deg : float
+        Phase margin at the crossover (deg), between 0 and 180.
+    tf_s : float, optional
+        Derivative filter time constant (s).
+    gain_margin_dB : float or None, optional
+        Required gain margin (dB), checked; None to drop it.
+    max_sensitivity : float or None, optional
+        Largest allowed ``|1/(1 + L)|``, checked; None to drop it.
+    dt_s : float, optional
+        Control period (required for a continuous plant).
+    delay_samples : int
+        Computation delay in periods.
+    name : str, optional
+        Name of the controller.
+
+    Returns
+    -------
+    TuningResult
+        The placed PD and its loop analysis.
+
     Raises
     ------
     DesignError
         When the required phase cannot be reached with ``kp, kd >= 0`` or the margins fail.
+    ConfigError
+        For a non-finite or out-of-range argument (named).
     """
     P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
     d = int(delay_samples)
     dt = float(P.dt)
     fc = _crossover("crossover_Hz", crossover_Hz, dt)
-    pm = _num("phase_margin_deg", phase_margin_deg)
+    pm = number("phase_margin_deg", phase_margin_deg)
     if not 0 < pm < 180:
         raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
     gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
     wc = 2 * np.pi * fc
-    tf = 1.0 / (10 * wc) if tf_s is None else _num("tf_s", tf_s, positive=True)
+    tf = 1.0 / (10 * wc) if tf_s is None else number("tf_s", tf_s, positive=True)
     loop = _Loop(P)
     Cstar, Pc = _required_C(loop, wc, pm)
     Dw = _Loop.term_at(np.exp(1j * wc * dt), dt, "D", tf)  # per unit kd
@@ -732,16 +827,48 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
     limits are met by bisection.  ``phase_margin_deg`` is a lower limit here (default 30 deg;
     without one the largest ``kp`` at 6 dB has a phase margin near 14 deg and Ms near 4.5 on
     the default stage).
+
+    Parameters
+    ----------
+    plant_tf : control.LTI
+        The compensated axis ``G`` (continuous, e.g. ``plant.axis_model``) or its ZOH
+        discretisation.
+    gain_margin_dB : float or None, optional
+        Required gain margin (dB); None to drop it.
+    phase_margin_deg : float or None, optional
+        Least phase margin (deg); None to drop it.
+    max_sensitivity : float or None, optional
+        Largest allowed ``|1/(1 + L)|``; None to drop it.
+    tf_s : float, optional
+        Derivative filter time constant (s); searched when omitted.
+    dt_s : float, optional
+        Control period (required for a continuous plant).
+    delay_samples : int
+        Computation delay in periods.
+    name : str, optional
+        Name of the controller.
+
+    Returns
+    -------
+    TuningResult
+        The best PD found and its loop analysis.
+
+    Raises
+    ------
+    DesignError
+        When no PD in the search is stable and meets the limits.
+    ConfigError
+        For a non-finite or out-of-range argument (named).
     """
     P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
     d = int(delay_samples)
     dt = float(P.dt)
     gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
-    pm = _num("phase_margin_deg", phase_margin_deg, optional=True)
+    pm = number("phase_margin_deg", phase_margin_deg, optional=True)
     if pm is not None and not 0 <= pm < 180:
         raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
     tfs = [f * dt for f in (0.2, 0.5, 1.0, 2.0, 5.0)] if tf_s is None else \
-        [_num("tf_s", tf_s, positive=True)]
+        [number("tf_s", tf_s, positive=True)]
     loop = _Loop(P)
     nyq = np.pi / dt
     best = (0.0, None)
@@ -783,9 +910,23 @@ def design_comparators(stage, *, pd_gain_margin_dB=6.0, pd_phase_margin_deg=30.0
     Raise the margins (e.g. PI 10 dB / 1.5, PD 45 deg) for a plant whose compensated gain
     is less certain than the linear model says.
 
+    Parameters
+    ----------
+    stage : Stage
+        The stage; its axes' linear models, control period and delay are used.
+    pd_gain_margin_dB, pd_phase_margin_deg : float, optional
+        The PD's least gain margin (dB) and phase margin (deg).
+    pi_gain_margin_dB, pi_max_sensitivity : float, optional
+        The PI's least gain margin (dB) and largest peak sensitivity.
+
     Returns
     -------
     (pd_results, pi_results) : two tuples of two TuningResult (x, y)
+
+    Raises
+    ------
+    DesignError
+        When no PD or PI meets its limits on an axis.
     """
     import dataclasses
     dt = stage.control_period_s
@@ -808,6 +949,22 @@ def design_comparators(stage, *, pd_gain_margin_dB=6.0, pd_phase_margin_deg=30.0
 
 
 def default_comparators(stage):
-    """``(pd_gains, pi_gains)``, each a pair of :class:`PIDGains` (x, y), from :func:`design_comparators`."""
+    """``(pd_gains, pi_gains)``, each a pair of :class:`PIDGains` (x, y), from :func:`design_comparators`.
+
+    Parameters
+    ----------
+    stage : Stage
+        The stage.
+
+    Returns
+    -------
+    (tuple of two PIDGains, tuple of two PIDGains)
+        The PD and PI gains of X and Y, with the default margins.
+
+    Raises
+    ------
+    DesignError
+        As :func:`design_comparators`.
+    """
     pd, pi = design_comparators(stage)
     return tuple(r.gains for r in pd), tuple(r.gains for r in pi)
