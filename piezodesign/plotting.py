@@ -52,7 +52,24 @@ def thin_indices(y, max_points=None):
 
     ``None`` (or a short ``y``) keeps every sample.  Otherwise ``y`` is cut into
     ``max_points // 2`` blocks and each block keeps the indices of its minimum and its
-    maximum; the first and the last sample are always kept.  Returns sorted indices.
+    maximum; the first and the last sample are always kept.
+
+    Parameters
+    ----------
+    y : array_like
+        The samples (NaN counts as 0 when picking a block's extremes).
+    max_points : int or None, optional
+        About how many points to keep, at least 4; None keeps all.
+
+    Returns
+    -------
+    ndarray of int
+        Sorted indices of the kept samples.
+
+    Raises
+    ------
+    ConfigError
+        If ``max_points`` is not None or an integer of at least 4.
     """
     y = np.asarray(y, dtype=float)
     n = y.size
@@ -85,7 +102,24 @@ def _shade_settle(ax, settle_s, label=True):
 
 
 def save_figure(fig, path, *, dpi=120, format=None):
-    """Write ``fig`` to ``path`` atomically (format from the suffix unless given)."""
+    """Write ``fig`` to ``path`` atomically (format from the suffix unless given).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or path-like
+        The file to write.
+    dpi : float, optional
+        Resolution of raster formats.
+    format : str, optional
+        File format (``"png"``, ``"pdf"``, ...); default from the suffix of ``path``.
+
+    Returns
+    -------
+    str or path-like
+        ``path``.
+    """
     buf = io.BytesIO()
     fmt = format or str(path).rsplit(".", 1)[-1].lower()
     fig.savefig(buf, format=fmt, dpi=dpi)
@@ -110,6 +144,16 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0, *
         Draw there instead of on a new figure.
     max_points : int, optional
         Thin each line for drawing (:func:`thin_indices`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+
+    Raises
+    ------
+    ConfigError
+        If ``axis`` is not 0 or 1.
     """
     i = _axis_index(axis)
     fig, axs = _figure(target=target)
@@ -133,8 +177,30 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0, *
 def fig_tracking(result, axis=0, *, target=None, max_points=None, settle_s=None, title=None):
     """Reference and position (top) and tracking error (bottom), Figs. 11-13 style.
 
-    ``settle_s`` shades the start of the run that the metrics leave out; ``title``
-    replaces the default "controller: reference".
+    Parameters
+    ----------
+    result : SimulationResult
+        The run to draw.
+    axis : int, optional
+        0 (X) or 1 (Y).
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Thin each line for drawing (:func:`thin_indices`).
+    settle_s : float, optional
+        Shade the start of the run that the metrics leave out (s).
+    title : str, optional
+        Replaces the default "controller: reference".
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+
+    Raises
+    ------
+    ConfigError
+        If ``axis`` is not 0 or 1.
     """
     i = _axis_index(axis)
     fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
@@ -155,7 +221,28 @@ def fig_tracking(result, axis=0, *, target=None, max_points=None, settle_s=None,
 
 
 def fig_voltage(result, *, target=None, max_points=None, settle_s=None, v_range_V=None, title=None):
-    """Commanded and applied voltage of each axis (Fig. 14); ``v_range_V`` marks the amplifier range."""
+    """Commanded and applied voltage of each axis (Fig. 14).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run to draw.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Thin each line for drawing (:func:`thin_indices`).
+    settle_s : float, optional
+        Shade the start of the run that the metrics leave out (s).
+    v_range_V : (float, float), optional
+        Mark the amplifier range (V).
+    title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+    """
     fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
     for i in range(2):
         ax = axs[i, 0]
@@ -174,7 +261,24 @@ def fig_voltage(result, *, target=None, max_points=None, settle_s=None, v_range_
 
 
 def fig_planar(result, *, target=None, max_points=None, title=None):
-    """Planar trajectory, reference and actual (Fig. 19)."""
+    """Planar trajectory, reference and actual (Fig. 19).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run to draw.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Draw about this many points (every n-th sample).
+    title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+    """
     fig, axs = _figure(size=(5.5, 5.0), target=target)
     ax = axs[0, 0]
     n = result.t_s.size
@@ -191,7 +295,33 @@ def fig_planar(result, *, target=None, max_points=None, title=None):
 
 
 def fig_errors(result, axes=(0, 1), *, target=None, max_points=None, settle_s=None, title=None):
-    """Tracking error of each axis in ``axes``, one panel each (Fig. 20)."""
+    """Tracking error of each axis in ``axes``, one panel each (Fig. 20).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run to draw.
+    axes : sequence of int, optional
+        The axes drawn, 0 (X) and 1 (Y).
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Thin each line for drawing (:func:`thin_indices`).
+    settle_s : float, optional
+        Shade the start of the run that the metrics leave out (s).
+    title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+
+    Raises
+    ------
+    ConfigError
+        If an entry of ``axes`` is not 0 or 1.
+    """
     axes = [_axis_index(a) for a in axes]
     fig, axs = _figure(len(axes), 1, size=(7.0, 2.5 * len(axes)), target=target, sharex=True)
     for k, i in enumerate(axes):
@@ -211,7 +341,32 @@ def fig_error_overlay(results, axis=0, *, labels=None, target=None, max_points=N
                       title=None):
     """Tracking errors of several runs of one axis on one axes (e.g. Fig. 18 against Figs. 16-17).
 
-    ``results`` is a sequence of SimulationResult; ``labels`` default to their controllers.
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+        The runs, drawn in order (later on top).
+    axis : int, optional
+        0 (X) or 1 (Y).
+    labels : sequence of str, optional
+        One per result; default their controllers' names.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Thin each line for drawing (:func:`thin_indices`).
+    settle_s : float, optional
+        Shade the start of the run that the metrics leave out (s).
+    title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+
+    Raises
+    ------
+    ConfigError
+        If ``axis`` is not 0 or 1, or the labels do not match the results.
     """
     i = _axis_index(axis)
     labels = [r.controller for r in results] if labels is None else list(labels)
@@ -243,7 +398,30 @@ def _split_lines(ax, t, y, split_s, max_points, lw, labels):
 
 def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=None,
                              axis_name="X", title=None):
-    """The open-loop identification input (Fig. 9): voltage against time, training and holdout."""
+    """The open-loop identification input (Fig. 9): voltage against time, training and holdout.
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times (s).
+    v_V : array_like
+        Input voltage (V).
+    split_s : float, optional
+        Time that separates training (before) and holdout (after) samples.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Thin each line for drawing (:func:`thin_indices`).
+    axis_name : str, optional
+        Axis name for the labels.
+    title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+    """
     t = np.asarray(t_s, float)
     v = np.asarray(v_V, float)
     fig, axs = _figure(size=(7.0, 3.0), target=target)
@@ -262,7 +440,39 @@ def fig_hysteresis_fit(t_s, v, y_meas, y_model, split_s=None, *, target=None, ma
                        model_label="identified model"):
     """The fitted loop against the data (Fig. 10, left) and the model error over time (right).
 
-    ``split_s`` separates training (before) and holdout (after) samples.
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times (s).
+    v : array_like
+        Model input.
+    y_meas : array_like
+        Measured output.
+    y_model : array_like
+        The model's output for ``v``.
+    split_s : float, optional
+        Time that separates training (before) and holdout (after) samples.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    max_points : int, optional
+        Draw about this many points of the loop (every n-th sample) and thin the error
+        lines (:func:`thin_indices`).
+    input_label, output_label : str, optional
+        Axis labels of the loop, with units.
+    title : str, optional
+        Replaces the default title.
+    model_label : str, optional
+        Legend entry of the model.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+
+    Raises
+    ------
+    ConfigError
+        If the four arrays do not have one shape.
     """
     t = np.asarray(t_s, float)
     v, y, ym = (np.asarray(a, float) for a in (v, y_meas, y_model))
@@ -297,6 +507,19 @@ def fig_comparison(values, *, target=None, ylabel=f"RMS tracking error ({UM})", 
     ----------
     values : dict
         ``{controller: {label: value}}`` in display order; a missing label leaves a gap.
+    target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
+    ylabel : str, optional
+        Label of the value axis, with its unit.
+    log : bool, optional
+        Logarithmic value axis.
+    title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
     """
     ctrls = list(values)
     labels = []
@@ -331,8 +554,22 @@ def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600, target=None
         margins (when finite) from ``control.stability_margins``.
     freq_range_Hz : (float, float), optional
         Default from two decades below to one above the system's poles and zeros.
+    n_points : int, optional
+        Frequencies, spaced logarithmically.
     target : Figure or SubFigure, optional
+        Draw there instead of on a new figure.
     title : str, optional
+        Replaces the default title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or SubFigure
+        The figure drawn on (``target`` when given).
+
+    Raises
+    ------
+    ConfigError
+        If the frequency range is not increasing, positive and finite.
     """
     import control
 
@@ -388,9 +625,33 @@ def draw_text(ax, y, text, *, fontsize=9.0, height_in, width_chars=100, weight="
               family=None, color="black", indent=0.0):
     """Write ``text`` (wrapped at ``width_chars``) on an axes used as a page, from ``y`` down.
 
-    ``y`` is in axes fraction (1 = top); ``height_in`` is the axes' height in inches, so
-    that lines are spaced in points.  Paragraphs are separated by blank lines in ``text``.
-    Returns the ``y`` below the text.
+    Parameters
+    ----------
+    ax : matplotlib Axes
+        An axes with its axis off, covering the text part of a page.
+    y : float
+        Top of the text in axes fraction (1 = top).
+    text : str
+        The text; each line break starts a paragraph, a blank line leaves a line free.
+    fontsize : float, optional
+        Font size (pt).
+    height_in : float
+        The axes' height in inches, so that lines are spaced in points.
+    width_chars : int, optional
+        Wrap width in characters.
+    weight : str, optional
+        Font weight.
+    family : str, optional
+        Font family (default matplotlib's).
+    color : str, optional
+        Text colour.
+    indent : float, optional
+        Left edge in axes fraction.
+
+    Returns
+    -------
+    float
+        The ``y`` below the text.
     """
     line_h = fontsize * 1.38 / 72.0 / height_in
     for para in str(text).split("\n"):
@@ -423,8 +684,20 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
         Per column (default: first column left, the others right).
     highlight : sequence of bool, optional
         Rows drawn on a light red background (e.g. a failed condition).
+    fontsize : float, optional
+        Font size (pt).
+    char_width_em : float, optional
+        Width of one character in ems, to size the columns from their longest cell.
 
-    Returns the ``y`` below the table.
+    Returns
+    -------
+    float
+        The ``y`` below the table.
+
+    Raises
+    ------
+    ConfigError
+        If a row has not one cell per column.
     """
     from matplotlib.patches import Rectangle
     from matplotlib.table import Table

@@ -246,7 +246,12 @@ class BoundReport:
         return [c for c in self.checks if not c.ok]
 
     def table(self):
-        """A plain-text table."""
+        """A plain-text table: condition, value, sense, limit, margin, ok.
+
+        Returns
+        -------
+        str
+        """
         rows = [f"{'condition':44s} {'value':>12s}   {'limit':>12s} {'margin':>12s}  ok"]
         for c in self.checks:
             rows.append(f"{c.name:44s} {c.value:12.5g} {c.sense} {c.limit:12.5g} {c.margin:12.5g}  "

@@ -408,6 +408,11 @@ class TuningResult:
 
         Built from the polynomials, so the controller's integrator pole does not appear as a
         pole-zero pair at ``z = 1``.
+
+        Returns
+        -------
+        control.TransferFunction
+            Discrete, input ``x_d``, output ``x``.
         """
         import control
         cn, cd, pn, pd = self._polys()
@@ -416,7 +421,13 @@ class TuningResult:
         return control.tf(num, den, self.dt_s, inputs="x_d", outputs="x", name="tracking")
 
     def sensitivity_tf(self):
-        """``e/x_d`` without feedforward, ``1/(1 + P C)``."""
+        """``e/x_d`` without feedforward, ``1/(1 + P C)``.
+
+        Returns
+        -------
+        control.TransferFunction
+            Discrete.
+        """
         import control
         cn, cd, pn, pd = self._polys()
         den = _padd(np.convolve(pd, cd), np.convolve(pn, cn))

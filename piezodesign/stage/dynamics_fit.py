@@ -88,12 +88,23 @@ class DynamicsFit:
         return 2 * np.pi * self.natural_freq_Hz
 
     def poles(self):
-        """Continuous poles ``-zeta w +- j w sqrt(1 - zeta^2)`` (rad/s)."""
+        """Continuous poles ``-zeta w +- j w sqrt(1 - zeta^2)`` (rad/s).
+
+        Returns
+        -------
+        ndarray of two complex
+        """
         w, z = self.omega_rad_s, self.damping_ratio
         return np.roots([1.0, 2 * z * w, w * w])
 
     def as_tf(self):
-        """The fitted model as a python-control ``TransferFunction`` (without the offset)."""
+        """The fitted model as a python-control ``TransferFunction`` (without the offset).
+
+        Returns
+        -------
+        control.TransferFunction
+            ``gain w^2 / (s^2 + 2 zeta w s + w^2)``, continuous time.
+        """
         import control
         w, z = self.omega_rad_s, self.damping_ratio
         return control.tf([self.gain * w * w], [1.0, 2 * z * w, w * w], name="fit")
