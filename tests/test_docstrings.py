@@ -9,7 +9,7 @@ docstring, and every parameter of its signature must appear in a numpydoc
 ``name1, name2 : type``.  ``self`` and ``cls`` are exempt; ``*args`` and ``**kwargs``
 are exempt only when the docstring documents them otherwise (it names ``*args`` or
 ``**kwargs``).  A class is checked against the signature of its constructor, documented
-in the class docstring.
+in the class docstring (or in its ``__init__`` docstring).
 
 The test collects every offender and fails once, naming ``module.object`` and the
 parameter, so one run shows all that is left to document.
@@ -115,6 +115,10 @@ def check_callable(qualname, obj):
     except (TypeError, ValueError):
         return []
     documented = documented_parameters(doc)
+    if inspect.isclass(target):                      # numpydoc allows either place
+        init = target.__dict__.get("__init__")
+        if inspect.isfunction(init):
+            documented |= documented_parameters(inspect.getdoc(init))
     problems = []
     for name, par in sig.parameters.items():
         if name in ("self", "cls"):
@@ -241,8 +245,23 @@ class _Documented:
         """
 
 
+class _InitDocumented:
+    """Documented in ``__init__``, as numpydoc also allows."""
+
+    def __init__(self, v_V, dt_s):
+        """Make one.
+
+        Parameters
+        ----------
+        v_V : float
+            Voltage.
+        """
+
+
 def test_checker_accepts_a_documented_function_and_class():
     assert check_callable("m._documented", _documented) == []
+    assert check_callable("m._InitDocumented", _InitDocumented) == [
+        "m._InitDocumented: parameter 'dt_s' is not in a 'Parameters' section"]
     assert check_callable("m._Documented", _Documented) == []
     assert check_callable("m._Documented.move", _Documented.move) == []
 
