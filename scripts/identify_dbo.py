@@ -3,21 +3,17 @@
 Run:  python scripts/identify_dbo.py [--data DIR] [-o OUT.json]
 
 Fits the classical and the asymmetric Prandtl-Ishlinskii model on the first half of
-the steady cycles of Model_Vi_Do.dat, validates both on the second half, prints the
-figures side by side and writes the asymmetric model as JSON.
+the steady cycles of Model_Vi_Do.dat (piezodesign.io.data.dbo_split), validates both on
+the second half, prints the figures side by side and writes the asymmetric model as JSON.
 """
 
 import argparse
 import sys
 
 from piezodesign.io import files as fileio
-from piezodesign.io.data import default_dbo_dir, load_dbo
+from piezodesign.io.data import dbo_split, default_dbo_dir, load_dbo
 from piezodesign.errors import DataError
 from piezodesign.hysteresis.identification import fit_hysteresis
-
-# 1-based rows 11..4150 train (after the ten-row start-up transient), rows 4151..8027
-# validate; the split is at an input minimum, 200 samples per 1 Hz cycle.
-TRAIN_ROWS, HOLDOUT_START = (10, 4150), 4150
 
 
 def main():
@@ -34,9 +30,9 @@ def main():
         return
     try:
         data = load_dbo(folder)["model"]
+        train, holdout = dbo_split(data)
     except DataError as exc:
         sys.exit(f"error: {exc}")
-    train, holdout = data.slice(*TRAIN_ROWS), data.slice(HOLDOUT_START, len(data))
 
     results = {kind: fit_hysteresis(train, holdout, kind=kind, lag_samples=None)
                for kind in ("classical", "asymmetric")}

@@ -5,8 +5,8 @@ import pytest
 from scipy.optimize import nnls
 
 from piezodesign.io import files as fileio
-from piezodesign.io.data import Measurement, load_dbo
-from piezodesign.errors import DataError, IdentificationError
+from piezodesign.io.data import Measurement, dbo_split, load_dbo
+from piezodesign.errors import ConfigError, DataError, IdentificationError
 from piezodesign.hysteresis.model import PrandtlIshlinskii, play_bank
 from piezodesign.hysteresis.identification import (
     QP_SOLVERS, default_thresholds, fit_hysteresis, fit_weights_qp, model_error)
@@ -89,7 +89,7 @@ def test_nan_data_is_rejected_before_the_solver(constrained_problem):
     Phi[7, 2] = np.nan
     with pytest.raises(DataError, match=r"index \(7, 2\)"):
         fit_weights_qp(Phi, y)
-    with pytest.raises(DataError, match="solver"):
+    with pytest.raises(ConfigError, match="solver"):
         fit_weights_qp(Phi[:, :2] * 0 + 1, y, solver="nope")
 
 
@@ -205,19 +205,20 @@ def test_result_is_strict_json_and_validates_options():
     alone = fit_hysteresis(train, n_operators=N_OPS, joint=False).to_dict()
     assert alone["holdout_rms_pct"] is None and alone["n_holdout"] == 0
     for bad in (dict(kind="preisach"), dict(n_operators=0), dict(initial_history="cold"),
-                dict(lag_samples=-1), dict(warmup_s=float("nan")), dict(kind="asymmetric",
-                                                                      n_deadzones=0)):
-        with pytest.raises(DataError):
+                dict(lag_samples=-1), dict(warmup_s=float("nan")), dict(warmup_s="soon"),
+                dict(kind="asymmetric", n_deadzones=0), dict(holdout_state="later"),
+                dict(rate_time_constant_s=0.0), dict(min_slope=-1.0)):
+        with pytest.raises(ConfigError):
             fit_hysteresis(train, joint=False, **bad)
+    # a holdout that does not follow the training record cannot continue its state
+    with pytest.raises(DataError, match="follows the training"):
+        fit_hysteresis(train, train, joint=False, holdout_state="continue")
 
 
 # ---------------------------------------------------------------- real data (DBO)
 @pytest.fixture(scope="module")
 def dbo_fits(dbo_dir):
-    data = load_dbo(dbo_dir)["model"]
-    # rows 11..4150 (1-based): after the ten-row start-up transient, ~20.7 cycles;
-    # rows 4151..8027: ~19.4 cycles never fitted, starting at an input minimum.
-    train, holdout = data.slice(10, 4150), data.slice(4150, len(data))
+    train, holdout = dbo_split(load_dbo(dbo_dir)["model"])
     return {kind: fit_hysteresis(train, holdout, kind=kind, lag_samples=None)
             for kind in ("classical", "asymmetric")}
 
@@ -230,4 +231,111 @@ def test_dbo_asymmetric_model_validates_on_held_out_cycles(dbo_fits):
     assert asym.holdout_rms_pct <= plain.holdout_rms_pct
     assert asym.n_holdout > 3800
     asym.model.check_invertible()
-    assert asym.lag_samples in (1, 2, 3)       # the README: a lag of one or two fits better
+    # the README: a lag of one or two fits better than none; the estimate lies inside the
+    # searched range, not at its edge
+    assert 1 <= asym.lag_samples < asym.lags_searched[1]
+    assert plain.lag_samples < plain.lags_searched[1]
+
+
+# ---------------------------------------------------------------- the records of a result
+def test_result_holds_exactly_the_records_it_was_fitted_and_validated_on():
+    y = classical().evaluate(V)
+    lagged = np.concatenate([[y[0]] * 2, y[:-2]])
+    train, holdout = measurement(lagged).split(0.25)
+    res = fit_hysteresis(train, holdout, n_operators=N_OPS, lag_samples=None, warmup_s=0.1,
+                         holdout_state="continue", joint=False)
+    assert res.lag_samples == 2
+    warm = 100                                          # 0.1 s at 1 kHz
+    assert len(res.train) == res.n_train == len(train) - 2 - warm
+    np.testing.assert_array_equal(res.train.output, train.output[2 + warm:])
+    np.testing.assert_array_equal(res.train.input, train.input[warm:len(train) - 2])
+    np.testing.assert_array_equal(res.train.time_s, train.time_s[2 + warm:])
+    assert res.excluded == ({"part": "train", "start_row": 0, "stop_row": 2 + warm,
+                             "start_s": 0.0, "stop_s": train.time_s[2 + warm],
+                             "reason": "warm-up of 0.1 s requested"},)
+    # the figures are those of the stored records and states
+    for part, rms in (("train", res.train_rms_pct), ("holdout", res.holdout_rms_pct)):
+        rec = getattr(res, part)
+        e = res.prediction(part) - rec.output
+        assert 100 * np.sqrt(np.mean(e ** 2)) / np.ptp(rec.output) == pytest.approx(rms, rel=1e-12)
+    # the continued holdout is the model run over the whole record
+    assert res.holdout_initial_history == "continued" and len(res.holdout) == len(holdout)
+    whole = res.model.evaluate(V[:-2], history=res.initial_history)
+    np.testing.assert_allclose(res.prediction("holdout"), whole[len(train) - 2:], atol=1e-12)
+    with pytest.raises(ConfigError):
+        fit_hysteresis(train, n_operators=N_OPS, joint=False).prediction("holdout")
+
+
+def test_lag_search_widens_until_the_estimate_is_inside_it():
+    y = classical().evaluate(V)
+    lagged = np.concatenate([[y[0]] * 11, y[:-11]])   # beyond the first range 0..7
+    res = fit_hysteresis(measurement(lagged), n_operators=N_OPS, lag_samples=None, joint=False)
+    assert res.lag_samples == 11
+    assert res.lags_searched == (0, 15)
+    assert res.train_rms_pct < 1e-6
+    assert not any("edge" in note for note in res.notes)
+
+
+# ---------------------------------------------------------------- start-up transients
+FS_S = 200.0
+T_S = np.arange(4000) / FS_S
+V_S = 1.8 * (1 - np.cos(2 * np.pi * T_S))          # 1 Hz, 0..3.6, from 0 (demagnetised)
+TRUE_S = PrandtlIshlinskii(default_thresholds(V_S, N_OPS), 10 * W, [6.0, 12.0], [0.3, -0.2],
+                           offset=-119.0)
+TAU_S, NOISE = 0.02, 0.002                          # settling time constant; noise / range
+LAG_S = 2
+
+
+def synthetic_record(settling=0.0, first_cycle=0.0, seed=0):
+    """The known model from the demagnetised state (its first rising stroke is the virgin
+    curve), sensor lag 2 samples, noise 0.2 % of the range; optionally a sensor settling
+    ``settling * range * exp(-t / TAU_S)`` and a first cycle off the model by up to
+    ``first_cycle * range`` (a virgin curve the model cannot follow)."""
+    y = TRUE_S.evaluate(V_S, history="virgin")
+    y = np.concatenate([[y[0]] * LAG_S, y[:-LAG_S]])
+    span = np.ptp(y)
+    y = y + NOISE * span * np.random.default_rng(seed).standard_normal(len(y))
+    y = y - settling * span * np.exp(-T_S / TAU_S)
+    y = y + first_cycle * span * np.where(T_S < 1.0, np.sin(np.pi * T_S) ** 2, 0.0)
+    return Measurement(T_S, V_S, y, FS_S, "synthetic", "v", "y"), span
+
+
+def test_detector_excludes_a_sensor_settling_and_fits_the_virgin_curve():
+    meas, span = synthetic_record(settling=0.2)
+    res = fit_hysteresis(meas, kind="asymmetric", n_operators=N_OPS, n_deadzones=2,
+                         lag_samples=None, warmup_s="auto", joint=False)
+    assert res.lag_samples == LAG_S
+    (ex,) = res.excluded
+    # the settling exceeds 10 noise sigmas until TAU ln(20) and 1 sigma until TAU ln(100)
+    assert TAU_S * np.log(20) <= ex["stop_s"] <= TAU_S * np.log(100)
+    assert ex["start_row"] == 0 and "start-up transient" in ex["reason"]
+    assert any("left out of the fit" in note for note in res.notes)
+    # the virgin first cycle stays in and is fitted from the demagnetised state
+    assert res.initial_history in ("virgin", "relaxed")      # the same state at v = 0
+    assert res.train_rms_pct == pytest.approx(100 * NOISE, rel=0.1)
+    first_cycle = res.train.time_s < 1.0
+    e = res.prediction("train") - res.train.output
+    assert np.max(np.abs(e[first_cycle])) < 5 * NOISE * span
+    # without the detection the settling dominates the max
+    plain = fit_hysteresis(meas, kind="asymmetric", n_operators=N_OPS, n_deadzones=2,
+                           lag_samples=LAG_S, joint=False)
+    assert plain.train_max_pct > 5 and res.train_max_pct < 1.5
+
+
+def test_detector_excludes_a_first_cycle_the_model_cannot_follow():
+    meas, span = synthetic_record(settling=0.2, first_cycle=0.15)
+    res = fit_hysteresis(meas, kind="asymmetric", n_operators=N_OPS, n_deadzones=2,
+                         lag_samples=None, warmup_s="auto", joint=False)
+    (ex,) = res.excluded
+    # the deviation exceeds 5 noise sigmas (1 % of the range) until about 0.93 s
+    assert 0.85 <= ex["stop_s"] <= 1.0
+    e = res.prediction("train") - res.train.output       # the rest is fitted to the noise
+    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(NOISE * span, rel=0.1)
+
+
+def test_detector_excludes_nothing_from_a_clean_record():
+    meas, _ = synthetic_record()
+    res = fit_hysteresis(meas, kind="asymmetric", n_operators=N_OPS, n_deadzones=2,
+                         lag_samples=None, warmup_s="auto", joint=False)
+    assert res.excluded == () and res.n_train == len(meas) - LAG_S
+    assert any("no start-up transient" in note for note in res.notes)

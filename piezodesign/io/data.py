@@ -22,7 +22,8 @@ import numpy as np
 
 from piezodesign.errors import DataError
 
-__all__ = ["Measurement", "load_measurement", "default_dbo_dir", "load_dbo"]
+__all__ = ["Measurement", "load_measurement", "default_dbo_dir", "load_dbo", "dbo_split",
+           "DBO_TRAIN_ROWS", "DBO_HOLDOUT_START"]
 
 #: Largest allowed deviation of a time step from the median step, relative.
 STEP_RTOL = 1e-3
@@ -30,6 +31,11 @@ STEP_RTOL = 1e-3
 DBO_ENV_VAR = "PIEZODESIGN_DBO_DIR"
 DBO_RATE_HZ = 200.0
 _DBO_FILES = {"model": "Model_Vi_Do.dat", "test": "Test_Vi_Do_Di.dat"}
+#: The identification split of the DBO record Model_Vi_Do.dat, 0-based rows, stop
+#: exclusive: rows 10..4149 train (after the ten-row start-up transient, about 20.7
+#: cycles), rows 4150.. validate (about 19.4 cycles, starting at an input minimum).
+DBO_TRAIN_ROWS = (10, 4150)
+DBO_HOLDOUT_START = 4150
 
 
 @dataclass(frozen=True, eq=False)
@@ -348,6 +354,30 @@ def default_dbo_dir():
         The first folder holding ``Model_Vi_Do.dat``, or None.
     """
     return next((d for d in _dbo_candidates() if (d / _DBO_FILES["model"]).is_file()), None)
+
+
+def dbo_split(record):
+    """The DBO identification split: training and holdout parts of Model_Vi_Do.dat.
+
+    Parameters
+    ----------
+    record : Measurement
+        The ``"model"`` record of :func:`load_dbo`.
+
+    Returns
+    -------
+    train, holdout : Measurement
+        Rows :data:`DBO_TRAIN_ROWS` and rows from :data:`DBO_HOLDOUT_START` on.
+
+    Raises
+    ------
+    DataError
+        If the record is too short to hold both parts.
+    """
+    if len(record) <= DBO_HOLDOUT_START:
+        raise DataError(f"{record.source}: {len(record)} rows, the DBO split needs more than "
+                        f"{DBO_HOLDOUT_START} (is this Model_Vi_Do.dat?)")
+    return record.slice(*DBO_TRAIN_ROWS), record.slice(DBO_HOLDOUT_START, len(record))
 
 
 def load_dbo(folder=None):
