@@ -67,6 +67,8 @@ def test_table_output(csv_file, capsys):
     (["identify", "{csv}", "--input", "command_V", "--output", "position_um", "--rate", "10",
       "--holdout", "1.5"], "--holdout"),
     (["identify", "{csv}", "--input", "command_V", "--output", "position_um", "--rate", "10",
+      "--warmup", "-1"], "--warmup"),
+    (["identify", "{csv}", "--input", "command_V", "--output", "position_um", "--rate", "10",
       "-o", "{csv}"], "overwrite the input"),
 ])
 def test_bad_input_exits_2_with_a_message(csv_file, capsys, args, needle):
@@ -83,6 +85,33 @@ def test_usage_errors_and_help(capsys):
     assert main(["identify", "--help"]) == 0
     text = capsys.readouterr().out
     assert "example:" in text and "percent of the output range" in text
+    assert "start-up transient" in text and "'auto'" in text
+
+
+def test_plain_command_serves_the_measured_dbo_record(dbo_dir, capsys):
+    """The plain command a new user types, on real data: the figures the defaults must meet."""
+    path = dbo_dir / "Model_Vi_Do.dat"
+    code = main(["identify", str(path), "--input", "1", "--output", "5", "--rate", "200",
+                 "--model", "asymmetric", "--holdout", "0.5", "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    s = json.loads(captured.out)
+    print({k: s[k] for k in ("lag_samples", "lags_searched", "train_rms_pct", "train_max_pct",
+                             "holdout_rms_pct", "holdout_max_pct", "excluded", "dominant")})
+    assert s["holdout_rms_pct"] <= 1.0 and s["holdout_max_pct"] <= 3.0
+    # the lag is estimated, and not at the edge of the range searched
+    assert 1 <= s["lag_samples"] < s["lags_searched"][1]
+    # the start-up transient (the README: the first ten rows) is excluded, and said so
+    (ex,) = s["excluded"]
+    assert ex["part"] == "train" and ex["start_row"] == 0 and 10 <= ex["stop_row"] <= 40
+    assert "start-up transient" in ex["reason"]
+    # the training max is within 3x the RMS, or the output says which samples dominate it
+    if s["train_max_pct"] > 3 * s["train_rms_pct"]:
+        assert s["dominant"] and any("exceeds 3x the RMS" in n for n in s["notes"])
+        assert any(d["start_s"] <= s["train_max_s"] <= d["stop_s"] for d in s["dominant"])
+    else:
+        assert s["dominant"] == []
+    assert s["n_train"] + ex["stop_row"] == 4014 and s["n_holdout"] == 4013
 
 
 def test_python_dash_m(csv_file):
