@@ -1,7 +1,18 @@
-"""Shared test configuration."""
+"""Shared test configuration.
+
+Besides the hypothesis profiles and the DBO data fixture, two checks hold for every run:
+
+* On CI (``CI`` set to anything but ``""``, ``0``, ``false`` or ``no``) a skipped test
+  fails the run: the suite must run everything there.  ``.ci/run`` sets ``CI=true``.
+* Every test leaves the process-wide defaults as it found them (numpy's floating-point
+  error state, matplotlib's rcParams, numba's cache folder), as python-control's
+  conftest checks for its own defaults.
+"""
 
 import os
+import sys
 
+import numpy as np
 import pytest
 
 from hypothesis import HealthCheck, settings
@@ -18,6 +29,11 @@ settings.register_profile("thorough", parent=settings.get_profile("piezodesign")
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "piezodesign"))
 
 
+def on_ci():
+    """True when the ``CI`` environment variable says the run is a CI run."""
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
 @pytest.fixture(scope="session")
 def dbo_dir():
     """The measured DBO data folder; absent data skips locally but fails on CI, which has it."""
@@ -25,7 +41,70 @@ def dbo_dir():
     d = default_dbo_dir()
     if d is None:
         msg = "DBO data not found (set PIEZODESIGN_DBO_DIR to shared/data/dbo)"
-        if os.environ.get("CI"):
+        if on_ci():
             pytest.fail(msg + ": CI must have ../shared/data/dbo")
         pytest.skip(msg)
     return d
+
+
+# ---------------------------------------------------------------- no skips on CI
+_SKIPS = []  # (node id, reason) of every test or module skipped in this session
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    _SKIPS.clear()
+
+
+def _record_skip(report):
+    # an expected failure is reported as skipped with ``wasxfail``: not a skip
+    if report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        _SKIPS.append((report.nodeid, reason))
+
+
+def pytest_runtest_logreport(report):
+    _record_skip(report)
+
+
+def pytest_collectreport(report):
+    _record_skip(report)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if on_ci() and _SKIPS and exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if on_ci() and _SKIPS:
+        terminalreporter.section("skipped tests fail a CI run", sep="=", red=True, bold=True)
+        for nodeid, reason in _SKIPS:
+            terminalreporter.line(f"SKIPPED {nodeid}: {reason}")
+
+
+# ---------------------------------------------------------------- process-wide defaults
+def _defaults():
+    state = {"numpy.geterr": np.geterr()}
+    if "matplotlib" in sys.modules:
+        import matplotlib
+        # the backend resolves on pyplot's first import: not a test's doing
+        state["matplotlib.rcParams"] = {k: v for k, v in matplotlib.rcParams.items() if k != "backend"}
+    if "numba" in sys.modules:
+        import numba
+        state["numba.config.CACHE_DIR"] = numba.config.CACHE_DIR
+    return state
+
+
+@pytest.fixture(autouse=True)
+def _defaults_unchanged():
+    """Fail a test that leaves numpy's error state, matplotlib's rcParams or numba's cache folder changed."""
+    before = _defaults()
+    yield
+    after = _defaults()
+    changed = [k for k in before if k in after and before[k] != after[k]]
+    if "matplotlib.rcParams" in changed:
+        b, a = before["matplotlib.rcParams"], after["matplotlib.rcParams"]
+        keys = sorted(k for k in b if b[k] != a.get(k))
+        changed[changed.index("matplotlib.rcParams")] = f"matplotlib.rcParams {keys}"
+    assert not changed, f"the test changed process-wide defaults: {', '.join(changed)}"
