@@ -444,35 +444,7 @@ def test_rate_dependent_loading_curve_monotone_steady_rate(model, v0, rate, n):
     assert np.all(np.diff(model.evaluate(up, dt=DT, state=state)) > 0)
 
 
-def _reference_forward(model, v, dt, state):
-    """Straight-from-the-docstring forward model: plays, filtered rate up to the previous
-    sample, hysteretic parts w_i (p_i - v) scaled by f = 1 + a min(|rho|, rate_max) for
-    i >= 1, then the dead-zones."""
-    n = model.n_operators
-    p, v_last, rho = state[:n].copy(), state[n], state[n + 1]
-    r, w = model.thresholds, model.weights
-    d, g = model.deadzone_thresholds, model.deadzone_weights
-    a, tau = model.rate_gain_s_per_V, model.rate_time_constant_s
-    out = []
-    for vk in v:
-        f = 1.0 + a * min(abs(rho), model.rate_max_V_per_s)
-        p = np.clip(p, vk - r, vk + r)
-        z = w[0] * p[0] + np.sum(w[1:] * (p[1:] + (f - 1.0) * (p[1:] - vk)))
-        out.append(model.offset + z + np.sum(g * np.maximum(z - d, 0.0)))
-        if a:
-            rho += dt / (tau + dt) * ((vk - v_last) / dt - rho)
-        v_last = vk
-    return np.array(out)
-
-
-@given(model=models(), v=signals(), history=st.sampled_from(INITIAL_HISTORIES),
-       rho0=_floats(-3000.0, 3000.0))
-def test_forward_matches_reference_formula(model, v, history, rho0):
-    state = model.initial_state(v[0], history)
-    state[-1] = rho0 if model.kind == "rate-dependent" else 0.0
-    y = model.evaluate(v, dt=DT, state=state)
-    ref = _reference_forward(model, v, DT, state)
-    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-10 * scale_of(ref))
+# The forward and inverse kernels against the definitions: tests/test_references.py.
 
 
 @given(model=models(kind="rate-dependent"), amp=_floats(0.5, 10.0))
@@ -552,31 +524,6 @@ def test_invert_v0_argument_sets_start_state():
 
 
 # ---------------------------------------------------------------- kernels
-@given(model=models(), v=signals(), history=st.sampled_from(INITIAL_HISTORIES))
-def test_pi_step_loop_equals_pi_evaluate(model, v, history):
-    hp = model.pack()
-    s_loop = model.initial_state(v[0], history)
-    s_vec = s_loop.copy()
-    y_loop = np.array([hyst_step(hp, s_loop, vk, DT) for vk in v])
-    y_vec = hyst_evaluate(hp, s_vec, v, DT)
-    np.testing.assert_array_equal(y_loop, y_vec)
-    np.testing.assert_array_equal(s_loop, s_vec)
-    np.testing.assert_array_equal(y_vec, model.evaluate(v, dt=DT, history=history))
-
-
-@given(model=models(), y=signals(lo=-30.0, hi=30.0), v0=_floats(-10, 10),
-       history=st.sampled_from(INITIAL_HISTORIES))
-def test_pi_inverse_step_loop_equals_pi_invert(model, y, v0, history):
-    hp = model.pack()
-    s_loop = model.initial_state(v0, history)
-    s_vec = s_loop.copy()
-    v_loop = np.array([hyst_inverse_step(hp, s_loop, yk, DT) for yk in y])
-    v_vec = hyst_invert(hp, s_vec, y, DT)
-    np.testing.assert_array_equal(v_loop, v_vec)
-    np.testing.assert_array_equal(s_loop, s_vec)
-    np.testing.assert_array_equal(v_vec, model.invert(y, dt=DT, v0=v0, history=history))
-
-
 @given(model=models(), y=signals(lo=-30.0, hi=30.0), v0=_floats(-10, 10))
 def test_inverse_step_leaves_forward_state(model, y, v0):
     """After each inverse step the state is the one the forward step would leave."""
