@@ -1,7 +1,6 @@
 """Stage TOML files: the schema, every rejection path, the default file."""
 
 import dataclasses
-import math
 import re
 import tomllib
 from pathlib import Path
@@ -280,4 +279,5 @@ def test_validate_returns_plain_floats_and_tuples():
     assert out["stage"]["creep_time_constants_s"] == (1.0, 10.0)
     assert out["stage"]["effects_off"] == ("noise",)
     assert out["axis"]["x"]["coupling"] == (0.0, 0.01)
-    assert not any(isinstance(v, float) and math.isnan(v) for v in out["stage"]["creep_time_constants_s"])
+    # plain Python floats (1 == 1.0 would let integers through the comparisons above)
+    assert [type(v) for v in out["stage"]["creep_time_constants_s"] + out["axis"]["x"]["coupling"]] == [float] * 4

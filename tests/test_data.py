@@ -233,13 +233,45 @@ def test_slice_python_style():
         m.slice(5, 5)
 
 
-def test_default_dbo_dir_env_var(tmp_path, monkeypatch):
-    (tmp_path / "Model_Vi_Do.dat").write_text("")
-    monkeypatch.setenv("PIEZODESIGN_DBO_DIR", str(tmp_path))
-    assert default_dbo_dir() == tmp_path
-    monkeypatch.setenv("PIEZODESIGN_DBO_DIR", str(tmp_path / "nowhere"))
-    found = default_dbo_dir()
-    assert found is None or (found / "Model_Vi_Do.dat").is_file()
+def _dbo_layout(tmp_path, monkeypatch):
+    """A checkout at tmp/checkout (the package file moved there), the working directory at
+    tmp/elsewhere/work, no PIEZODESIGN_DBO_DIR; returns the folders searched."""
+    monkeypatch.setattr(data, "__file__", str(tmp_path / "checkout" / "piezodesign" / "io" / "data.py"))
+    cwd = tmp_path / "elsewhere" / "work"
+    cwd.mkdir(parents=True)
+    monkeypatch.chdir(cwd)
+    monkeypatch.delenv(data.DBO_ENV_VAR, raising=False)
+    return {"env": tmp_path / "env", "beside_checkout": tmp_path / "shared" / "data" / "dbo",
+            "beside_cwd": tmp_path / "elsewhere" / "shared" / "data" / "dbo"}
+
+
+def _holds_dbo(folder):
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "Model_Vi_Do.dat").write_text("")
+    return folder
+
+
+def test_default_dbo_dir_env_var_then_cwd(tmp_path, monkeypatch):
+    where = _dbo_layout(tmp_path, monkeypatch)
+    assert default_dbo_dir() is None
+    (tmp_path / "elsewhere" / "shared" / "data" / "dbo").mkdir(parents=True)
+    assert default_dbo_dir() is None                        # a folder without the file is no match
+    _holds_dbo(where["beside_cwd"])
+    assert default_dbo_dir() == where["beside_cwd"]
+    monkeypatch.setenv(data.DBO_ENV_VAR, str(_holds_dbo(where["env"])))
+    assert default_dbo_dir() == where["env"]               # the variable comes first
+    monkeypatch.setenv(data.DBO_ENV_VAR, str(tmp_path / "nowhere"))
+    assert default_dbo_dir() == where["beside_cwd"]        # a variable naming no data falls through
+
+
+@pytest.mark.xfail(strict=True, reason="bug in piezodesign/io/data.py: since data.py moved into io/,"
+                   " _dbo_candidates looks in <checkout>/shared/data/dbo, not <checkout>/../shared/data/dbo"
+                   " as documented (parents[1].parent should be parents[2].parent)")
+def test_default_dbo_dir_beside_the_checkout_before_the_cwd(tmp_path, monkeypatch):
+    where = _dbo_layout(tmp_path, monkeypatch)
+    _holds_dbo(where["beside_cwd"])
+    _holds_dbo(where["beside_checkout"])
+    assert default_dbo_dir() == where["beside_checkout"]
 
 
 def test_load_dbo_not_found_says_where(tmp_path, monkeypatch):
@@ -252,9 +284,8 @@ def test_load_dbo_not_found_says_where(tmp_path, monkeypatch):
     assert "PIEZODESIGN_DBO_DIR" in str(info.value)
 
 
-@pytest.mark.skipif(default_dbo_dir() is None, reason="DBO data folder not found")
-def test_real_dbo_data():
-    runs = load_dbo()
+def test_real_dbo_data(dbo_dir):
+    runs = load_dbo(dbo_dir)
     model, test = runs["model"], runs["test"]
     assert (len(model), len(test)) == (8027, 14155)
     for m, name in ((model, "Model_Vi_Do.dat"), (test, "Test_Vi_Do_Di.dat")):
