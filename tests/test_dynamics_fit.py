@@ -54,9 +54,11 @@ def test_recovers_m_c_k_from_the_mass_or_the_stiffness(lin, record):
     true = (ax.mass_kg, ax.damping_N_s_per_m, ax.stiffness_N_per_m)
     np.testing.assert_allclose(fit.mck(mass_kg=ax.mass_kg), true, rtol=0.02)
     np.testing.assert_allclose(fit.mck(stiffness_N_per_m=ax.stiffness_N_per_m), true, rtol=0.02)
-    new = fit.to_axis(ax.hysteresis, mass_kg=ax.mass_kg, name="x")
-    assert isinstance(new, Axis) and new.hysteresis is ax.hysteresis
+    new = fit.to_axis(ax.hysteresis, mass_kg=ax.mass_kg, name="y")
+    assert new == Axis(*fit.mck(mass_kg=ax.mass_kg), ax.hysteresis, "y")
+    assert new.hysteresis is ax.hysteresis
     assert new.natural_freq_Hz == pytest.approx(fit.natural_freq_Hz, rel=1e-12)
+    assert new.damping_ratio == pytest.approx(fit.damping_ratio, rel=1e-12)
 
 
 def test_input_gain_gives_a_unit_gain_model(lin):
@@ -115,11 +117,14 @@ def test_the_fit_as_a_transfer_function(lin):
     t, v, y = excite_stage(lin, seed=6, **STEP)
     fit = fit_dynamics(v, y, lin.control_period_s, delay_samples=1)
     tf = fit.as_tf()
-    assert isinstance(tf, control.TransferFunction)
+    w, z = fit.omega_rad_s, fit.damping_ratio
+    # gain w^2 / (s^2 + 2 zeta w s + w^2), continuous
+    assert tf.dt == 0
+    s_test = np.array([0.0, 1j * w, 2j * w, -w + 3j * w])
+    np.testing.assert_allclose([complex(tf(sk)) for sk in s_test],
+                               fit.gain * w ** 2 / (s_test ** 2 + 2 * z * w * s_test + w ** 2), rtol=1e-12)
     assert control.dcgain(tf) == pytest.approx(fit.gain, rel=1e-12)
     np.testing.assert_allclose(np.sort_complex(control.poles(tf)), np.sort_complex(fit.poles()), rtol=1e-10)
-    w = fit.omega_rad_s
-    z = fit.damping_ratio
     np.testing.assert_allclose(np.abs(fit.poles()), w, rtol=1e-12)
     np.testing.assert_allclose(-fit.poles().real, z * w, rtol=1e-10)
 

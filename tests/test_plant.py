@@ -5,6 +5,7 @@ in closed loop the true trajectory depends on everything the controller sees.
 """
 
 import dataclasses
+import re
 
 import control
 import numpy as np
@@ -398,10 +399,25 @@ def test_stage_needs_two_axes(stage):
 
 
 def test_defaults_carry_their_sources(stage):
-    for key in ("travel_um", "voltage", "resonance", "hysteresis", "creep", "coupling", "noise",
-                "delay", "slew"):
-        assert stage.notes[key]
-    assert "paper" in stage.notes["travel_um"]
+    """Each default figure says where it comes from: the paper, the measured DBO data, or an
+    assumption (named as such)."""
+    source = {"travel_um": "the paper", "voltage": "assumption", "resonance": "assumption",
+              "hysteresis": "measured DBO", "creep": "assumption", "coupling": "assumption",
+              "noise": "assumption", "delay": "the paper's dSPACE loop", "slew": "assumption"}
+    assert set(stage.notes) == set(source)
+    for key, phrase in source.items():
+        assert phrase in stage.notes[key], (key, stage.notes[key])
+
+
+@pytest.mark.xfail(strict=True, reason="bug in piezodesign/stage/plant.py p615_like: the hysteresis note"
+                   " points to piezodesign/default_stage.py, which is now piezodesign/stage/default.py")
+def test_default_notes_name_files_that_exist(stage):
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    named = [m for text in stage.notes.values() for m in re.findall(r"piezodesign/[\w/]+\.\w+", text)]
+    assert named                                             # the hysteresis note names its module
+    for path in named:
+        assert (root / path).is_file(), path
 
 
 # ---------------------------------------------------------------- the default model's inverse
@@ -417,11 +433,11 @@ def test_default_hysteresis_has_a_smooth_inverse(stage):
     assert np.max(np.abs(np.diff(v))) < 0.1
 
 
-@pytest.mark.parametrize("make", [
-    lambda st: Axis(True, 30.0, 8e5, H, "x"),
-    lambda st: dataclasses.replace(st, delay_samples=True),
-    lambda st: dataclasses.replace(st, noise_rms_um=False),
+@pytest.mark.parametrize("make, message", [
+    (lambda st: Axis(True, 30.0, 8e5, H, "x"), "x.mass_kg must be a number, got True"),
+    (lambda st: dataclasses.replace(st, delay_samples=True), "delay_samples must be a non-negative integer, got True"),
+    (lambda st: dataclasses.replace(st, noise_rms_um=False), "noise_rms_um must be a number, got False"),
 ], ids=["axis-mass", "stage-delay", "stage-noise"])
-def test_booleans_are_not_numbers(stage, make):
-    with pytest.raises(ConfigError):
+def test_booleans_are_not_numbers(stage, make, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         make(stage)

@@ -69,7 +69,12 @@ def test_a_design_that_holds_passes_every_check(fit):
     assert rep.ok, rep.table()
     bound = rep.checks[0]
     assert bound.margin == pytest.approx(eta2 - P.total_um - fit.delta_eps_um)
-    assert "delta_eps" in rep.table() and "yes" in rep.table()
+    # the table: a header, then one row per check with its name, value, limit and "yes"
+    rows = rep.table().splitlines()
+    assert len(rows) == 1 + len(rep.checks)
+    for row, c in zip(rows[1:], rep.checks):
+        assert row.startswith(c.name) and row.endswith("  yes")
+        assert f"{c.value:12.5g} {c.sense} {c.limit:12.5g}" in row
 
 
 def test_a_design_that_fails_the_bound_says_so_with_numbers(fit):
@@ -83,7 +88,8 @@ def test_a_design_that_fails_the_bound_says_so_with_numbers(fit):
     with pytest.raises(StabilityConditionError, match=r"eta2 > \|P\| \+ delta_eps") as err:
         check_design(g, P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA, dt_s=1e-4,
                      delay_samples=1, strict=True)
-    assert err.value.checks is not None and not err.value.checks.ok
+    assert [c.to_dict() for c in err.value.checks.checks] == [c.to_dict() for c in rep.checks]
+    assert f"{rep.failed()[0].value:.4g} vs {rep.failed()[0].limit:.4g}" in str(err.value)
 
 
 def test_uncovered_operating_set_and_unstable_sampling_fail(fit):
@@ -98,7 +104,8 @@ def test_uncovered_operating_set_and_unstable_sampling_fail(fit):
     hot = _gains(eta2, eta1_s=5e-3)             # reaching dynamics far beyond the sample rate
     rep = check_design(hot, P, fit.delta_eps_um, _visited(), w_rad_s=W_N, zeta=ZETA, dt_s=1e-4,
                        delay_samples=1)
-    assert any("sampling" in c.name for c in rep.failed())
+    assert [c.name for c in rep.failed()] == ["x: sampling: loop poles, max |z|"]
+    assert rep.failed()[0].value > 1.0                       # a closed-loop pole outside the unit circle
 
 
 # ---------------------------------------------------------------- Lyapunov function (26)
@@ -146,6 +153,12 @@ def test_lyapunov_check_reports_where_it_fails_when_the_bound_is_violated(slow_s
     chk = lyapunov_check(r, 0, gains=g, w_rad_s=W_SLOW)
     assert not chk.ok
     assert chk.n_increasing > 100 and chk.max_increase > 0
-    assert chk.first_failure_s is not None
+    # the first failure is the first judged sample where V rose with |S| outside the boundary
+    keep = r.t_s >= chk.settle_s
+    S, V, t = r.signal("S_x")[keep], r.signal("V_x")[keep], r.t_s[keep]
+    rising = (np.abs(S[:-1]) > chk.boundary_um_per_s) & (np.diff(V) > 1e-9 * np.abs(V[:-1]))
+    assert rising.sum() == chk.n_increasing
+    assert chk.first_failure_s == t[np.flatnonzero(rising)[0]]
+    assert chk.max_increase == np.diff(V)[rising].max()
     with pytest.raises(ConfigError, match="boundary_um_per_s"):
         lyapunov_check(r, 0)
