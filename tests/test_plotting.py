@@ -1,6 +1,5 @@
 """Figures and page helpers of piezodesign.plotting, on synthetic results (no simulation)."""
 
-import matplotlib
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
@@ -67,12 +66,16 @@ def test_time_series_figures_label_units_and_keep_a_burst_when_thinned():
     assert err_line.get_xydata().shape[0] <= 504
     assert np.max(err_line.get_ydata()) == pytest.approx(5.0)          # the burst is drawn
     assert any("not measured" in t.get_text() for t in bottom.get_legend().get_texts())
-    for f in (plotting.fig_voltage(res, max_points=500, v_range_V=(-20, 120)),
-              plotting.fig_errors(res, (0, 1), max_points=500, settle_s=0.5),
-              plotting.fig_error_overlay([res, res], 0, labels=["a", "b"], max_points=500),
-              plotting.fig_planar(res, max_points=500)):
-        axes = _labelled(f)
-        assert axes[-1].get_xlabel()                                   # the bottom one (shared x)
+    for f, labels in (
+            (plotting.fig_voltage(res, max_points=500, v_range_V=(-20, 120)),
+             [("", "X voltage (V)"), ("time (s)", "Y voltage (V)")]),
+            (plotting.fig_errors(res, (0, 1), max_points=500, settle_s=0.5),
+             [("", f"X tracking error ({UM})"), ("time (s)", f"Y tracking error ({UM})")]),
+            (plotting.fig_error_overlay([res, res], 0, labels=["a", "b"], max_points=500),
+             [("time (s)", f"X tracking error ({UM})")]),
+            (plotting.fig_planar(res, max_points=500), [(f"X ({UM})", f"Y ({UM})")])):
+        # units on every axis; the time label on the bottom one only (shared x)
+        assert [(ax.get_xlabel(), ax.get_ylabel()) for ax in _labelled(f)] == labels
     # the unthinned default keeps every sample (the earlier behaviour)
     assert plotting.fig_tracking(res).axes[1].get_lines()[0].get_xydata().shape[0] == res.t_s.size
     with pytest.raises(ConfigError, match="one label per result"):
@@ -142,4 +145,3 @@ def test_no_pyplot_state_is_created():
     plotting.fig_comparison({"A": {"x": 1.0}})
     plotting.fig_errors(_result(n=100), (0,))
     assert plt.get_fignums() == before
-    assert matplotlib.get_backend()
