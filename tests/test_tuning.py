@@ -175,9 +175,12 @@ def test_tracking_tf_has_unit_dc_gain(comparators):
 
 
 def test_analyze_reports_unstable_loops(G):
-    r = tuning.analyze_loop(PIDGains(ki=2000.0), G, dt_s=DT, delay_samples=1)
-    assert not r.stable and r.spectral_radius > 1
-    assert any("unstable" in n for n in r.notes)
+    gains = PIDGains(ki=2000.0)
+    r = tuning.analyze_loop(gains, G, dt_s=DT, delay_samples=1)
+    rho = _margins(_independent_loop(G, gains, 1))[4]
+    assert rho > 1 and not r.stable
+    assert r.spectral_radius == pytest.approx(rho, abs=1e-9)
+    assert "the closed loop is unstable: the margins do not describe a working loop" in r.notes
 
 
 def test_discrete_plant_is_accepted(G):
