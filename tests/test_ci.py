@@ -66,3 +66,15 @@ def test_ci_script_runs_the_readme_test_command_as_a_ci_run():
     assert "python3 scripts/run.py test" in (ROOT / "README.md").read_text()
     assert "export CI=true" in lines
     assert lines.index("export CI=true") < lines.index("python3 scripts/run.py test")
+
+
+def test_a_test_that_changes_process_wide_defaults_fails(tmp_path):
+    changes = ("import numpy as np\nimport matplotlib\n\n\n"
+               "def test_numpy():\n    np.seterr(over='raise')\n\n\n"
+               "def test_rcparams():\n    matplotlib.rcParams['lines.linewidth'] = 7.0\n\n\n"
+               "def test_restores():\n    old = np.seterr(all='ignore')\n    np.seterr(**old)\n")
+    code, out = _run(tmp_path, {"test_defaults.py": changes}, ci=None)
+    assert code == pytest.ExitCode.TESTS_FAILED, out
+    assert "ERROR at teardown of test_numpy" in out and "numpy.geterr" in out, out
+    assert "ERROR at teardown of test_rcparams" in out and "matplotlib.rcParams ['lines.linewidth']" in out
+    assert "3 passed, 2 errors" in out, out

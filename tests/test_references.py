@@ -29,8 +29,10 @@ from piezodesign.controllers.smc import SlidingModeController, SMCGains
 from piezodesign.hysteresis.model import (PrandtlIshlinskii, hyst_evaluate, hyst_invert, hyst_step)
 from piezodesign.stage.plant import axis_model, p615_like
 
-# python-control warns that it computes these loops' margins on a frequency grid
-pytestmark = pytest.mark.filterwarnings("ignore:stability_margins:UserWarning")
+# python-control warns that it computes these loops' margins on a frequency grid, and scipy
+# that the loops' polynomial coefficients span many decades (the comparisons hold to 1e-6)
+pytestmark = [pytest.mark.filterwarnings("ignore:stability_margins:UserWarning"),
+              pytest.mark.filterwarnings("ignore:Badly conditioned filter coefficients")]
 
 HISTORIES = ("relaxed", "rising", "falling", "virgin")
 finite = dict(allow_nan=False, allow_infinity=False)
