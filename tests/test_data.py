@@ -264,9 +264,6 @@ def test_default_dbo_dir_env_var_then_cwd(tmp_path, monkeypatch):
     assert default_dbo_dir() == where["beside_cwd"]        # a variable naming no data falls through
 
 
-@pytest.mark.xfail(strict=True, reason="bug in piezodesign/io/data.py: since data.py moved into io/,"
-                   " _dbo_candidates looks in <checkout>/shared/data/dbo, not <checkout>/../shared/data/dbo"
-                   " as documented (parents[1].parent should be parents[2].parent)")
 def test_default_dbo_dir_beside_the_checkout_before_the_cwd(tmp_path, monkeypatch):
     where = _dbo_layout(tmp_path, monkeypatch)
     _holds_dbo(where["beside_cwd"])

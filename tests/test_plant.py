@@ -409,8 +409,6 @@ def test_defaults_carry_their_sources(stage):
         assert phrase in stage.notes[key], (key, stage.notes[key])
 
 
-@pytest.mark.xfail(strict=True, reason="bug in piezodesign/stage/plant.py p615_like: the hysteresis note"
-                   " points to piezodesign/default_stage.py, which is now piezodesign/stage/default.py")
 def test_default_notes_name_files_that_exist(stage):
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]

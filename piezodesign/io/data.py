@@ -357,7 +357,7 @@ def _dbo_candidates():
     candidates = []
     if os.environ.get(DBO_ENV_VAR):
         candidates.append(Path(os.environ[DBO_ENV_VAR]).expanduser())
-    candidates.append(Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dbo")
+    candidates.append(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dbo")
     candidates.append((Path.cwd() / ".." / "shared" / "data" / "dbo").resolve())
     return candidates
 

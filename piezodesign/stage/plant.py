@@ -510,7 +510,7 @@ def p615_like(hysteresis=None):
                      " flexure stage of this size); no datasheet figure at hand.",
         "hysteresis": "derived from the measured DBO actuator loop (shared/data/dbo), input scaled"
                       " from 0-3.6 V to 0-100 V and output to 3 um/V, rate dependence added;"
-                      " see piezodesign/default_stage.py.",
+                      " see piezodesign/stage/default.py.",
         "creep": "1.5 % per decade from 10 ms to 100 s: typical open-loop piezo creep (assumption).",
         "coupling": "1.2 % linear plus 0.8 % quadratic crosstalk of the other axis at full travel"
                     " (assumption, in the 1-3 % range of parallel-kinematic stages).",
