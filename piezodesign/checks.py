@@ -12,14 +12,37 @@ __all__ = ["number"]
 def number(name, x, *, positive=False, nonneg=False, above=None, optional=False):
     """``x`` as a finite float, or :class:`ConfigError` naming ``name``.
 
-    Booleans are not numbers.  ``positive``: ``> 0``; ``nonneg``: ``>= 0``; ``above``:
-    ``> above``; ``optional``: ``None`` passes through.
+    Booleans and strings are not numbers (``"1"`` is rejected, not converted).
+
+    Parameters
+    ----------
+    name : str
+        What ``x`` is, for the message (a key, a field, an argument).
+    x : object
+        The value to check.
+    positive : bool
+        Require ``x > 0``.
+    nonneg : bool
+        Require ``x >= 0``.
+    above : float, optional
+        Require ``x > above``.
+    optional : bool
+        Let ``None`` pass through (returned as ``None``).
+
+    Returns
+    -------
+    float or None
+
+    Raises
+    ------
+    ConfigError
+        When ``x`` is missing, not a number, not finite or out of range.
     """
     if x is None:
         if optional:
             return None
         raise ConfigError(f"{name} is required")
-    if isinstance(x, (bool, np.bool_)):
+    if isinstance(x, (bool, np.bool_, str, bytes)):
         raise ConfigError(f"{name} must be a number, got {x!r}")
     try:
         x = float(x)

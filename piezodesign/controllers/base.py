@@ -9,49 +9,61 @@ called once per control period::
 with ``y_meas`` the measured positions (2,) in um, ``ref`` the reference (2, 3):
 position, velocity and acceleration per axis in um, um/s, um/s^2; it writes the
 voltages (2,) into ``v_out`` and its internal signals into ``log``.  The simulator, the
-runtime module and any exported code run this same kernel.
+runtime module and any exported code run this same kernel.  The kernels live in
+:mod:`piezodesign.kernels`.
 
 Every controller ends in the inverse hysteresis feedforward ``v_i = H_i^{-1}(u_i)``
 (Eq. 9); the parameter and state arrays therefore begin with the two packed
-hysteresis models and their states (:func:`pack_controller`), followed by the
-controller's own part.
+hysteresis models and their states, then the control period, then the controller's
+own part (:func:`pack_controller`, layout in :mod:`piezodesign.kernels.layout`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError
-from piezodesign.hysteresis.model import PrandtlIshlinskii, hyst_inverse_step
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.kernels.controller import feedforward_step
+from piezodesign.kernels.layout import controller_layout, controller_state_layout
 
-__all__ = ["Controller", "OpenLoop", "InverseFeedforward", "pack_controller",
-           "hysteresis_views"]
-
-
-@njit(cache=True)
-def hysteresis_views(p, s):
-    """Views of the two packed models and states, and where the controller's own part starts."""
-    n0 = int(p[0])
-    n1 = int(p[1])
-    hp0 = p[2:2 + n0]
-    hp1 = p[2 + n0:2 + n0 + n1]
-    m0 = int(hp0[0]) + 2
-    m1 = int(hp1[0]) + 2
-    return hp0, hp1, s[0:m0], s[m0:m0 + m1], 2 + n0 + n1, m0 + m1
+__all__ = ["Controller", "OpenLoop", "InverseFeedforward", "pack_controller"]
 
 
-def pack_controller(models, own_params, own_state, y0_um):
-    """Parameter and state arrays: two packed inverse models, then the controller's own.
+def pack_controller(models, dt_s, own_params, own_state, y0_um):
+    """Parameter and state arrays: two packed inverse models, the control period, then the controller's own part.
 
     The hysteresis states start as the stage does in :func:`piezodesign.stage.simulate.simulate`
     (:meth:`~piezodesign.hysteresis.model.PrandtlIshlinskii.settled_state` at ``y0_um``), so the
     inverse starts on the same branch as the stage it compensates.
+
+    Parameters
+    ----------
+    models : tuple of two PrandtlIshlinskii
+        The hysteresis models of axes x and y.
+    dt_s : float
+        Control period (s).
+    own_params, own_state : array_like
+        The controller's own parameters and state.
+    y0_um : (float, float)
+        Initial positions the inverse models settle at.
+
+    Returns
+    -------
+    p, s : ndarray
+        Laid out as :func:`~piezodesign.kernels.layout.controller_layout` and
+        :func:`~piezodesign.kernels.layout.controller_state_layout`.
     """
     hp = [m.pack() for m in models]
     states = [m.settled_state(y)[0] for m, y in zip(models, y0_um)]
-    p = np.concatenate([[hp[0].size, hp[1].size], hp[0], hp[1], np.asarray(own_params, float)])
-    s = np.concatenate([states[0], states[1], np.asarray(own_state, float)])
+    own_params = np.asarray(own_params, float)
+    own_state = np.asarray(own_state, float)
+    p = controller_layout(hp[0].size, hp[1].size, own_params.size).pack(
+        model_x_size=hp[0].size, model_y_size=hp[1].size, model_x=hp[0], model_y=hp[1],
+        dt_s=dt_s, own=own_params)
+    s = controller_state_layout(states[0].size, states[1].size, own_state.size).pack(
+        model_x=states[0], model_y=states[1], own=own_state)
     return p, s
 
 
@@ -63,7 +75,14 @@ class Controller:
     models : tuple of two PrandtlIshlinskii
         The identified hysteresis models used for inverse compensation (V to um).
     dt_s : float
-        Control period.
+        Control period (s).
+
+    Raises
+    ------
+    ConfigError
+        When ``models`` are not two models or ``dt_s`` is not a positive number.
+    NotInvertibleError
+        When a model has no inverse.
     """
 
     kernel = None
@@ -73,43 +92,61 @@ class Controller:
     def __init__(self, models, dt_s):
         if len(models) != 2 or not all(isinstance(m, PrandtlIshlinskii) for m in models):
             raise ConfigError("models must be two PrandtlIshlinskii models (x, y)")
-        if not (np.isfinite(dt_s) and dt_s > 0):
-            raise ConfigError(f"dt_s must be positive and finite, got {dt_s!r}")
+        dt_s = number("dt_s", dt_s, positive=True)
         for m in models:
             m.check_invertible()
         self.models = tuple(models)
-        self.dt_s = float(dt_s)
+        self.dt_s = dt_s
 
     def _own(self):
-        """The controller's own ``(params, state)`` arrays."""
-        return np.zeros(1), np.zeros(1)
+        """The controller's own ``(params, state)`` arrays (none here)."""
+        return np.zeros(0), np.zeros(0)
 
     def setup(self, y0_um=(0.0, 0.0)):
-        """Parameter and initial state arrays for the kernel."""
+        """Parameter and initial state arrays for the kernel.
+
+        Parameters
+        ----------
+        y0_um : (float, float)
+            Initial positions the inverse models settle at (um).
+
+        Returns
+        -------
+        p, s : ndarray
+            See :func:`pack_controller`.
+        """
         own_p, own_s = self._own()
-        return pack_controller(self.models, np.concatenate([[self.dt_s], own_p]), own_s, y0_um)
-
-
-@njit(cache=True)
-def _feedforward_step(p, s, t, y_meas, ref, v_out, log):
-    hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
-    dt = p[po]
-    v_out[0] = hyst_inverse_step(hp0, hs0, ref[0, 0], dt)
-    v_out[1] = hyst_inverse_step(hp1, hs1, ref[1, 0], dt)
-    log[0] = ref[0, 0] - y_meas[0]
-    log[1] = ref[1, 0] - y_meas[1]
+        return pack_controller(self.models, self.dt_s, own_p, own_s, y0_um)
 
 
 class InverseFeedforward(Controller):
-    """Open loop through the inverse hysteresis model: ``v = H^{-1}(x_d)`` (Fig. 6)."""
+    """Open loop through the inverse hysteresis model: ``v = H^{-1}(x_d)`` (Fig. 6).
 
-    kernel = staticmethod(_feedforward_step)
+    Parameters
+    ----------
+    models : tuple of two PrandtlIshlinskii
+        The hysteresis models whose inverses drive the stage.
+    dt_s : float
+        Control period (s).
+    """
+
+    kernel = staticmethod(feedforward_step)
     log_names = ("err_x_um", "err_y_um")
     name = "inverse feedforward"
 
 
 class OpenLoop(InverseFeedforward):
-    """Open loop with a straight-line model: ``v = (x_d - offset) / gain`` per axis."""
+    """Open loop with a straight-line model: ``v = (x_d - offset) / gain`` per axis.
+
+    Parameters
+    ----------
+    gains_um_per_V : (float, float)
+        Gain of each axis.
+    offsets_um : (float, float)
+        Offset of each axis.
+    dt_s : float
+        Control period (s).
+    """
 
     name = "open loop"
 

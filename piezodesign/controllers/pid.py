@@ -1,8 +1,7 @@
 """PD and PI comparator controllers with inverse-hysteresis feedforward (Fig. 15).
 
-Naming (paper.md, reading note 1): in this module "PI" is the Proportional–Integral
-*controller*; the Prandtl–Ishlinskii *hysteresis* model is only ever called
-``hysteresis`` here.
+Naming: in this project "PI" is only ever the Proportional–Integral *controller*; the
+Prandtl–Ishlinskii model is called *hysteresis* (the paper uses "PI" for both).
 
 Per axis the controller computes the compensated command (um) and turns it into a
 voltage through the inverse hysteresis model::
@@ -38,6 +37,9 @@ into the limit.  With ``anti_windup`` off the integrator integrates regardless (
 comparison).
 
 The first sample is bumpless for the derivative: ``e_{-1}`` is taken equal to ``e_0``.
+
+The step kernel is :func:`piezodesign.kernels.pid.pid_step`; its parameter and state
+layout is declared in :mod:`piezodesign.kernels.layout`.
 """
 
 from __future__ import annotations
@@ -45,27 +47,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from piezodesign.controllers.base import Controller, hysteresis_views
 from piezodesign.checks import number
+from piezodesign.controllers.base import Controller
 from piezodesign.errors import ConfigError
-from piezodesign.hysteresis.model import hyst_inverse_step, hyst_step
+from piezodesign.kernels.layout import pid_axis_layout, pid_layout, pid_state_layout
+from piezodesign.kernels.pid import pid_step
 
 __all__ = ["PIDGains", "PID", "discrete_coefficients"]
-
-# own parameter layout (after dt, which Controller.setup puts first):
-#   [v_min, v_max, anti_windup, dv_max, kp_x, kiT_x, a_x, b_x, kp_y, kiT_y, a_y, b_y]
-_P_HEAD = 4
-_P_AXIS = 4
-# own state layout:
-#   [I_x, D_x, eprev_x, vprev_x, I_y, D_y, eprev_y, vprev_y, started, scratch_x (m0), scratch_y (m1)]
-_S_AXIS = 4
-_S_HEAD = 2 * _S_AXIS + 1
-
-
-def _number(owner, field, x):
-    return number(f"{owner}.{field}", x)
 
 
 @dataclass(frozen=True)
@@ -85,6 +74,11 @@ class PIDGains:
         ``kd > 0`` (ignored otherwise).
     name : str
         A label for reports ("PD", "PI", ...).
+
+    Raises
+    ------
+    ConfigError
+        When a gain is not a non-negative number, or ``tf_s`` is not positive while ``kd > 0``.
     """
 
     kp: float = 0.0
@@ -96,10 +90,7 @@ class PIDGains:
     def __post_init__(self):
         owner = f"PIDGains({self.name!r})"
         for f in ("kp", "ki", "kd", "tf_s"):
-            x = _number(owner, f, getattr(self, f))
-            if x < 0:
-                raise ConfigError(f"{owner}.{f} must not be negative, got {x!r}")
-            object.__setattr__(self, f, x)
+            object.__setattr__(self, f, number(f"{owner}.{f}", getattr(self, f), nonneg=True))
         if self.kd > 0 and not self.tf_s > 0:
             raise ConfigError(f"{owner}.tf_s must be positive when kd > 0 (derivative filter),"
                               f" got {self.tf_s!r}")
@@ -108,11 +99,23 @@ class PIDGains:
 
     @property
     def kind(self):
-        """``"P"``, ``"PI"``, ``"PD"``, ``"PID"``, ``"I"``, ... (``"0"`` when every gain is zero)."""
+        """The terms this controller has.
+
+        Returns
+        -------
+        str
+            ``"P"``, ``"PI"``, ``"PD"``, ``"PID"``, ``"I"``, ... (``"0"`` when every gain is zero).
+        """
         s = ("P" if self.kp > 0 else "") + ("I" if self.ki > 0 else "") + ("D" if self.kd > 0 else "")
         return s or "0"
 
     def to_dict(self):
+        """Plain-Python description (the constructor's keyword arguments).
+
+        Returns
+        -------
+        dict
+        """
         return {"kp": self.kp, "ki": self.ki, "kd": self.kd, "tf_s": self.tf_s, "name": self.name}
 
 
@@ -121,88 +124,33 @@ def discrete_coefficients(gains, dt_s):
 
     ``C(z) = kp + ki T z/(z - 1) + b (z - 1)/(z - a)``, ``a = tf/(tf + T)``,
     ``b = kd/(tf + T)`` (``a = b = 0`` without derivative action).
+
+    Parameters
+    ----------
+    gains : PIDGains
+        The continuous-time gains.
+    dt_s : float
+        Control period ``T`` (s).
+
+    Returns
+    -------
+    (float, float, float, float)
+        ``kp``, ``ki T``, ``a``, ``b``.
+
+    Raises
+    ------
+    ConfigError
+        When ``gains`` is not a :class:`PIDGains` or ``dt_s`` is not a positive number.
     """
     if not isinstance(gains, PIDGains):
         raise ConfigError(f"gains must be PIDGains, got {type(gains).__name__}")
-    T = _number("discrete_coefficients", "dt_s", dt_s)
-    if T <= 0:
-        raise ConfigError(f"dt_s must be positive, got {dt_s!r}")
+    T = number("discrete_coefficients.dt_s", dt_s, positive=True)
     if gains.kd > 0:
         a = gains.tf_s / (gains.tf_s + T)
         b = gains.kd / (gains.tf_s + T)
     else:
         a = b = 0.0
     return gains.kp, gains.ki * T, a, b
-
-
-# ---------------------------------------------------------------- the compiled kernel
-@njit(cache=True)
-def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, dv_max):
-    """One axis: returns ``(v, e, I, u)`` and updates the axis' state in place."""
-    kp = p[pb]
-    kiT = p[pb + 1]
-    a = p[pb + 2]
-    b = p[pb + 3]
-    e = ref - y
-    if first:
-        s[sb + 2] = e
-    else:  # the slew-rate limit, as a range around the previous command
-        v_lo = max(v_lo, s[sb + 3] - dv_max)
-        v_hi = min(v_hi, s[sb + 3] + dv_max)
-    d = a * s[sb + 1] + b * (e - s[sb + 2])
-    i_new = s[sb] + kiT * e
-    u = ref + kp * e + i_new + d
-    m = hs.shape[0]
-    for j in range(m):
-        scratch[j] = hs[j]
-    v = hyst_inverse_step(hp, hs, u, dt)
-    if v > v_hi or v < v_lo:
-        vc = v_hi if v > v_hi else v_lo
-        # rewind the compensator and move it with the voltage that is really applied
-        for j in range(m):
-            hs[j] = scratch[j]
-        hyst_step(hp, hs, vc, dt)
-        if aw and ((v > v_hi and kiT * e > 0.0) or (v < v_lo and kiT * e < 0.0)):
-            i_new = s[sb]  # clamping: no integration further into the limit
-        v = vc
-    s[sb] = i_new
-    s[sb + 1] = d
-    s[sb + 2] = e
-    s[sb + 3] = v
-    return v, e, i_new, u
-
-
-@njit(cache=True)
-def pid_step(p, s, t, y_meas, ref, v_out, log):
-    """PD/PI/PID feedback plus inverse-hysteresis feedforward, both axes, one period.
-
-    ``log``: error (um), integrator state (um) and compensated command (um) per axis.
-    """
-    hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
-    dt = p[po]
-    v_lo = p[po + 1]
-    v_hi = p[po + 2]
-    aw = p[po + 3] != 0.0
-    dv_max = p[po + 4]
-    pb = po + 1 + _P_HEAD
-    first = s[so + 2 * _S_AXIS] == 0.0
-    m0 = hs0.shape[0]
-    m1 = hs1.shape[0]
-    sc0 = s[so + _S_HEAD:so + _S_HEAD + m0]
-    sc1 = s[so + _S_HEAD + m0:so + _S_HEAD + m0 + m1]
-    v0, e0, i0, u0 = _pid_axis(hp0, hs0, sc0, p, pb, s, so, first,
-                               ref[0, 0], y_meas[0], dt, v_lo, v_hi, aw, dv_max)
-    v1, e1, i1, u1 = _pid_axis(hp1, hs1, sc1, p, pb + _P_AXIS, s, so + _S_AXIS, first,
-                               ref[1, 0], y_meas[1], dt, v_lo, v_hi, aw, dv_max)
-    s[so + 2 * _S_AXIS] = 1.0
-    v_out[0] = v0
-    v_out[1] = v1
-    log[0] = e0
-    log[1] = e1
-    log[2] = i0
-    log[3] = i1
-    log[4] = u0
-    log[5] = u1
 
 
 class PID(Controller):
@@ -226,6 +174,12 @@ class PID(Controller):
         Clamp the integrator while the voltage saturates (default on).
     name : str, optional
         Default ``"<kind> + inverse feedforward"``.
+
+    Raises
+    ------
+    ConfigError
+        For gains that are not :class:`PIDGains`, a range with ``v_min_V >= v_max_V``, a
+        non-positive slew-rate limit, or a bad control period.
     """
 
     kernel = staticmethod(pid_step)
@@ -239,16 +193,13 @@ class PID(Controller):
         gains = tuple(gains)
         if len(gains) != 2 or not all(isinstance(g, PIDGains) for g in gains):
             raise ConfigError("gains must be one PIDGains or a pair (x, y) of PIDGains")
-        lo = _number("PID", "v_min_V", v_min_V)
-        hi = _number("PID", "v_max_V", v_max_V)
+        lo = number("PID.v_min_V", v_min_V)
+        hi = number("PID.v_max_V", v_max_V)
         if lo >= hi:
             raise ConfigError(f"PID.v_min_V ({lo}) must be below PID.v_max_V ({hi})")
-        if slew_V_per_s is None:
+        slew = number("PID.slew_V_per_s", slew_V_per_s, positive=True, optional=True)
+        if slew is None:
             slew = np.inf
-        else:
-            slew = _number("PID", "slew_V_per_s", slew_V_per_s)
-            if slew <= 0:
-                raise ConfigError(f"PID.slew_V_per_s must be positive, got {slew_V_per_s!r}")
         self.gains = gains
         self.slew_V_per_s = slew
         self.v_min_V = lo
@@ -261,15 +212,34 @@ class PID(Controller):
 
     @classmethod
     def for_stage(cls, stage, models, gains, **kw):
-        """A controller at ``stage``'s control period, amplifier range and slew-rate limit."""
+        """A controller at ``stage``'s control period, amplifier range and slew-rate limit.
+
+        Parameters
+        ----------
+        stage : piezodesign.stage.plant.Stage
+            The stage the controller runs on.
+        models : tuple of two PrandtlIshlinskii
+            Hysteresis models whose inverses compensate the stage.
+        gains : PIDGains or (PIDGains, PIDGains)
+            One set for both axes, or one per axis.
+        **kw
+            Further keyword arguments of :class:`PID` (``slew_V_per_s`` defaults to the stage's).
+
+        Returns
+        -------
+        PID
+        """
         kw.setdefault("slew_V_per_s", stage.slew_V_per_s)
         return cls(models, stage.control_period_s, gains, stage.v_min_V, stage.v_max_V, **kw)
 
     def _own(self):
         dv = self.slew_V_per_s * self.dt_s if np.isfinite(self.slew_V_per_s) else 1e300
-        p = [self.v_min_V, self.v_max_V, 1.0 if self.anti_windup else 0.0, dv]
-        for g in self.gains:
-            p.extend(discrete_coefficients(g, self.dt_s))
+        axis = pid_axis_layout()
+        p = pid_layout().pack(
+            v_min_V=self.v_min_V, v_max_V=self.v_max_V, anti_windup=1.0 if self.anti_windup else 0.0,
+            dv_max_V=dv, **{f"axis_{a}": axis.pack(**dict(zip(("kp", "kiT", "a", "b"),
+                                                             discrete_coefficients(g, self.dt_s))))
+                            for a, g in zip("xy", self.gains)})
         m = [m.initial_state(0.0).size for m in self.models]
-        s = np.zeros(_S_HEAD + m[0] + m[1])
-        return np.asarray(p, float), s
+        s = np.zeros(pid_state_layout(*m).size)
+        return p, s

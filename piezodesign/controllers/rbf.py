@@ -2,8 +2,12 @@
 
 A sub-network has ``L`` Gaussians of one scalar input plus a bias,
 ``sigma(z) = [1, exp(-(z - mu_l)^2 / (2 width^2))]``, and estimates
-``G(z) ~ W^T sigma(z)``.  The paper splits ``G_i`` into four sub-networks
-(Eq. 30, reading note 5), each fed by the input its term depends on.
+``G(z) ~ W^T sigma(z)``.  ``G_i`` is split into four sub-networks (Eq. 30), each fed
+by the one input its term depends on (:data:`SUBNET_INPUTS`); the paper does not give
+centres and widths, so :meth:`SubNetwork.covering` spreads them over the interval the
+input visits (see docs/method.md).  The compiled activations used by the controller are
+:func:`piezodesign.kernels.rbf.rbf_activations`; :meth:`SubNetwork.activations` is the
+same formula in numpy, for the offline fit.
 """
 
 from __future__ import annotations
@@ -11,11 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
-__all__ = ["SubNetwork", "rbf_activations", "fit_offline", "SUBNETS"]
+__all__ = ["SubNetwork", "fit_offline", "SUBNETS", "SUBNET_INPUTS"]
 
 #: The four sub-networks of Eq. (30) and the input each one takes.
 SUBNETS = ("m", "c", "k", "co")
@@ -27,16 +31,6 @@ SUBNET_INPUTS = {
 }
 
 
-@njit(cache=True)
-def rbf_activations(z, centres, width, out):
-    """``out[0] = 1`` (bias), ``out[1 + l] = exp(-(z - mu_l)^2 / (2 width^2))``."""
-    out[0] = 1.0
-    c = -0.5 / (width * width)
-    for j in range(centres.shape[0]):
-        d = z - centres[j]
-        out[1 + j] = np.exp(c * d * d)
-
-
 @dataclass(frozen=True)
 class SubNetwork:
     """Centres and width of one sub-network over the interval its input visits.
@@ -44,8 +38,14 @@ class SubNetwork:
     Parameters
     ----------
     centres : ndarray, shape (L,)
+        Gaussian centres, in the input's unit.
     width : float
         Common Gaussian width (``eta_i`` of Eq. 19), in the input's unit.
+
+    Raises
+    ------
+    ConfigError
+        When the centres are empty or not finite, or the width is not a positive number.
     """
 
     centres: np.ndarray
@@ -55,33 +55,78 @@ class SubNetwork:
         c = np.asarray(self.centres, float)
         if c.ndim != 1 or c.size == 0 or not np.all(np.isfinite(c)):
             raise ConfigError("centres must be a non-empty finite vector")
-        if not (np.isfinite(self.width) and self.width > 0):
-            raise ConfigError(f"width must be positive and finite, got {self.width!r}")
         object.__setattr__(self, "centres", c)
-        object.__setattr__(self, "width", float(self.width))
+        object.__setattr__(self, "width", number("width", self.width, positive=True))
 
     @classmethod
     def covering(cls, lo, hi, n_centres=30, width_per_spacing=1.0):
-        """``n_centres`` evenly spaced over ``[lo, hi]``, width a multiple of the spacing."""
-        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
-            raise ConfigError(f"the interval [{lo}, {hi}] is empty or not finite")
+        """``n_centres`` evenly spaced over ``[lo, hi]``, width a multiple of the spacing.
+
+        Parameters
+        ----------
+        lo, hi : float
+            The interval, ``lo < hi``.
+        n_centres : int
+            Number of Gaussians ``L``.
+        width_per_spacing : float
+            Width in units of the centre spacing.
+
+        Returns
+        -------
+        SubNetwork
+
+        Raises
+        ------
+        ConfigError
+            When the interval is empty or not finite.
+        """
+        lo = number("lo", lo)
+        hi = number("hi", hi)
+        if not hi > lo:
+            raise ConfigError(f"the interval [{lo}, {hi}] is empty")
         c = np.linspace(lo, hi, n_centres)
         spacing = (hi - lo) / max(n_centres - 1, 1)
         return cls(c, width_per_spacing * spacing)
 
     @property
     def interval(self):
+        """The first and last centre.
+
+        Returns
+        -------
+        (float, float)
+        """
         return float(self.centres[0]), float(self.centres[-1])
 
     def activations(self, z):
-        """Activation matrix, shape (N, L + 1), bias first."""
+        """Activation matrix at the inputs ``z``, bias first.
+
+        Parameters
+        ----------
+        z : array_like, shape (N,)
+            Inputs, in the sub-network's unit.
+
+        Returns
+        -------
+        ndarray, shape (N, L + 1)
+        """
         z = np.atleast_1d(np.asarray(z, float))
         return np.concatenate([np.ones((z.size, 1)),
                                np.exp(-0.5 * ((z[:, None] - self.centres[None, :]) / self.width) ** 2)],
                               axis=1)
 
     def coverage_gap(self, z):
-        """Largest distance (in widths) from a visited input to its nearest centre."""
+        """Largest distance, in widths, from a visited input to its nearest centre.
+
+        Parameters
+        ----------
+        z : array_like, shape (N,)
+            Visited inputs.
+
+        Returns
+        -------
+        float
+        """
         z = np.atleast_1d(np.asarray(z, float))
         d = np.min(np.abs(z[:, None] - self.centres[None, :]), axis=1)
         return float(np.max(d) / self.width)
@@ -93,9 +138,13 @@ def fit_offline(nets, inputs, target, ridge=1e-9):
     Parameters
     ----------
     nets : sequence of SubNetwork
+        The sub-networks whose outputs are summed.
     inputs : sequence of arrays (N,)
         The input of each sub-network.
     target : ndarray (N,)
+        The values of ``G`` to fit.
+    ridge : float
+        Ridge regularisation, relative to the mean diagonal of the normal equations.
 
     Returns
     -------

@@ -18,8 +18,12 @@ Per axis ``i`` (``j`` the other), every control period::
     W_sub <- W_sub - dt Gamma_sub sigma_sub S                                 (28)
 
 with ``Gamma_sub = diag(gamma_bias, K_sub, ..., K_sub)`` (Eq. 31 has ``gamma_bias = 1``).
-Model-based ``G`` uses the consistent sign of the coupling (reading note 2):
+Model-based ``G`` subtracts the coupling ``C_i(x_j)``, the sign that makes the law cancel
+the coupling term of the plant (see docs/method.md):
 ``G = (1/w^2)(xdd_d - lambda de) + (2 zeta / w) xdot + x - C_i(x_j)``.
+
+The step kernel is :func:`piezodesign.kernels.smc.smc_step`; its parameter and state
+layout is declared in :mod:`piezodesign.kernels.layout`.
 
 Practical options, all off in :func:`piezodesign.controllers.smc_design.paper_gains`: network inputs
 taken from the reference; a boundary layer ``sat(S / phi)`` in
@@ -33,31 +37,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numba import njit
 
-from piezodesign.controllers.base import Controller, hysteresis_views
+from piezodesign.checks import number
+from piezodesign.controllers.base import Controller
+from piezodesign.controllers.rbf import SUBNETS, SubNetwork
 from piezodesign.errors import ConfigError
-from piezodesign.hysteresis.model import hyst_inverse_step
-from piezodesign.controllers.rbf import SUBNETS, SubNetwork, rbf_activations
+from piezodesign.kernels.layout import (
+    controller_state_layout, smc_axis_layout, smc_axis_state_layout, smc_layout, smc_state_layout,
+)
+from piezodesign.kernels.smc import smc_step
 
-__all__ = ["SMCGains", "SlidingModeController", "smc_layout"]
-
-# per-axis parameter block: scalars, then K (4), widths (4), centres (4 x L)
-_SCALARS = ("lambda_per_s", "eta1_s", "eta2_um", "boundary_layer_um_per_s", "use_rbf", "use_model",
-            "velocity_filter_s", "sigma_mod_per_s", "w_max_um", "freeze_on_saturation",
-            "v_min_V", "v_max_V", "a_m_s2", "a_c_s", "a_k", "c1", "c2", "travel_um", "gamma_bias",
-            "reference_inputs")
-_NS = len(_SCALARS)
-
-
-def smc_layout(n_centres):
-    """Sizes of the per-axis parameter and state blocks for ``n_centres`` Gaussians.
-
-    Parameters: scalars, K (4), widths (4), centres (4 L), reference weights ``W*`` (4 (L+1))
-    and the Lyapunov mass ``m/k = 1/w^2``; state: last position, velocity estimate, started
-    flag, weights (4 (L+1)).
-    """
-    return _NS + 8 + 4 * n_centres + 4 * (n_centres + 1) + 1, 3 + 4 * (n_centres + 1)
+__all__ = ["SMCGains", "SlidingModeController"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +89,14 @@ class SMCGains:
         inputs a learned ``G_k(x)`` feeds position back through its local slope, and
         uneven weights make that slope exceed the stiffness it cancels: on the simulated
         stage this destabilises the loop (see the tests).  The co sub-network keeps ``x_j``.
+    notes : dict
+        Free-form notes of the design that produced the gains (not compared).
+
+    Raises
+    ------
+    ConfigError
+        When a gain is not a number in its range, or the networks are not four
+        sub-networks with the same number of centres.
     """
 
     lambda_per_s: float
@@ -121,147 +119,92 @@ class SMCGains:
     def __post_init__(self):
         for name in ("lambda_per_s", "eta1_s", "eta2_um", "gamma_bias", "boundary_layer_um_per_s",
                      "velocity_filter_s", "sigma_mod_per_s"):
-            x = getattr(self, name)
-            if isinstance(x, bool) or not isinstance(x, (int, float, np.floating, np.integer)):
-                raise ConfigError(f"{name} must be a number, got {x!r}")
-            if not np.isfinite(x):
-                raise ConfigError(f"{name} must be finite, got {x!r}")
-            if x < 0:
-                raise ConfigError(f"{name} must not be negative, got {x!r}")
-        if not self.w_max_um > 0:
+            object.__setattr__(self, name, number(name, getattr(self, name), nonneg=True))
+        if not self.w_max_um > 0:   # inf (no bound) is allowed
             raise ConfigError(f"w_max_um must be positive, got {self.w_max_um!r}")
-        if len(self.K) != 4 or not all(np.isfinite(k) and k >= 0 for k in self.K):
-            raise ConfigError(f"K must be four finite non-negative gains, got {self.K!r}")
+        if len(self.K) != 4:
+            raise ConfigError(f"K must be four gains (m, c, k, co), got {self.K!r}")
+        K = tuple(number(f"K[{i}]", k, nonneg=True) for i, k in enumerate(self.K))
         if len(self.nets) != 4 or not all(isinstance(n, SubNetwork) for n in self.nets):
             raise ConfigError("nets must be four SubNetwork objects (m, c, k, co)")
         if len({n.centres.size for n in self.nets}) != 1:
             raise ConfigError("the four sub-networks must have the same number of centres")
-        if len(self.model) != 6 or not all(np.isfinite(self.model)):
-            raise ConfigError(f"model must be six finite numbers, got {self.model!r}")
-        object.__setattr__(self, "K", tuple(float(k) for k in self.K))
-        object.__setattr__(self, "model", tuple(float(x) for x in self.model))
+        if len(self.model) != 6:
+            raise ConfigError(f"model must be six numbers (a_m_s2, a_c_s, a_k, c1, c2, travel_um), got {self.model!r}")
+        model = tuple(number(f"model[{i}]", x) for i, x in enumerate(self.model))
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "model", model)
 
     @property
     def n_centres(self):
+        """Number of Gaussians ``L`` per sub-network.
+
+        Returns
+        -------
+        int
+        """
         return self.nets[0].centres.size
 
     def gamma(self, sub):
-        """The diagonal of ``Gamma`` of sub-network ``sub`` (Eq. 31)."""
+        """The diagonal of ``Gamma`` of one sub-network (Eq. 31).
+
+        Parameters
+        ----------
+        sub : {"m", "c", "k", "co"}
+            The sub-network.
+
+        Returns
+        -------
+        ndarray, shape (L + 1,)
+            The bias gain, then ``K_sub`` per Gaussian.
+        """
         k = SUBNETS.index(sub)
         return np.concatenate([[self.gamma_bias], np.full(self.n_centres, self.K[k])])
 
     def with_options(self, **kw):
-        """A copy with some fields changed."""
+        """A copy with some fields changed.
+
+        Parameters
+        ----------
+        **kw
+            Fields of :class:`SMCGains` and their new values.
+
+        Returns
+        -------
+        SMCGains
+        """
         return replace(self, **kw)
 
-    def pack(self, v_range_V):
-        vals = {"lambda_per_s": self.lambda_per_s, "eta1_s": self.eta1_s, "eta2_um": self.eta2_um,
-                "boundary_layer_um_per_s": self.boundary_layer_um_per_s,
-                "use_rbf": float(self.use_rbf), "use_model": float(self.use_model),
-                "velocity_filter_s": self.velocity_filter_s, "sigma_mod_per_s": self.sigma_mod_per_s,
-                "w_max_um": min(self.w_max_um, 1e300), "freeze_on_saturation": float(self.freeze_on_saturation),
-                "v_min_V": v_range_V[0], "v_max_V": v_range_V[1], "gamma_bias": self.gamma_bias,
-                "reference_inputs": float(self.reference_inputs)}
-        vals.update(zip(("a_m_s2", "a_c_s", "a_k", "c1", "c2", "travel_um"), self.model))
-        return np.concatenate([[vals[k] for k in _SCALARS], self.K, [n.width for n in self.nets],
-                               *[n.centres for n in self.nets]])
+    def pack(self, v_range_V, reference_weights=None, lyapunov_mass_s2=0.0):
+        """This axis' parameter block for the kernel (:func:`~piezodesign.kernels.layout.smc_axis_layout`).
 
+        Parameters
+        ----------
+        v_range_V : (float, float)
+            Amplifier range (V), for the freeze on saturation.
+        reference_weights : array_like, shape (4, L + 1), optional
+            The ideal weights ``W*`` the Lyapunov function is logged against (zero by default).
+        lyapunov_mass_s2 : float
+            ``m/k = 1/w^2`` for the Lyapunov function.
 
-@njit(cache=True)
-def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
-    """One axis of the sliding-mode step; returns the voltage."""
-    lam = p[0]
-    # velocity estimate
-    if s[2] == 0.0:
-        s[0] = y
-        s[2] = 1.0
-    raw = (y - s[0]) / dt
-    tau = p[6]
-    if tau > 0.0:
-        s[1] += dt / (tau + dt) * (raw - s[1])
-    else:
-        s[1] = raw
-    s[0] = y
-    xdot = s[1]
-    e = y - xd
-    de = xdot - xd_dot
-    S = de + lam * e
-    zin = np.empty(4)
-    if p[19] != 0.0:  # networks fed by the reference: no feedback through their slopes
-        zin[0] = xd_ddot
-        zin[1] = xd_dot
-        zin[2] = xd
-    else:
-        zin[0] = xd_ddot - lam * de
-        zin[1] = xdot
-        zin[2] = y
-    zin[3] = y_other
-    nb = L + 1
-    sig = np.empty((4, nb))
-    ghat = 0.0
-    if p[4] != 0.0:
-        for k in range(4):
-            rbf_activations(zin[k], p[_NS + 8 + k * L:_NS + 8 + (k + 1) * L], p[_NS + 4 + k], sig[k])
-            W = s[3 + k * nb:3 + (k + 1) * nb]
-            for j in range(nb):
-                ghat += W[j] * sig[k, j]
-    if p[5] != 0.0:
-        xo = y_other / p[17]
-        ghat += p[12] * (xd_ddot - lam * de) + p[13] * xdot + p[14] * y - p[17] * (p[15] * xo + p[16] * xo * xo)
-    phi = p[3]
-    if phi > 0.0:
-        sw = min(1.0, max(-1.0, S / phi))
-    else:
-        sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
-    u = ghat - p[1] * S - p[2] * sw
-    v = hyst_inverse_step(hp, hs, u, dt)
-    # adaptation (28), with the optional bounds
-    wnorm = 0.0
-    if p[4] != 0.0:
-        frozen = p[9] != 0.0 and (v < p[10] or v > p[11])
-        for k in range(4):
-            W = s[3 + k * nb:3 + (k + 1) * nb]
-            for j in range(nb):
-                g = p[18] if j == 0 else p[_NS + k]
-                if not frozen:
-                    W[j] -= dt * g * (sig[k, j] * S + p[7] * W[j])
-                    if W[j] > p[8]:
-                        W[j] = p[8]
-                    elif W[j] < -p[8]:
-                        W[j] = -p[8]
-                wnorm += W[j] * W[j]
-    # Lyapunov function (26) per unit stiffness: (1/2)(m/k) S^2 + (1/2) Wt' Gamma^-1 Wt
-    ws = _NS + 8 + 4 * L
-    V = 0.5 * p[ws + 4 * nb] * S * S
-    if p[4] != 0.0:
-        for k in range(4):
-            W = s[3 + k * nb:3 + (k + 1) * nb]
-            for j in range(nb):
-                g = p[18] if j == 0 else p[_NS + k]
-                if g > 0.0:
-                    wt = W[j] - p[ws + k * nb + j]
-                    V += 0.5 * wt * wt / g
-    log[i] = S
-    log[2 + i] = np.sqrt(wnorm)
-    log[4 + i] = ghat
-    log[6 + i] = u
-    log[8 + i] = V
-    return v
-
-
-@njit(cache=True)
-def smc_step(p, s, t, y_meas, ref, v_out, log):
-    """The sliding-mode step for both axes (see the module docstring)."""
-    hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
-    dt = p[po]
-    L = int(p[po + 1])
-    pb = _NS + 8 + 4 * L + 4 * (L + 1) + 1
-    sb = 3 + 4 * (L + 1)
-    a0 = po + 2
-    v_out[0] = _smc_axis(p[a0:a0 + pb], s[so:so + sb], dt, L, y_meas[0], y_meas[1],
-                         ref[0, 0], ref[0, 1], ref[0, 2], hp0, hs0, log, 0)
-    v_out[1] = _smc_axis(p[a0 + pb:a0 + 2 * pb], s[so + sb:so + 2 * sb], dt, L, y_meas[1], y_meas[0],
-                         ref[1, 0], ref[1, 1], ref[1, 2], hp1, hs1, log, 1)
+        Returns
+        -------
+        ndarray
+        """
+        L = self.n_centres
+        if reference_weights is None:
+            reference_weights = np.zeros((4, L + 1))
+        a_m, a_c, a_k, c1, c2, travel = self.model
+        return smc_axis_layout(L).pack(
+            lambda_per_s=self.lambda_per_s, eta1_s=self.eta1_s, eta2_um=self.eta2_um,
+            boundary_layer_um_per_s=self.boundary_layer_um_per_s,
+            use_rbf=float(self.use_rbf), use_model=float(self.use_model),
+            velocity_filter_s=self.velocity_filter_s, sigma_mod_per_s=self.sigma_mod_per_s,
+            w_max_um=min(self.w_max_um, 1e300), freeze_on_saturation=float(self.freeze_on_saturation),
+            v_min_V=v_range_V[0], v_max_V=v_range_V[1], a_m_s2=a_m, a_c_s=a_c, a_k=a_k, c1=c1, c2=c2,
+            travel_um=travel, gamma_bias=self.gamma_bias, reference_inputs=float(self.reference_inputs),
+            K=self.K, widths=[n.width for n in self.nets], centres=np.concatenate([n.centres for n in self.nets]),
+            reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2)
 
 
 class SlidingModeController(Controller):
@@ -272,10 +215,13 @@ class SlidingModeController(Controller):
     models : tuple of two PrandtlIshlinskii
         Identified hysteresis models for the inverse compensation.
     gains : tuple of two SMCGains
+        Gains of axes x and y.
     dt_s : float
+        Control period (s).
     v_range_V : (float, float)
         Amplifier range (used when adaptation freezes on saturation).
     name : str
+        Label for reports.
     initial_weights : ndarray, shape (2, 4, L + 1), optional
         Network weights at start (zero, as in the paper, by default).
     reference_weights : ndarray, shape (2, 4, L + 1), optional
@@ -283,6 +229,12 @@ class SlidingModeController(Controller):
         log the Lyapunov function (26); zero by default.
     lyapunov_mass_s2 : (float, float)
         ``m/k = 1/w^2`` per axis for the Lyapunov function.
+
+    Raises
+    ------
+    ConfigError
+        When the gains are not two :class:`SMCGains` with the same number of centres, or
+        the initial weights have the wrong shape or are not finite.
     """
 
     kernel = staticmethod(smc_step)
@@ -313,19 +265,33 @@ class SlidingModeController(Controller):
 
     def _own(self):
         L = self.gains[0].n_centres
-        p = np.concatenate([[L]] + [np.concatenate([g.pack(self.v_range_V), self.reference_weights[i].ravel(),
-                                                     [self.lyapunov_mass_s2[i]]])
-                                    for i, g in enumerate(self.gains)])
-        sb = smc_layout(L)[1]
-        s = np.zeros(2 * sb)
-        for i in range(2):
-            s[i * sb + 3:(i + 1) * sb] = self.initial_weights[i].ravel()
+        p = smc_layout(L).pack(n_centres=L, **{
+            f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i])
+            for i, (a, g) in enumerate(zip("xy", self.gains))})
+        axis = smc_axis_state_layout(L)
+        s = smc_state_layout(L).pack(**{
+            f"axis_{a}": axis.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
+                                   weights=self.initial_weights[i])
+            for i, a in enumerate("xy")})
         return p, s
 
     def weights(self, state, axis):
-        """The network weights of one axis from a state array, shape (4, L + 1)."""
+        """The network weights of one axis from a state array.
+
+        Parameters
+        ----------
+        state : ndarray
+            A state array of this controller (as :meth:`setup` returns and the kernel updates).
+        axis : {0, 1}
+            The axis (x, y).
+
+        Returns
+        -------
+        ndarray, shape (4, L + 1)
+            A copy of the weights, one row per sub-network m, c, k, co.
+        """
         L = self.gains[0].n_centres
-        _, sb = smc_layout(L)
-        so = sum(int(m.pack()[0]) + 2 for m in self.models)
-        blk = state[so + axis * sb: so + (axis + 1) * sb]
-        return blk[3:].reshape(4, L + 1)
+        own = smc_state_layout(L)
+        sizes = [m.initial_state(0.0).size for m in self.models]
+        blk = own.unpack(controller_state_layout(*sizes, own.size).unpack(state)["own"])[f"axis_{'xy'[axis]}"]
+        return smc_axis_state_layout(L).unpack(blk)["weights"].reshape(4, L + 1)

@@ -25,9 +25,11 @@ and the dead-zone part inverted the same way.  The inverse operators' state is d
 from the forward play-operator state at every sample, ``q_i = s_i p_i + sum_{j>i} w_j p_j``,
 so forward model and inverse share one state and the inverse always starts consistent.
 
-The sample-by-sample kernels (:func:`hyst_step`, :func:`hyst_inverse_step`) are the single
-implementation used by the simulator, the controllers and the runtime module.  They take
-the model packed into one float array (see :meth:`PrandtlIshlinskii.pack`).
+The sample-by-sample kernels (:func:`~piezodesign.kernels.hysteresis.hyst_step`,
+:func:`~piezodesign.kernels.hysteresis.hyst_inverse_step`) live in
+:mod:`piezodesign.kernels.hysteresis`; they are the single implementation used by the
+simulator, the controllers and this class.  They take the model packed into one float
+array (:meth:`PrandtlIshlinskii.pack`, layout in :mod:`piezodesign.kernels.layout`).
 """
 
 from __future__ import annotations
@@ -35,179 +37,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from piezodesign.errors import ModelError, NotInvertibleError
+from piezodesign.kernels.hysteresis import hyst_evaluate, hyst_inverse_step, hyst_invert, hyst_step
+from piezodesign.kernels.hysteresis import play_bank  # noqa: F401  (still imported from here by identification)
+from piezodesign.kernels.layout import hysteresis_layout, hysteresis_state_layout
 
-__all__ = [
-    "PrandtlIshlinskii", "play_operator", "play_bank", "hyst_step", "hyst_inverse_step",
-    "hyst_evaluate", "hyst_invert", "state_size", "INITIAL_HISTORIES",
-]
+__all__ = ["PrandtlIshlinskii", "INITIAL_HISTORIES"]
 
-# Packed layout: header, then arrays.
-_HDR = 6  # n, m, offset, rate_gain, rate_max, rate_tau
 INITIAL_HISTORIES = ("relaxed", "rising", "falling", "virgin")
-
-
-# ---------------------------------------------------------------- compiled kernels
-@njit(cache=True)
-def play_operator(v, r, y0):
-    """One play (backlash) operator, Eq. (6), over a signal.
-
-    Parameters
-    ----------
-    v : ndarray, shape (N,)
-    r : float
-        Threshold, ``r >= 0``.
-    y0 : float
-        Initial state; the first output is ``max(v[0] - r, min(v[0] + r, y0))``.
-    """
-    y = np.empty(v.shape[0])
-    p = y0
-    for k in range(v.shape[0]):
-        p = max(v[k] - r, min(v[k] + r, p))
-        y[k] = p
-    return y
-
-
-@njit(cache=True)
-def play_bank(v, r, p0):
-    """Outputs of a bank of play operators over a signal, shape (N, n).
-
-    Time is the outer loop and operators the inner one (5-10x faster than the
-    other order).  ``p0`` holds each operator's initial state.
-    """
-    n = r.shape[0]
-    out = np.empty((v.shape[0], n))
-    p = p0.copy()
-    for k in range(v.shape[0]):
-        vk = v[k]
-        for i in range(n):
-            p[i] = max(vk - r[i], min(vk + r[i], p[i]))
-            out[k, i] = p[i]
-    return out
-
-
-def state_size(hp):
-    """Length of the state array of a packed model: n play states, last input, filtered rate."""
-    return int(hp[0]) + 2
-
-
-@njit(cache=True)
-def _rate_factor(hp, state, dt):
-    n = int(hp[0])
-    a = hp[3]
-    if a == 0.0:
-        return 1.0
-    rho = abs(state[n + 1])
-    if rho > hp[4]:
-        rho = hp[4]
-    return 1.0 + a * rho
-
-
-@njit(cache=True)
-def _advance(hp, state, v, dt):
-    """Move the play operators to input ``v``; update the last input and the filtered rate."""
-    n = int(hp[0])
-    r = hp[_HDR:_HDR + n]
-    for i in range(n):
-        lo = v - r[i]
-        hi = v + r[i]
-        p = state[i]
-        if p < lo:
-            p = lo
-        elif p > hi:
-            p = hi
-        state[i] = p
-    if hp[3] != 0.0:
-        alpha = dt / (hp[5] + dt)
-        state[n + 1] += alpha * ((v - state[n]) / dt - state[n + 1])
-    state[n] = v
-
-
-@njit(cache=True)
-def hyst_step(hp, state, v, dt):
-    """Forward model, one sample: apply input ``v``, update ``state``, return the output."""
-    n = int(hp[0])
-    m = int(hp[1])
-    f = _rate_factor(hp, state, dt)
-    _advance(hp, state, v, dt)
-    w = hp[_HDR + n:_HDR + 2 * n]
-    z = w[0] * state[0]
-    for i in range(1, n):
-        z += w[i] * (f * state[i] - (f - 1.0) * v)
-    y = z
-    base = _HDR + 2 * n
-    for k in range(m):
-        if z > hp[base + k]:
-            y += hp[base + m + k] * (z - hp[base + k])
-    return hp[2] + y
-
-
-@njit(cache=True)
-def hyst_inverse_step(hp, state, y, dt):
-    """Inverse model, one sample: the input ``v`` whose forward output is ``y``.
-
-    Updates ``state`` exactly as :func:`hyst_step` would with that ``v``, so forward
-    and inverse stay one consistent state machine.
-    """
-    n = int(hp[0])
-    m = int(hp[1])
-    f = _rate_factor(hp, state, dt)
-    # dead-zone part: z = D^{-1}(y - offset), closed form with precomputed d', g'
-    u = y - hp[2]
-    z = u
-    base = _HDR + 2 * n + 2 * m
-    for k in range(m):
-        if u > hp[base + k]:
-            z += hp[base + m + k] * (u - hp[base + k])
-    # play part: inverse operators with state derived from the forward state
-    r = hp[_HDR:_HDR + n]
-    # the equivalent classical weights at this rate: w'_0 = w_0 - (f - 1) sum w_i, w'_i = f w_i
-    w0 = hp[_HDR + n]
-    tail = 0.0  # suffix sums of w'_j p_j for j > i
-    for j in range(1, n):
-        w0 -= (f - 1.0) * hp[_HDR + n + j]
-        tail += f * hp[_HDR + n + j] * state[j]
-    s_prev = w0
-    v = z / w0
-    s = w0
-    wr = 0.0  # sum_{j<=i} w_j r_j (r_0 = 0)
-    for i in range(1, n):
-        wi = f * hp[_HDR + n + i]
-        tail -= wi * state[i]
-        s = s_prev + wi
-        wr += wi * r[i]
-        rinv = s * r[i] - wr
-        q = s * state[i] + tail
-        lo = z - rinv
-        hi = z + rinv
-        if q < lo:
-            q = lo
-        elif q > hi:
-            q = hi
-        v += (1.0 / s - 1.0 / s_prev) * q
-        s_prev = s
-    _advance(hp, state, v, dt)
-    return v
-
-
-@njit(cache=True)
-def hyst_evaluate(hp, state, v, dt):
-    """Forward model over a signal (updates ``state``)."""
-    y = np.empty(v.shape[0])
-    for k in range(v.shape[0]):
-        y[k] = hyst_step(hp, state, v[k], dt)
-    return y
-
-
-@njit(cache=True)
-def hyst_invert(hp, state, y, dt):
-    """Inverse model over a signal (updates ``state``)."""
-    v = np.empty(y.shape[0])
-    for k in range(y.shape[0]):
-        v[k] = hyst_inverse_step(hp, state, y[k], dt)
-    return v
 
 
 # ---------------------------------------------------------------- the model
@@ -247,6 +85,11 @@ class PrandtlIshlinskii:
         Time constant of the low-pass filter on the input rate.
     input_unit, output_unit : str
         Units, for reports.
+
+    Raises
+    ------
+    ModelError
+        When the parameters do not describe a valid model (shapes, order, non-finite values).
     """
 
     thresholds: np.ndarray
@@ -299,17 +142,39 @@ class PrandtlIshlinskii:
     # ---- description
     @property
     def kind(self):
-        """``"rate-dependent"``, ``"asymmetric"`` or ``"classical"``."""
+        """The model variant.
+
+        Returns
+        -------
+        str
+            ``"rate-dependent"``, ``"asymmetric"`` or ``"classical"``.
+        """
         if self.rate_gain_s_per_V != 0.0:
             return "rate-dependent"
         return "asymmetric" if self.deadzone_thresholds.size else "classical"
 
     @property
     def n_operators(self):
+        """Number of play operators ``n`` (the linear term included).
+
+        Returns
+        -------
+        int
+        """
         return self.thresholds.size
 
     def loading_slopes(self, rate_V_per_s=0.0):
-        """Slopes ``s_i = sum_{j<=i} w_j`` of the play part's loading curve at a given rate."""
+        """Slopes ``s_i = sum_{j<=i} w_j`` of the play part's loading curve at a given rate.
+
+        Parameters
+        ----------
+        rate_V_per_s : float
+            Input rate (only matters for a rate-dependent model).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
         f = 1.0 + self.rate_gain_s_per_V * min(abs(rate_V_per_s), self.rate_max_V_per_s)
         w = self.weights.copy()
         w[0] -= (f - 1.0) * w[1:].sum()
@@ -317,11 +182,22 @@ class PrandtlIshlinskii:
         return np.cumsum(w)
 
     def deadzone_slopes(self):
-        """Slopes ``1 + sum_{j<=k} g_j`` of the dead-zone part above each threshold."""
+        """Slopes ``1 + sum_{j<=k} g_j`` of the dead-zone part above each threshold.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+        """
         return 1.0 + np.cumsum(self.deadzone_weights)
 
     def check_invertible(self):
-        """Raise :class:`NotInvertibleError` unless every slope is positive at every rate."""
+        """Check that every slope is positive at every rate.
+
+        Raises
+        ------
+        NotInvertibleError
+            Naming the first slope that is not positive.
+        """
         rates = [0.0] if self.rate_gain_s_per_V == 0 else [0.0, self.rate_max_V_per_s]
         for rate in rates:
             s = self.loading_slopes(rate)
@@ -340,6 +216,12 @@ class PrandtlIshlinskii:
 
     @property
     def is_invertible(self):
+        """Whether :meth:`check_invertible` passes.
+
+        Returns
+        -------
+        bool
+        """
         try:
             self.check_invertible()
         except NotInvertibleError:
@@ -348,10 +230,15 @@ class PrandtlIshlinskii:
 
     # ---- packing for the compiled kernels
     def pack(self):
-        """The model as one float array for :func:`hyst_step` / :func:`hyst_inverse_step`.
+        """The model as one float array for the kernels of :mod:`piezodesign.kernels.hysteresis`.
 
-        Layout: ``[n, m, offset, a, rate_max, tau, r(n), w(n), d(m), g(m), d'(m), g'(m)]``
+        The layout is :func:`piezodesign.kernels.layout.hysteresis_layout`:
+        ``[n, m, offset, a, rate_max, tau, r (n), w (n), d (m), g (m), d' (m), g' (m)]``
         where ``d', g'`` describe the inverse dead-zone part (zeros when not invertible).
+
+        Returns
+        -------
+        ndarray
         """
         n, m = self.thresholds.size, self.deadzone_thresholds.size
         d, g = self.deadzone_thresholds, self.deadzone_weights
@@ -364,9 +251,11 @@ class PrandtlIshlinskii:
             d_inv = np.zeros(m)
             g_inv = np.zeros(m)
         rate_max = self.rate_max_V_per_s if np.isfinite(self.rate_max_V_per_s) else 1e300
-        return np.concatenate([[n, m, self.offset, self.rate_gain_s_per_V, rate_max,
-                                 self.rate_time_constant_s],
-                               self.thresholds, self.weights, d, g, d_inv, g_inv])
+        return hysteresis_layout(n, m).pack(
+            n_operators=n, n_deadzones=m, offset=self.offset, rate_gain_s_per_V=self.rate_gain_s_per_V,
+            rate_max_V_per_s=rate_max, rate_time_constant_s=self.rate_time_constant_s,
+            thresholds=self.thresholds, weights=self.weights, deadzone_thresholds=d, deadzone_weights=g,
+            inverse_deadzone_thresholds=d_inv, inverse_deadzone_weights=g_inv)
 
     def _deadzone(self, z):
         d, g = self.deadzone_thresholds, self.deadzone_weights
@@ -375,9 +264,23 @@ class PrandtlIshlinskii:
     def initial_state(self, v0, history="relaxed"):
         """A state consistent with the first input sample ``v0``.
 
+        Parameters
+        ----------
+        v0 : float
+            The first input (V).
         history : {"relaxed", "rising", "falling", "virgin"}
             How the input reached ``v0``: resting there (every operator at ``v0``),
             on a long rising or falling ramp, or from a demagnetised start at 0.
+
+        Returns
+        -------
+        ndarray
+            The state (:func:`piezodesign.kernels.layout.hysteresis_state_layout`).
+
+        Raises
+        ------
+        ModelError
+            For an unknown ``history``.
         """
         r = self.thresholds
         if history == "relaxed":
@@ -390,14 +293,37 @@ class PrandtlIshlinskii:
             p = np.clip(0.0, v0 - r, v0 + r)
         else:
             raise ModelError(f"history must be one of {INITIAL_HISTORIES}, got {history!r}")
-        return np.concatenate([p, [v0, 0.0]]).astype(float)
+        return hysteresis_state_layout(r.size).pack(play=p, last_input_V=v0, input_rate_V_per_s=0.0)
 
     def settled_state(self, y_target, history="falling", v_rest=0.0, ramp_s=2.0, hold_s=0.05):
-        """The state after starting at ``v_rest`` (with ``history``), moving along a slow
-        ramp of the output to ``y_target`` through the inverse, and holding there.
+        """The state after a slow approach to the output ``y_target``.
 
-        The simulator starts the stage this way and the controllers start their inverse
-        this way, so both sit on the same branch.  Returns ``(state, y_final)``.
+        Starts at ``v_rest`` (with ``history``), moves along a slow ramp of the output to
+        ``y_target`` through the inverse, and holds there.  The simulator starts the stage
+        this way and the controllers start their inverse this way, so both sit on the same
+        branch.
+
+        Parameters
+        ----------
+        y_target : float
+            Output to settle at (um).
+        history : str
+            History of the start at ``v_rest`` (see :meth:`initial_state`).
+        v_rest : float
+            Starting input (V).
+        ramp_s, hold_s : float
+            Duration of the ramp and of the hold (s), sampled at 1 ms.
+
+        Returns
+        -------
+        state : ndarray
+        y_final : float
+            The output at the end of the hold.
+
+        Raises
+        ------
+        NotInvertibleError
+            When the model has no inverse.
         """
         self.check_invertible()
         dt = 1e-3
@@ -421,10 +347,23 @@ class PrandtlIshlinskii:
         Parameters
         ----------
         v : array_like, shape (N,)
+            Input (V).
         dt : float, optional
             Sample time in seconds (needed by rate-dependent models).
         state : ndarray, optional
             Initial state (copied); default :meth:`initial_state` of ``v[0]``.
+        history : str
+            History of the default initial state (see :meth:`initial_state`).
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Output (um).
+
+        Raises
+        ------
+        ModelError
+            For a rate-dependent model without a valid ``dt``, or an unknown ``history``.
         """
         v = np.ascontiguousarray(v, dtype=float)
         s = self.initial_state(v[0], history) if state is None else np.array(state, dtype=float)
@@ -436,6 +375,31 @@ class PrandtlIshlinskii:
         The state starts consistent with the forward model: ``state`` if given, else
         :meth:`initial_state` of ``v0`` for ``history`` (default: the input at which that
         state outputs ``y[0]``).
+
+        Parameters
+        ----------
+        y : array_like, shape (N,)
+            Desired output (um).
+        dt : float, optional
+            Sample time in seconds (needed by rate-dependent models).
+        state : ndarray, optional
+            Initial state (copied).
+        v0 : float, optional
+            Initial input, when ``state`` is not given.
+        history : str
+            History of the initial state (see :meth:`initial_state`).
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Input (V).
+
+        Raises
+        ------
+        NotInvertibleError
+            When the model has no inverse (checked before anything is computed).
+        ModelError
+            For a rate-dependent model without a valid ``dt``, or an unknown ``history``.
         """
         self.check_invertible()
         y = np.ascontiguousarray(y, dtype=float)
@@ -451,10 +415,10 @@ class PrandtlIshlinskii:
         """The input ``v0`` at which :meth:`initial_state` of ``history`` outputs ``y0``."""
         if history == "virgin":
             return hyst_inverse_step(hp, self.initial_state(0.0, "relaxed"), y0, dt)
-        n, m = self.thresholds.size, self.deadzone_thresholds.size
-        base = _HDR + 2 * n + 2 * m
+        packed = hysteresis_layout(self.thresholds.size, self.deadzone_thresholds.size).unpack(hp)
         u = y0 - self.offset
-        z = u + float(np.sum(hp[base + m:base + 2 * m] * np.maximum(u - hp[base:base + m], 0.0)))
+        z = u + float(np.sum(packed["inverse_deadzone_weights"]
+                             * np.maximum(u - packed["inverse_deadzone_thresholds"], 0.0)))
         s = float(np.sum(self.weights))
         wr = float(np.sum(self.weights * self.thresholds))
         shift = {"relaxed": 0.0, "rising": wr, "falling": -wr}
@@ -464,7 +428,13 @@ class PrandtlIshlinskii:
 
     # ---- serialisation
     def to_dict(self):
-        """Plain-Python description (strict-JSON friendly)."""
+        """Plain-Python description (strict-JSON friendly).
+
+        Returns
+        -------
+        dict
+            Every parameter, the kind and the units; an infinite ``rate_max_V_per_s`` as ``None``.
+        """
         return {
             "kind": self.kind,
             "thresholds": self.thresholds.tolist(),
@@ -481,7 +451,25 @@ class PrandtlIshlinskii:
 
     @classmethod
     def from_dict(cls, d, source="model"):
-        """Inverse of :meth:`to_dict`; unknown or missing keys raise :class:`ModelError`."""
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+            A description written by :meth:`to_dict`.
+        source : str
+            What ``d`` was read from, for messages.
+
+        Returns
+        -------
+        PrandtlIshlinskii
+
+        Raises
+        ------
+        ModelError
+            For an unknown or missing key, a ``kind`` that does not match the parameters,
+            or invalid parameters.
+        """
         if not isinstance(d, dict):
             raise ModelError(f"{source}: expected an object, got {type(d).__name__}")
         keys = {"kind", "thresholds", "weights", "deadzone_thresholds", "deadzone_weights",

@@ -19,10 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError, SimulationError
-from piezodesign.hysteresis.model import hyst_evaluate, hyst_step
+from piezodesign.kernels.hysteresis import hyst_evaluate
+from piezodesign.kernels.simulator import simulation_loop, voltage_only_step
 
 __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
            "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "voltage_path",
@@ -134,97 +135,11 @@ def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
                      f"step to {x.tolist()} um at {t_step_s:g} s")
 
 
-# ---------------------------------------------------------------- the loop
-# not cached: numba cannot always pickle the index of a function that takes another
-# compiled function as an argument ("underlying object has vanished")
-@njit(cache=False)
-def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
-          Ad, Bd, X0, u0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
-          out_x, out_y, out_vc, out_va, out_log):
-    """Run the loop; return the number of completed periods (less than N if unhealthy)."""
-    N = ref.shape[0]
-    X = X0.copy()
-    nc = creep_w.shape[0]
-    creep = np.zeros((2, nc))
-    for i in range(2):
-        for c in range(nc):
-            creep[i, c] = u0[i]  # the creep lags start settled at the initial hysteresis output
-    v_amp = np.zeros(2)
-    queue = np.zeros((delay + 1, 2))
-    y_meas = np.empty(2)
-    v_cmd = np.empty(2)
-    u = np.empty(2)
-    log = np.zeros(out_log.shape[1])
-    first = True
-    for k in range(N):
-        t = k * dt
-        y_meas[0] = X[0] + noise[k, 0]
-        y_meas[1] = X[2] + noise[k, 1]
-        step(cp, cs, t, y_meas, ref[k], v_cmd, log)
-        for i in range(2):
-            if not np.isnan(v_override[k, i]):
-                v_cmd[i] = v_override[k, i]
-        if not (np.isfinite(v_cmd[0]) and np.isfinite(v_cmd[1])):
-            return k
-        if first:
-            for i in range(2):
-                v_amp[i] = min(v_hi, max(v_lo, v_cmd[i]))
-                for j in range(delay + 1):
-                    queue[j, i] = v_amp[i]
-            first = False
-        # computation delay: the command computed now is applied `delay` periods later
-        for j in range(delay):
-            queue[j, 0] = queue[j + 1, 0]
-            queue[j, 1] = queue[j + 1, 1]
-        queue[delay, 0] = v_cmd[0]
-        queue[delay, 1] = v_cmd[1]
-        for i in range(2):
-            dv = min(dv_max, max(-dv_max, queue[0, i] - v_amp[i]))
-            v_amp[i] = min(v_hi, max(v_lo, v_amp[i] + dv))
-        uh0 = hyst_step(hp0, hs0, v_amp[0], dt)
-        uh1 = hyst_step(hp1, hs1, v_amp[1], dt)
-        for i in range(2):
-            uh = uh0 if i == 0 else uh1
-            acc = (1.0 - nc * creep_w[0]) * uh if nc > 0 else uh
-            for c in range(nc):
-                creep[i, c] += creep_a[c] * (uh - creep[i, c])
-                acc += creep_w[c] * creep[i, c]
-            # nonlinear part of the coupling (the linear part is in Ad)
-            xo = X[2 * (1 - i)] / travel
-            cnl = 0.0
-            pw = xo
-            for p in range(coup_nl.shape[1]):
-                pw *= xo
-                cnl += coup_nl[i, p] * pw
-            u[i] = acc + pert[k, i] + travel * cnl
-        out_x[k, 0] = X[0]
-        out_x[k, 1] = X[2]
-        out_y[k, 0] = y_meas[0]
-        out_y[k, 1] = y_meas[1]
-        out_vc[k, 0] = v_cmd[0]
-        out_vc[k, 1] = v_cmd[1]
-        out_va[k, 0] = v_amp[0]
-        out_va[k, 1] = v_amp[1]
-        for j in range(log.shape[0]):
-            out_log[k, j] = log[j]
-        Xn = Ad @ X + Bd @ u
-        for j in range(4):
-            if not np.isfinite(Xn[j]):
-                return k + 1
-        X = Xn
-    return N
-
-
-@njit(cache=True)
-def _voltage_only_step(p, s, t, y_meas, ref, v_out, log):
-    v_out[0] = 0.0
-    v_out[1] = 0.0
-
-
+# ---------------------------------------------------------------- the loop (kernel: piezodesign.kernels.simulator)
 class _VoltageOnly:
     """No controller: the reference's voltage override, 0 V where it has none."""
 
-    kernel = staticmethod(_voltage_only_step)
+    kernel = staticmethod(voltage_only_step)
     log_names = ()
     name = "voltage drive"
 
@@ -327,8 +242,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
         When the state becomes non-finite; ``err.partial`` holds the samples so far.
     """
     dt = stage.control_period_s
-    if not (np.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"duration_s must be positive and finite, got {duration_s!r}")
+    duration_s = number("duration_s", duration_s, positive=True)
     if controller is None:
         if reference.voltage is None:
             raise ConfigError("controller=None needs a reference with a voltage override")
@@ -370,9 +284,9 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     cp, cs = controller.setup(y0_um=tuple(y0))  # its inverse starts as the stage did
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
-    done = _loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
-                 Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
-                 stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
+    done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
+                           Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
+                           stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
     controlled = tuple(bool(np.all(np.isnan(v_override[:, i]))) for i in range(2))
     result = SimulationResult(t[:done], *(o[:done] for o in out[:2]), ref[:done],
                               *(o[:done] for o in out[2:]), log[:done], tuple(controller.log_names),

@@ -1,0 +1,593 @@
+"""Every parameter and state layout of the compiled kernels, each declared once.
+
+A layout is written down here as module-level integer offsets (``SMC_LAMBDA``) and, where
+a part has a length only known at run time (the number of operators, of centres), a small
+compiled function that returns the start of each part from those lengths
+(:func:`hyst_blocks`).  Three kinds of reader use the same declaration:
+
+* the kernels index their arrays with the constants (numba reads module-level integers
+  as compile-time constants, so ``p[SMC_LAMBDA]`` costs what ``p[0]`` costs) and call the
+  offset functions;
+* the packers (:meth:`PrandtlIshlinskii.pack <piezodesign.hysteresis.model.PrandtlIshlinskii.pack>`,
+  the controllers' ``setup``) fill arrays through a :class:`Layout` by field name;
+* anything that reads an array back (a controller's weights, the tests) unpacks it by
+  name through the same :class:`Layout`.
+
+Layouts (offsets relative to the start of the part they describe):
+
+hysteresis model ``hp``
+    ``[n, m, offset, rate_gain, rate_max, rate_tau, r (n), w (n), d (m), g (m), d' (m), g' (m)]``
+    with ``d', g'`` the inverse dead-zone part.
+hysteresis state ``hs``
+    ``[p (n), last input, filtered input rate]``.
+controller parameters ``p``
+    ``[size_x, size_y, hp_x, hp_y, dt, own...]``; ``own`` is the controller's part.
+controller state ``s``
+    ``[hs_x, hs_y, own...]``.
+sliding-mode own part
+    ``[L, axis x, axis y]``, an axis block holding the scalars of :data:`SMC_SCALARS`,
+    ``K (4)``, widths (4), centres ``(4 L)``, reference weights ``W* (4 (L + 1))`` and the
+    Lyapunov mass; its state ``[axis x, axis y]``, an axis holding last position,
+    velocity estimate, started flag and the weights ``(4 (L + 1))``.
+PD/PI own part
+    ``[v_min, v_max, anti_windup, dv_max, axis x, axis y]``, an axis ``[kp, ki T, a, b]``;
+    its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``, an axis
+    ``[I, D, e_prev, v_prev]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from piezodesign.errors import ModelError
+
+__all__ = [
+    "Layout",
+    "HYST_N", "HYST_M", "HYST_OFFSET", "HYST_RATE_GAIN", "HYST_RATE_MAX", "HYST_RATE_TAU",
+    "HYST_THRESHOLDS", "hyst_blocks", "HS_PLAY", "hyst_state_slots",
+    "PLANT_X", "PLANT_Y", "PLANT_SIZE",
+    "CTRL_SIZE_X", "CTRL_SIZE_Y", "CTRL_MODEL_X", "CTRL_DT", "CTRL_OWN", "CTRL_STATE_X",
+    "controller_blocks", "controller_state_blocks",
+    "SMC_N_CENTRES", "SMC_AXES", "SMC_SCALARS", "SMC_K", "SMC_WIDTHS", "SMC_CENTRES",
+    "smc_axis_blocks", "SMC_S_AXES", "SMC_S_LAST_Y", "SMC_S_VELOCITY", "SMC_S_STARTED",
+    "SMC_S_WEIGHTS", "smc_axis_state_size",
+    "PID_V_MIN", "PID_V_MAX", "PID_ANTI_WINDUP", "PID_DV_MAX", "PID_AXES",
+    "PID_KP", "PID_KIT", "PID_A", "PID_B", "PID_AXIS_SIZE",
+    "PID_S_AXES", "PID_S_INTEGRAL", "PID_S_DERIVATIVE", "PID_S_ERROR", "PID_S_VOLTAGE", "PID_S_AXIS_SIZE",
+    "PID_S_STARTED", "PID_S_SCRATCH",
+    "hysteresis_layout", "hysteresis_state_layout", "controller_layout",
+    "controller_state_layout", "smc_layout", "smc_axis_layout", "smc_state_layout",
+    "smc_axis_state_layout", "pid_layout", "pid_axis_layout", "pid_state_layout",
+    "pid_axis_state_layout",
+]
+
+
+# ================================================================ the offsets
+# ---- a packed hysteresis model (PrandtlIshlinskii.pack)
+HYST_N = 0            # number of play operators n
+HYST_M = 1            # number of dead-zone operators m
+HYST_OFFSET = 2       # output offset
+HYST_RATE_GAIN = 3    # rate dependence a (s/V); 0 for a rate-independent model
+HYST_RATE_MAX = 4     # rate above which the weights stop changing (V/s)
+HYST_RATE_TAU = 5     # time constant of the input-rate filter (s)
+HYST_THRESHOLDS = 6   # thresholds r (n); the blocks of hyst_blocks follow
+
+
+@njit(cache=True)
+def hyst_blocks(n, m):
+    """Start of each block of a packed hysteresis model after the thresholds.
+
+    Parameters
+    ----------
+    n : int
+        Number of play operators.
+    m : int
+        Number of dead-zone operators.
+
+    Returns
+    -------
+    weights, deadzone_thresholds, deadzone_weights, inverse_deadzone_thresholds, inverse_deadzone_weights, size : int
+        Offsets of the weights ``w`` (n), dead-zone thresholds ``d`` and weights ``g``
+        (m each), inverse dead-zone thresholds ``d'`` and weights ``g'`` (m each), and
+        the length of the packed array.
+    """
+    w = HYST_THRESHOLDS + n
+    d = w + n
+    g = d + m
+    d_inv = g + m
+    g_inv = d_inv + m
+    return w, d, g, d_inv, g_inv, g_inv + m
+
+
+# ---- the state of a hysteresis model
+HS_PLAY = 0           # play-operator outputs p (n)
+
+
+@njit(cache=True)
+def hyst_state_slots(n):
+    """Slots of the state of a hysteresis model with ``n`` play operators.
+
+    Parameters
+    ----------
+    n : int
+        Number of play operators.
+
+    Returns
+    -------
+    last_input, input_rate, size : int
+        Offset of the last input (V), of the filtered input rate (V/s), and the length of
+        the state array.
+    """
+    return HS_PLAY + n, HS_PLAY + n + 1, HS_PLAY + n + 2
+
+
+# ---- the simulated stage's state (Stage.continuous_matrices): [x, x_dot, y, y_dot]
+PLANT_X = 0           # position of axis x (um)
+PLANT_Y = 2           # position of axis y (um)
+PLANT_SIZE = 4
+
+
+# ---- every controller: the two packed models, then the controller's part
+CTRL_SIZE_X = 0       # length of the packed model of axis x
+CTRL_SIZE_Y = 1       # length of the packed model of axis y
+CTRL_MODEL_X = 2      # the packed model of axis x starts here; the y model follows
+CTRL_DT = 0           # relative to the controller's part: the control period (s)
+CTRL_OWN = 1          # relative to the controller's part: where its own parameters start
+CTRL_STATE_X = 0      # the state of the x model starts here; the y state follows
+
+
+@njit(cache=True)
+def controller_blocks(size_x, size_y):
+    """Where the y model and the controller's part start in a controller parameter array.
+
+    Parameters
+    ----------
+    size_x, size_y : int
+        Lengths of the packed hysteresis models of the two axes.
+
+    Returns
+    -------
+    model_y, part : int
+        Offset of the packed y model and of the controller's part (its first slot,
+        ``part + CTRL_DT``, is the control period; its own parameters start at
+        ``part + CTRL_OWN``).
+    """
+    model_y = CTRL_MODEL_X + size_x
+    return model_y, model_y + size_y
+
+
+@njit(cache=True)
+def controller_state_blocks(state_x, state_y):
+    """Where the y model's state and the controller's own state start.
+
+    Parameters
+    ----------
+    state_x, state_y : int
+        Lengths of the states of the two hysteresis models.
+
+    Returns
+    -------
+    model_y, own : int
+        Offsets of the y model's state and of the controller's own state.
+    """
+    model_y = CTRL_STATE_X + state_x
+    return model_y, model_y + state_y
+
+
+# ---- the sliding-mode controller's own part (relative to its start)
+SMC_N_CENTRES = 0     # number of Gaussians L per sub-network
+SMC_AXES = 1          # the block of axis x starts here; the block of axis y follows
+# one axis block: scalars (SMC_SCALARS, in this order), then the arrays
+SMC_LAMBDA = 0
+SMC_ETA1 = 1
+SMC_ETA2 = 2
+SMC_BOUNDARY_LAYER = 3
+SMC_USE_RBF = 4
+SMC_USE_MODEL = 5
+SMC_VELOCITY_FILTER = 6
+SMC_SIGMA_MOD = 7
+SMC_W_MAX = 8
+SMC_FREEZE = 9
+SMC_V_MIN = 10
+SMC_V_MAX = 11
+SMC_A_M = 12
+SMC_A_C = 13
+SMC_A_K = 14
+SMC_C1 = 15
+SMC_C2 = 16
+SMC_TRAVEL = 17
+SMC_GAMMA_BIAS = 18
+SMC_REFERENCE_INPUTS = 19
+#: The scalar fields of an axis block, by name, at their offsets.
+SMC_SCALARS = {
+    "lambda_per_s": SMC_LAMBDA, "eta1_s": SMC_ETA1, "eta2_um": SMC_ETA2,
+    "boundary_layer_um_per_s": SMC_BOUNDARY_LAYER, "use_rbf": SMC_USE_RBF,
+    "use_model": SMC_USE_MODEL, "velocity_filter_s": SMC_VELOCITY_FILTER,
+    "sigma_mod_per_s": SMC_SIGMA_MOD, "w_max_um": SMC_W_MAX,
+    "freeze_on_saturation": SMC_FREEZE, "v_min_V": SMC_V_MIN, "v_max_V": SMC_V_MAX,
+    "a_m_s2": SMC_A_M, "a_c_s": SMC_A_C, "a_k": SMC_A_K, "c1": SMC_C1, "c2": SMC_C2,
+    "travel_um": SMC_TRAVEL, "gamma_bias": SMC_GAMMA_BIAS,
+    "reference_inputs": SMC_REFERENCE_INPUTS,
+}
+SMC_K = 20            # adaptation gains K (4), one per sub-network m, c, k, co
+SMC_WIDTHS = 24       # Gaussian widths (4)
+SMC_CENTRES = 28      # centres (4 L), sub-network after sub-network
+
+
+@njit(cache=True)
+def smc_axis_blocks(L):
+    """The parts of an SMC axis block after the centres, for ``L`` Gaussians.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    reference_weights, lyapunov_mass, size : int
+        Offsets of the reference weights ``W*`` (4 (L + 1)) and of the Lyapunov mass
+        ``m/k`` (s^2), and the length of the block.
+    """
+    ws = SMC_CENTRES + 4 * L
+    mass = ws + 4 * (L + 1)
+    return ws, mass, mass + 1
+
+
+SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
+SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
+SMC_S_VELOCITY = 1    # velocity estimate (um/s)
+SMC_S_STARTED = 2     # 0 before the first sample, then 1
+SMC_S_WEIGHTS = 3     # network weights (4 (L + 1)), sub-network after sub-network
+
+
+@njit(cache=True)
+def smc_axis_state_size(L):
+    """Length of one axis' SMC state for ``L`` Gaussians.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    int
+    """
+    return SMC_S_WEIGHTS + 4 * (L + 1)
+
+
+# ---- the PD/PI controller's own part (relative to its start)
+PID_V_MIN = 0         # amplifier range (V)
+PID_V_MAX = 1
+PID_ANTI_WINDUP = 2   # 1: clamp the integrator while the voltage saturates
+PID_DV_MAX = 3        # largest voltage change per period (V)
+PID_AXES = 4          # the block of axis x starts here; the block of axis y follows
+PID_KP = 0            # relative to an axis block: kp
+PID_KIT = 1           # ki T
+PID_A = 2             # derivative filter pole a
+PID_B = 3             # derivative gain b
+PID_AXIS_SIZE = 4
+PID_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
+PID_S_INTEGRAL = 0    # relative to an axis' state: integrator I (um)
+PID_S_DERIVATIVE = 1  # filtered derivative D (um)
+PID_S_ERROR = 2       # previous error (um)
+PID_S_VOLTAGE = 3     # previous voltage (V)
+PID_S_AXIS_SIZE = 4
+PID_S_STARTED = PID_S_AXES + 2 * PID_S_AXIS_SIZE   # after both axes: 0 before the first sample, then 1
+PID_S_SCRATCH = PID_S_STARTED + 1     # copies of the x then y model states (m_x + m_y)
+
+
+# ================================================================ named access
+class Layout:
+    """The named fields of one flat float array, for packing and reading back by name.
+
+    Parameters
+    ----------
+    name : str
+        What the array holds, for messages.
+    fields : sequence of (str, int, int or None)
+        Name, offset and length of each field; length ``None`` marks a scalar.  The
+        fields must tile the array: each starts where the previous one ends.
+
+    Raises
+    ------
+    ModelError
+        When the fields leave a gap or overlap.
+    """
+
+    def __init__(self, name, fields):
+        self.name = name
+        self.fields = tuple((str(f), int(start), None if n is None else int(n)) for f, start, n in fields)
+        end = 0
+        for f, start, n in self.fields:
+            if start != end:
+                raise ModelError(f"{name}: field {f!r} starts at {start}, expected {end}")
+            end = start + (1 if n is None else n)
+        self.size = end
+        self._by_name = {f: (start, n) for f, start, n in self.fields}
+
+    @property
+    def names(self):
+        """The field names, in array order (tuple of str)."""
+        return tuple(f for f, _, _ in self.fields)
+
+    def slot(self, name):
+        """Where field ``name`` lives.
+
+        Parameters
+        ----------
+        name : str
+
+        Returns
+        -------
+        int or slice
+            The offset of a scalar, the slice of an array field.
+
+        Raises
+        ------
+        KeyError
+            When the layout has no such field.
+        """
+        start, n = self._by_name[name]
+        return start if n is None else slice(start, start + n)
+
+    def pack(self, **values):
+        """A new float array with every field set by name.
+
+        Parameters
+        ----------
+        **values : float or array_like
+            One value per field: a number for a scalar, an array (flattened) of the
+            field's length for an array field.
+
+        Returns
+        -------
+        ndarray, shape (size,)
+
+        Raises
+        ------
+        ModelError
+            When a field is missing or unknown, or an array has the wrong length.
+        """
+        unknown = sorted(set(values) - set(self._by_name))
+        if unknown:
+            raise ModelError(f"{self.name}: unknown field {unknown[0]!r}")
+        a = np.empty(self.size)
+        for f, start, n in self.fields:
+            if f not in values:
+                raise ModelError(f"{self.name}: missing field {f!r}")
+            if n is None:
+                a[start] = values[f]
+            else:
+                v = np.asarray(values[f], dtype=float).ravel()
+                if v.size != n:
+                    raise ModelError(f"{self.name}: field {f!r} needs {n} values, got {v.size}")
+                a[start:start + n] = v
+        return a
+
+    def unpack(self, a):
+        """Every field of array ``a`` by name.
+
+        Parameters
+        ----------
+        a : array_like, shape (size,)
+
+        Returns
+        -------
+        dict
+            A float per scalar field, a copy of the values per array field.
+
+        Raises
+        ------
+        ModelError
+            When ``a`` does not have the layout's length.
+        """
+        a = np.asarray(a, dtype=float)
+        if a.shape != (self.size,):
+            raise ModelError(f"{self.name}: expected {self.size} values, got shape {a.shape}")
+        return {f: float(a[start]) if n is None else a[start:start + n].copy()
+                for f, start, n in self.fields}
+
+
+def hysteresis_layout(n, m):
+    """The layout of a packed hysteresis model.
+
+    Parameters
+    ----------
+    n : int
+        Number of play operators.
+    m : int
+        Number of dead-zone operators.
+
+    Returns
+    -------
+    Layout
+    """
+    w, d, g, d_inv, g_inv, _ = hyst_blocks(n, m)
+    return Layout("packed hysteresis model", [
+        ("n_operators", HYST_N, None), ("n_deadzones", HYST_M, None), ("offset", HYST_OFFSET, None),
+        ("rate_gain_s_per_V", HYST_RATE_GAIN, None), ("rate_max_V_per_s", HYST_RATE_MAX, None),
+        ("rate_time_constant_s", HYST_RATE_TAU, None), ("thresholds", HYST_THRESHOLDS, n),
+        ("weights", w, n), ("deadzone_thresholds", d, m), ("deadzone_weights", g, m),
+        ("inverse_deadzone_thresholds", d_inv, m), ("inverse_deadzone_weights", g_inv, m)])
+
+
+def hysteresis_state_layout(n):
+    """The layout of the state of a hysteresis model with ``n`` play operators.
+
+    Parameters
+    ----------
+    n : int
+
+    Returns
+    -------
+    Layout
+    """
+    last, rate, _ = hyst_state_slots(n)
+    return Layout("hysteresis state", [("play", HS_PLAY, n), ("last_input_V", last, None),
+                                       ("input_rate_V_per_s", rate, None)])
+
+
+def controller_layout(size_x, size_y, own_size):
+    """The layout of a controller's parameter array.
+
+    Parameters
+    ----------
+    size_x, size_y : int
+        Lengths of the two packed hysteresis models.
+    own_size : int
+        Length of the controller's own parameters.
+
+    Returns
+    -------
+    Layout
+    """
+    model_y, part = controller_blocks(size_x, size_y)
+    return Layout("controller parameters", [
+        ("model_x_size", CTRL_SIZE_X, None), ("model_y_size", CTRL_SIZE_Y, None),
+        ("model_x", CTRL_MODEL_X, size_x), ("model_y", model_y, size_y),
+        ("dt_s", part + CTRL_DT, None), ("own", part + CTRL_OWN, own_size)])
+
+
+def controller_state_layout(state_x, state_y, own_size):
+    """The layout of a controller's state array.
+
+    Parameters
+    ----------
+    state_x, state_y : int
+        Lengths of the two hysteresis states.
+    own_size : int
+        Length of the controller's own state.
+
+    Returns
+    -------
+    Layout
+    """
+    model_y, own = controller_state_blocks(state_x, state_y)
+    return Layout("controller state", [("model_x", CTRL_STATE_X, state_x), ("model_y", model_y, state_y),
+                                       ("own", own, own_size)])
+
+
+def smc_axis_layout(L):
+    """The layout of one axis block of the sliding-mode parameters.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    Layout
+    """
+    ws, mass, _ = smc_axis_blocks(L)
+    scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
+    return Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
+        ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
+        ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None)])
+
+
+def smc_layout(L):
+    """The layout of the sliding-mode controller's own parameters.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    Layout
+    """
+    pb = smc_axis_blocks(L)[2]
+    return Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None),
+                                              ("axis_x", SMC_AXES, pb), ("axis_y", SMC_AXES + pb, pb)])
+
+
+def smc_axis_state_layout(L):
+    """The layout of one axis' sliding-mode state.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    Layout
+    """
+    return Layout("sliding-mode axis state", [
+        ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
+        ("started", SMC_S_STARTED, None), ("weights", SMC_S_WEIGHTS, 4 * (L + 1))])
+
+
+def smc_state_layout(L):
+    """The layout of the sliding-mode controller's own state.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    Layout
+    """
+    sb = smc_axis_state_size(L)
+    return Layout("sliding-mode state", [("axis_x", SMC_S_AXES, sb), ("axis_y", SMC_S_AXES + sb, sb)])
+
+
+def pid_axis_layout():
+    """The layout of one axis block of the PD/PI parameters.
+
+    Returns
+    -------
+    Layout
+    """
+    return Layout("PD/PI axis parameters", [("kp", PID_KP, None), ("kiT", PID_KIT, None),
+                                            ("a", PID_A, None), ("b", PID_B, None)])
+
+
+def pid_layout():
+    """The layout of the PD/PI controller's own parameters.
+
+    Returns
+    -------
+    Layout
+    """
+    return Layout("PD/PI parameters", [
+        ("v_min_V", PID_V_MIN, None), ("v_max_V", PID_V_MAX, None),
+        ("anti_windup", PID_ANTI_WINDUP, None), ("dv_max_V", PID_DV_MAX, None),
+        ("axis_x", PID_AXES, PID_AXIS_SIZE), ("axis_y", PID_AXES + PID_AXIS_SIZE, PID_AXIS_SIZE)])
+
+
+def pid_axis_state_layout():
+    """The layout of one axis' PD/PI state.
+
+    Returns
+    -------
+    Layout
+    """
+    return Layout("PD/PI axis state", [
+        ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
+        ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None)])
+
+
+def pid_state_layout(state_x, state_y):
+    """The layout of the PD/PI controller's own state.
+
+    Parameters
+    ----------
+    state_x, state_y : int
+        Lengths of the two hysteresis states (the scratch copies).
+
+    Returns
+    -------
+    Layout
+    """
+    return Layout("PD/PI state", [
+        ("axis_x", PID_S_AXES, PID_S_AXIS_SIZE), ("axis_y", PID_S_AXES + PID_S_AXIS_SIZE, PID_S_AXIS_SIZE),
+        ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_x),
+        ("scratch_y", PID_S_SCRATCH + state_x, state_y)])

@@ -1,0 +1,101 @@
+"""The PD/PI/PID step kernel with inverse-hysteresis feedforward; the law and its
+discretisation are described in :mod:`piezodesign.controllers.pid`, the parameter layout
+in :mod:`piezodesign.kernels.layout`."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from piezodesign.kernels.controller import hysteresis_views
+from piezodesign.kernels.hysteresis import hyst_inverse_step, hyst_step
+from piezodesign.kernels.layout import (
+    CTRL_DT, CTRL_OWN, PID_A, PID_ANTI_WINDUP, PID_AXES, PID_AXIS_SIZE, PID_B, PID_DV_MAX, PID_KIT,
+    PID_KP, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_DERIVATIVE, PID_S_ERROR, PID_S_INTEGRAL,
+    PID_S_SCRATCH, PID_S_STARTED, PID_S_VOLTAGE, PID_V_MAX, PID_V_MIN,
+)
+
+__all__ = ["pid_step"]
+
+
+@njit(cache=True)
+def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, dv_max):
+    """One axis (gains at ``p[pb:]``, state at ``s[sb:]``): returns ``(v, e, I, u)``, updates the state."""
+    kp = p[pb + PID_KP]
+    kiT = p[pb + PID_KIT]
+    a = p[pb + PID_A]
+    b = p[pb + PID_B]
+    e = ref - y
+    if first:
+        s[sb + PID_S_ERROR] = e
+    else:  # the slew-rate limit, as a range around the previous command
+        v_lo = max(v_lo, s[sb + PID_S_VOLTAGE] - dv_max)
+        v_hi = min(v_hi, s[sb + PID_S_VOLTAGE] + dv_max)
+    d = a * s[sb + PID_S_DERIVATIVE] + b * (e - s[sb + PID_S_ERROR])
+    i_new = s[sb + PID_S_INTEGRAL] + kiT * e
+    u = ref + kp * e + i_new + d
+    m = hs.shape[0]
+    for j in range(m):
+        scratch[j] = hs[j]
+    v = hyst_inverse_step(hp, hs, u, dt)
+    if v > v_hi or v < v_lo:
+        vc = v_hi if v > v_hi else v_lo
+        # rewind the compensator and move it with the voltage that is really applied
+        for j in range(m):
+            hs[j] = scratch[j]
+        hyst_step(hp, hs, vc, dt)
+        if aw and ((v > v_hi and kiT * e > 0.0) or (v < v_lo and kiT * e < 0.0)):
+            i_new = s[sb + PID_S_INTEGRAL]  # clamping: no integration further into the limit
+        v = vc
+    s[sb + PID_S_INTEGRAL] = i_new
+    s[sb + PID_S_DERIVATIVE] = d
+    s[sb + PID_S_ERROR] = e
+    s[sb + PID_S_VOLTAGE] = v
+    return v, e, i_new, u
+
+
+@njit(cache=True)
+def pid_step(p, s, t, y_meas, ref, v_out, log):
+    """PD/PI/PID feedback plus inverse-hysteresis feedforward, both axes, one period.
+
+    Parameters
+    ----------
+    p, s : ndarray
+        Parameters and state (:func:`piezodesign.kernels.layout.pid_layout` after the models).
+    t : float
+        Time (s), unused.
+    y_meas : ndarray, shape (2,)
+        Measured positions (um).
+    ref : ndarray, shape (2, 3)
+        Reference per axis; only the position is used.
+    v_out : ndarray, shape (2,)
+        Written: the voltages (V).
+    log : ndarray, shape (6,)
+        Written: error (um), integrator state (um) and compensated command (um) per axis.
+    """
+    hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
+    dt = p[po + CTRL_DT]
+    own = po + CTRL_OWN
+    v_lo = p[own + PID_V_MIN]
+    v_hi = p[own + PID_V_MAX]
+    aw = p[own + PID_ANTI_WINDUP] != 0.0
+    dv_max = p[own + PID_DV_MAX]
+    pb = own + PID_AXES
+    first = s[so + PID_S_STARTED] == 0.0
+    m0 = hs0.shape[0]
+    m1 = hs1.shape[0]
+    sc0 = s[so + PID_S_SCRATCH:so + PID_S_SCRATCH + m0]
+    sc1 = s[so + PID_S_SCRATCH + m0:so + PID_S_SCRATCH + m0 + m1]
+    sb = so + PID_S_AXES
+    v0, e0, i0, u0 = _pid_axis(hp0, hs0, sc0, p, pb, s, sb, first,
+                               ref[0, 0], y_meas[0], dt, v_lo, v_hi, aw, dv_max)
+    v1, e1, i1, u1 = _pid_axis(hp1, hs1, sc1, p, pb + PID_AXIS_SIZE, s, sb + PID_S_AXIS_SIZE, first,
+                               ref[1, 0], y_meas[1], dt, v_lo, v_hi, aw, dv_max)
+    s[so + PID_S_STARTED] = 1.0
+    v_out[0] = v0
+    v_out[1] = v1
+    log[0] = e0
+    log[1] = e1
+    log[2] = i0
+    log[3] = i1
+    log[4] = u0
+    log[5] = u1

@@ -1,0 +1,139 @@
+"""The sliding-mode step kernel (Eqs. 11, 16, 20-22, 26, 28, 30-31); the law is described in
+:mod:`piezodesign.controllers.smc`, the parameter layout in :mod:`piezodesign.kernels.layout`."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from piezodesign.kernels.controller import hysteresis_views
+from piezodesign.kernels.hysteresis import hyst_inverse_step
+from piezodesign.kernels.layout import (
+    CTRL_DT, CTRL_OWN, SMC_A_C, SMC_A_K, SMC_A_M, SMC_AXES, SMC_BOUNDARY_LAYER, SMC_C1, SMC_C2,
+    SMC_CENTRES, SMC_ETA1, SMC_ETA2, SMC_FREEZE, SMC_GAMMA_BIAS, SMC_K, SMC_LAMBDA, SMC_N_CENTRES,
+    SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY, SMC_S_WEIGHTS,
+    SMC_SIGMA_MOD, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
+    SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_WIDTHS, smc_axis_blocks, smc_axis_state_size,
+)
+from piezodesign.kernels.rbf import rbf_activations
+
+__all__ = ["smc_step"]
+
+
+@njit(cache=True)
+def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
+    """One axis of the sliding-mode step on its parameter block ``p`` and state ``s``; returns the voltage."""
+    lam = p[SMC_LAMBDA]
+    # velocity estimate
+    if s[SMC_S_STARTED] == 0.0:
+        s[SMC_S_LAST_Y] = y
+        s[SMC_S_STARTED] = 1.0
+    raw = (y - s[SMC_S_LAST_Y]) / dt
+    tau = p[SMC_VELOCITY_FILTER]
+    if tau > 0.0:
+        s[SMC_S_VELOCITY] += dt / (tau + dt) * (raw - s[SMC_S_VELOCITY])
+    else:
+        s[SMC_S_VELOCITY] = raw
+    s[SMC_S_LAST_Y] = y
+    xdot = s[SMC_S_VELOCITY]
+    e = y - xd
+    de = xdot - xd_dot
+    S = de + lam * e
+    zin = np.empty(4)
+    if p[SMC_REFERENCE_INPUTS] != 0.0:  # networks fed by the reference: no feedback through their slopes
+        zin[0] = xd_ddot
+        zin[1] = xd_dot
+        zin[2] = xd
+    else:
+        zin[0] = xd_ddot - lam * de
+        zin[1] = xdot
+        zin[2] = y
+    zin[3] = y_other
+    nb = L + 1
+    sig = np.empty((4, nb))
+    ghat = 0.0
+    use_rbf = p[SMC_USE_RBF] != 0.0
+    if use_rbf:
+        for k in range(4):
+            rbf_activations(zin[k], p[SMC_CENTRES + k * L:SMC_CENTRES + (k + 1) * L], p[SMC_WIDTHS + k], sig[k])
+            W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
+            for j in range(nb):
+                ghat += W[j] * sig[k, j]
+    if p[SMC_USE_MODEL] != 0.0:
+        travel = p[SMC_TRAVEL]
+        xo = y_other / travel
+        ghat += (p[SMC_A_M] * (xd_ddot - lam * de) + p[SMC_A_C] * xdot + p[SMC_A_K] * y
+                 - travel * (p[SMC_C1] * xo + p[SMC_C2] * xo * xo))
+    phi = p[SMC_BOUNDARY_LAYER]
+    if phi > 0.0:
+        sw = min(1.0, max(-1.0, S / phi))
+    else:
+        sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
+    u = ghat - p[SMC_ETA1] * S - p[SMC_ETA2] * sw
+    v = hyst_inverse_step(hp, hs, u, dt)
+    # adaptation (28), with the optional bounds
+    wnorm = 0.0
+    w_max = p[SMC_W_MAX]
+    if use_rbf:
+        frozen = p[SMC_FREEZE] != 0.0 and (v < p[SMC_V_MIN] or v > p[SMC_V_MAX])
+        for k in range(4):
+            W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
+            for j in range(nb):
+                g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
+                if not frozen:
+                    W[j] -= dt * g * (sig[k, j] * S + p[SMC_SIGMA_MOD] * W[j])
+                    if W[j] > w_max:
+                        W[j] = w_max
+                    elif W[j] < -w_max:
+                        W[j] = -w_max
+                wnorm += W[j] * W[j]
+    # Lyapunov function (26) per unit stiffness: (1/2)(m/k) S^2 + (1/2) Wt' Gamma^-1 Wt
+    ws, mass, _ = smc_axis_blocks(L)
+    V = 0.5 * p[mass] * S * S
+    if use_rbf:
+        for k in range(4):
+            W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
+            for j in range(nb):
+                g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
+                if g > 0.0:
+                    wt = W[j] - p[ws + k * nb + j]
+                    V += 0.5 * wt * wt / g
+    log[i] = S
+    log[2 + i] = np.sqrt(wnorm)
+    log[4 + i] = ghat
+    log[6 + i] = u
+    log[8 + i] = V
+    return v
+
+
+@njit(cache=True)
+def smc_step(p, s, t, y_meas, ref, v_out, log):
+    """The sliding-mode step for both axes, one control period.
+
+    Parameters
+    ----------
+    p, s : ndarray
+        Parameters and state (:func:`piezodesign.kernels.layout.smc_layout` after the models).
+    t : float
+        Time (s), unused.
+    y_meas : ndarray, shape (2,)
+        Measured positions (um).
+    ref : ndarray, shape (2, 3)
+        Reference position, velocity, acceleration per axis (um, um/s, um/s^2).
+    v_out : ndarray, shape (2,)
+        Written: the voltages (V).
+    log : ndarray, shape (10,)
+        Written: ``S``, weight norm, ``G_hat``, ``u`` and the Lyapunov function per axis.
+    """
+    hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
+    dt = p[po + CTRL_DT]
+    own = po + CTRL_OWN
+    L = int(p[own + SMC_N_CENTRES])
+    pb = smc_axis_blocks(L)[2]
+    sb = smc_axis_state_size(L)
+    a0 = own + SMC_AXES
+    s0 = so + SMC_S_AXES
+    v_out[0] = _smc_axis(p[a0:a0 + pb], s[s0:s0 + sb], dt, L, y_meas[0], y_meas[1],
+                         ref[0, 0], ref[0, 1], ref[0, 2], hp0, hs0, log, 0)
+    v_out[1] = _smc_axis(p[a0 + pb:a0 + 2 * pb], s[s0 + sb:s0 + 2 * sb], dt, L, y_meas[1], y_meas[0],
+                         ref[1, 0], ref[1, 1], ref[1, 2], hp1, hs1, log, 1)
