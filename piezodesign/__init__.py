@@ -3,11 +3,13 @@
 The user-facing names are re-exported here (:data:`__all__`) and imported on first use,
 so ``import piezodesign`` (and ``import piezodesign.runtime``) stays light.
 
-The compiled kernels are cached by numba.  numba invalidates a cached function only
-when its own file changes, not when a function it calls (in another module) does, so
-the cache lives in a folder named after a hash of every module of the package that
-compiles a kernel (found by reading the sources, no list to keep): any change to any of
-them starts a fresh cache.  ``NUMBA_CACHE_DIR`` sets the parent folder.
+The compiled kernels (all in :mod:`piezodesign.kernels`) are cached by numba.  numba
+invalidates a cached function only when its own file changes, not when a function or a
+layout constant it takes from another module does (``hyst_inverse_step`` inside a
+controller step, ``SMC_LAMBDA`` from the layout module), so the cache lives in a folder
+named after a hash of every ``.py`` file of ``piezodesign/kernels/`` (the folder is
+listed, no list to keep): any change to any kernel or layout starts a fresh cache.
+``NUMBA_CACHE_DIR`` sets the parent folder.
 """
 
 import hashlib
@@ -72,12 +74,24 @@ def __dir__():
 
 
 def _kernel_sources():
-    """The package's source files that compile a kernel, in a fixed order."""
+    """The source files the kernel cache is keyed on: every ``.py`` file of ``piezodesign/kernels/``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        In a fixed (sorted) order.
+    """
     here = Path(__file__).resolve().parent
-    return [f for f in sorted(here.rglob("*.py")) if "@njit" in f.read_text(encoding="utf-8")]
+    return sorted((here / "kernels").rglob("*.py"))
 
 
 def _kernel_cache_dir():
+    """The numba cache folder: ``NUMBA_CACHE_DIR`` (or the user cache) / a hash of the kernel sources.
+
+    Returns
+    -------
+    str
+    """
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for f in _kernel_sources():

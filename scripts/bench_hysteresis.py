@@ -13,7 +13,7 @@ import time
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from piezodesign.hysteresis.model import play_bank
+from piezodesign.kernels.hysteresis import play_bank
 from piezodesign.hysteresis.identification import QP_SOLVERS, default_thresholds, fit_weights_qp
 
 

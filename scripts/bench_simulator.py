@@ -6,7 +6,7 @@ feedforward``: the feedforward alone), following the paper's circle (Section 4.3
 for 10 s at 10 kHz (100k periods), and measures in the same run:
 
 1. ``simulate`` with its compiled (numba) loop, after compilation; target <= 0.3 s;
-2. the *same* loop as plain Python: the simulator's ``_loop`` and every compiled function
+2. the *same* loop as plain Python: the simulator's ``simulation_loop`` and every compiled function
    it calls (controller step, ``hyst_step``, ``hyst_inverse_step``, ...) re-bound to their
    ``py_func`` sources, so the per-step maths is identical; run on a shorter horizon and
    extrapolated; target speed-up >= 25x;
@@ -80,18 +80,18 @@ def setup(controller="pi"):
 def run_with_loop(loop, stage, ctrl, ref, duration_s):
     """``simulate`` with its loop function replaced by ``loop`` (same setup, same arguments)."""
     from piezodesign.stage import simulate as sim
-    real = sim._loop
-    sim._loop = loop
+    real = sim.simulation_loop
+    sim.simulation_loop = loop
     try:
         return sim.simulate(stage, ctrl, ref, duration_s)
     finally:
-        sim._loop = real
+        sim.simulation_loop = real
 
 
 def capture_loop_arguments(stage, ctrl, ref, duration_s):
     """The arguments ``simulate`` hands its loop, by name (copied before the loop runs)."""
     from piezodesign.stage import simulate as sim
-    real = sim._loop
+    real = sim.simulation_loop
     names = list(inspect.signature(real.py_func).parameters)
     captured = {}
 
@@ -111,13 +111,13 @@ def python_control_run(a, duration_s, pure=False):
     """
     import control
 
-    from piezodesign.hysteresis.model import hyst_step
+    from piezodesign.kernels.hysteresis import hyst_step
 
     step = a["step"]
-    a_pi_step = hyst_step
+    a_hyst_step = hyst_step
     if pure:
         memo = {}
-        step, a_pi_step = pure_python(step, memo), pure_python(hyst_step, memo)
+        step, a_hyst_step = pure_python(step, memo), pure_python(hyst_step, memo)
     cp, hp0, hp1 = a["cp"], a["hp0"], a["hp1"]
     Ad, Bd, dt, d = a["Ad"], a["Bd"], a["dt"], int(a["delay"])
     creep_w, creep_a, coup_nl = a["creep_w"], a["creep_a"], a["coup_nl"]
@@ -156,7 +156,7 @@ def python_control_run(a, duration_s, pure=False):
         for i in range(2):
             dv = min(dv_max, max(-dv_max, queue[0, i] - v_amp[i]))
             v_amp[i] = min(v_hi, max(v_lo, v_amp[i] + dv))
-        uh = (a_pi_step(hp0, hs0, v_amp[0], dt), a_pi_step(hp1, hs1, v_amp[1], dt))
+        uh = (a_hyst_step(hp0, hs0, v_amp[0], dt), a_hyst_step(hp1, hs1, v_amp[1], dt))
         uin = np.empty(2)
         for i in range(2):
             acc = (1.0 - nc * creep_w[0]) * uh[i] if nc else uh[i]
@@ -225,7 +225,7 @@ def main(argv=None):
     compiled = min(walls)
 
     # plain Python: the same loop and kernels, interpreted
-    pure_loop = pure_python(sim._loop)
+    pure_loop = pure_python(sim.simulation_loop)
     memo = {}
 
     def loop_py(step, *rest):

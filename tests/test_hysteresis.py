@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 
 from piezodesign.hysteresis import model as hmod
 from piezodesign.errors import ModelError, NotInvertibleError, PiezoDesignError
-from piezodesign.hysteresis.model import (
-    INITIAL_HISTORIES, PrandtlIshlinskii, hyst_evaluate, hyst_inverse_step, hyst_invert, hyst_step,
-    play_bank, play_operator, state_size,
+from piezodesign.hysteresis.model import INITIAL_HISTORIES, PrandtlIshlinskii
+from piezodesign.kernels.hysteresis import (
+    hyst_evaluate, hyst_inverse_step, hyst_invert, hyst_step, play_bank, play_operator, state_size,
 )
 
 DT = 1e-3          # sample time for rate-dependent models

@@ -7,7 +7,8 @@ from scipy.optimize import nnls
 from piezodesign.io import files as fileio
 from piezodesign.io.data import Measurement, load_dbo
 from piezodesign.errors import DataError, IdentificationError
-from piezodesign.hysteresis.model import PrandtlIshlinskii, play_bank
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.kernels.hysteresis import play_bank
 from piezodesign.hysteresis.identification import (
     QP_SOLVERS, default_thresholds, fit_hysteresis, fit_weights_qp, model_error)
 

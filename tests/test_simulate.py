@@ -9,9 +9,10 @@ import pytest
 from numba import njit
 
 from piezodesign import plotting
-from piezodesign.controllers.base import Controller, InverseFeedforward, OpenLoop, hysteresis_views
+from piezodesign.controllers.base import Controller, InverseFeedforward, OpenLoop
 from piezodesign.errors import SimulationError
-from piezodesign.hysteresis.model import hyst_inverse_step
+from piezodesign.kernels.controller import hysteresis_views
+from piezodesign.kernels.hysteresis import hyst_inverse_step
 from piezodesign.stage.plant import EFFECTS, linear_part, linearize, p615_like
 from piezodesign.stage.simulate import (Reference, SimulationResult, circle, multisine, simulate,
                                   sine_with_y_drive, step_reference, tracking_metrics,

@@ -4,9 +4,16 @@ same controller (same kernel, same parameter arrays) by :func:`load_controller`.
 Format ``piezodesign.controller/1``: an object with ``format``, ``kind`` (``"smc"`` or
 ``"pid"``), ``name``, ``dt_s``, ``models`` (two hysteresis models, see
 :meth:`~piezodesign.hysteresis.model.PrandtlIshlinskii.to_dict`) and the kind's own keys.
+
+An artefact holds the controller's construction arguments, never its packed arrays: the
+loader rebuilds the controller, whose ``setup`` packs the arrays through the layouts of
+:mod:`piezodesign.kernels.layout`, so a loaded controller has exactly the parameter and
+state arrays of the one that was saved.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -20,9 +27,8 @@ from piezodesign.controllers.smc import SMCGains, SlidingModeController
 __all__ = ["FORMAT", "controller_to_dict", "controller_from_dict", "save_controller", "load_controller"]
 
 FORMAT = "piezodesign.controller/1"
-_SMC_FIELDS = ("lambda_per_s", "eta1_s", "eta2_um", "K", "gamma_bias", "use_rbf", "use_model", "model",
-               "boundary_layer_um_per_s", "velocity_filter_s", "sigma_mod_per_s", "w_max_um",
-               "freeze_on_saturation", "reference_inputs")
+#: The fields of SMCGains written as plain values (the networks are written apart, the notes not at all).
+_SMC_FIELDS = tuple(f.name for f in dataclasses.fields(SMCGains) if f.name not in ("nets", "notes"))
 
 
 def _smc_gains_to_dict(g):
@@ -35,7 +41,23 @@ def _smc_gains_to_dict(g):
 
 
 def controller_to_dict(controller):
-    """A plain-Python description of a :class:`SlidingModeController` or :class:`PID`."""
+    """A plain-Python description of a controller.
+
+    Parameters
+    ----------
+    controller : SlidingModeController or PID
+        The controller to describe.
+
+    Returns
+    -------
+    dict
+        Strict-JSON friendly (infinite values as ``None``).
+
+    Raises
+    ------
+    ConfigError
+        For any other kind of controller.
+    """
     base = {"format": FORMAT, "name": controller.name, "dt_s": controller.dt_s,
             "models": [m.to_dict() for m in controller.models]}
     if isinstance(controller, SlidingModeController):
@@ -64,7 +86,25 @@ def _keys(d, allowed, where):
 
 
 def controller_from_dict(d, source="<artefact>"):
-    """The controller an artefact describes; errors name ``source`` and the key."""
+    """The controller an artefact describes.
+
+    Parameters
+    ----------
+    d : dict
+        An artefact, as :func:`controller_to_dict` writes it.
+    source : str
+        Where ``d`` was read from, for messages.
+
+    Returns
+    -------
+    SlidingModeController or PID
+
+    Raises
+    ------
+    ConfigError
+        Naming ``source`` and the key at fault, for a wrong format or kind, an unknown or
+        missing key, or values the controller rejects.
+    """
     common = ("format", "kind", "name", "dt_s", "models")
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise ConfigError(f"{source}: not a controller artefact (format must be {FORMAT!r})")
@@ -101,10 +141,38 @@ def controller_from_dict(d, source="<artefact>"):
 
 
 def save_controller(controller, path):
-    """Write the artefact atomically as strict JSON."""
+    """Write a controller's artefact atomically as strict JSON.
+
+    Parameters
+    ----------
+    controller : SlidingModeController or PID
+        The controller to save.
+    path : str or pathlib.Path
+        The file to write.
+
+    Raises
+    ------
+    ConfigError
+        For a controller that has no artefact form.
+    """
     write_atomic(path, dumps_json(controller_to_dict(controller)) + "\n")
 
 
 def load_controller(path):
-    """Read an artefact written by :func:`save_controller`."""
+    """Read an artefact written by :func:`save_controller`.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The artefact file.
+
+    Returns
+    -------
+    SlidingModeController or PID
+
+    Raises
+    ------
+    ConfigError
+        When the file is not a valid artefact (the message names the file and key).
+    """
     return controller_from_dict(load_json(path), source=str(path))

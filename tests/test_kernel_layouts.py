@@ -1,0 +1,364 @@
+"""The kernels' parameter and state layouts: declared once, shared by packers, kernels and loader.
+
+* every layout packs by name and reads back by name to the same values, and its fields
+  tile the array in order;
+* the real packers (the model, the controllers) write what the layout says, and the
+  kernels read the slots the packers wrote;
+* a controller saved as an artefact and loaded back has identical arrays and runs
+  identically, bit for bit;
+* every compiled kernel lives in ``piezodesign/kernels/``, and the kernels import nothing
+  above :mod:`piezodesign.errors` and index their parameter arrays only by name.
+"""
+
+import ast
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import piezodesign
+from piezodesign.controllers.base import InverseFeedforward
+from piezodesign.controllers.pid import PID, PIDGains, discrete_coefficients
+from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.controllers.smc import SMCGains, SlidingModeController
+from piezodesign.errors import ModelError
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.io.artefacts import load_controller, save_controller
+from piezodesign.kernels import layout as lay
+from piezodesign.kernels.controller import hysteresis_views
+from piezodesign.kernels.hysteresis import hyst_step, state_size
+from piezodesign.kernels.pid import pid_step
+from piezodesign.kernels.smc import smc_step
+from piezodesign.stage.plant import p615_like
+from piezodesign.stage.simulate import circle, simulate, step_reference
+
+PACKAGE = Path(piezodesign.__file__).resolve().parent
+KERNELS = PACKAGE / "kernels"
+L = 5  # Gaussians per sub-network in these tests
+
+LAYOUTS = {
+    "hysteresis": lambda: lay.hysteresis_layout(4, 2),
+    "hysteresis, no dead zone": lambda: lay.hysteresis_layout(3, 0),
+    "hysteresis state": lambda: lay.hysteresis_state_layout(4),
+    "controller": lambda: lay.controller_layout(20, 26, 7),
+    "controller state": lambda: lay.controller_state_layout(6, 8, 5),
+    "smc": lambda: lay.smc_layout(L),
+    "smc axis": lambda: lay.smc_axis_layout(L),
+    "smc state": lambda: lay.smc_state_layout(L),
+    "smc axis state": lambda: lay.smc_axis_state_layout(L),
+    "pid": lay.pid_layout,
+    "pid axis": lay.pid_axis_layout,
+    "pid state": lambda: lay.pid_state_layout(6, 8),
+    "pid axis state": lay.pid_axis_state_layout,
+}
+
+
+def _counting_values(layout):
+    """A value per field such that the packed array, if the fields tile it in order, is 0, 1, 2, ..."""
+    values, k = {}, 0
+    for name, _, n in layout.fields:
+        if n is None:
+            values[name] = float(k)
+            k += 1
+        else:
+            values[name] = np.arange(k, k + n, dtype=float)
+            k += n
+    return values, k
+
+
+# ---------------------------------------------------------------- each layout on its own
+@pytest.mark.parametrize("which", sorted(LAYOUTS))
+def test_pack_then_unpack_by_name_gives_the_inputs(which):
+    layout = LAYOUTS[which]()
+    values, total = _counting_values(layout)
+    a = layout.pack(**values)
+    assert layout.size == total
+    np.testing.assert_array_equal(a, np.arange(total, dtype=float))  # tiled in order, no gap, no overlap
+    back = layout.unpack(a)
+    assert list(back) == list(values)
+    for name, v in values.items():
+        np.testing.assert_array_equal(back[name], v)
+        np.testing.assert_array_equal(a[layout.slot(name)], v)
+
+
+def test_a_layout_refuses_missing_unknown_and_misshapen_fields():
+    layout = lay.pid_axis_layout()
+    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0)
+    with pytest.raises(ModelError, match="missing field 'b'"):
+        layout.pack(**{k: v for k, v in good.items() if k != "b"})
+    with pytest.raises(ModelError, match="unknown field 'kd'"):
+        layout.pack(**good, kd=1.0)
+    with pytest.raises(ModelError, match="'axis_x' needs 4 values, got 3"):
+        lay.pid_layout().pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, axis_x=[1, 2, 3],
+                              axis_y=[1, 2, 3, 4])
+    with pytest.raises(ModelError, match="expected 4 values"):
+        layout.unpack(np.zeros(5))
+    with pytest.raises(ModelError, match="starts at 2, expected 1"):
+        lay.Layout("broken", [("a", 0, None), ("b", 2, None)])
+
+
+def test_the_smc_scalars_are_every_scalar_slot_before_the_gains():
+    assert sorted(lay.SMC_SCALARS.values()) == list(range(lay.SMC_K))
+
+
+# ---------------------------------------------------------------- the packers and the kernels
+def _asymmetric_model():
+    return PrandtlIshlinskii([0.0, 10.0, 30.0, 60.0], [0.5, 0.2, 0.1, 0.05],
+                             deadzone_thresholds=[20.0, 50.0], deadzone_weights=[0.1, -0.05],
+                             offset=1.5, rate_gain_s_per_V=1e-3, rate_max_V_per_s=500.0,
+                             rate_time_constant_s=2e-3)
+
+
+def test_the_model_packs_what_the_layout_names():
+    m = _asymmetric_model()
+    got = lay.hysteresis_layout(4, 2).unpack(m.pack())
+    assert (got["n_operators"], got["n_deadzones"]) == (4.0, 2.0)
+    assert (got["offset"], got["rate_gain_s_per_V"], got["rate_max_V_per_s"], got["rate_time_constant_s"]) \
+        == (1.5, 1e-3, 500.0, 2e-3)
+    np.testing.assert_array_equal(got["thresholds"], m.thresholds)
+    np.testing.assert_array_equal(got["weights"], m.weights)
+    np.testing.assert_array_equal(got["deadzone_thresholds"], m.deadzone_thresholds)
+    np.testing.assert_array_equal(got["deadzone_weights"], m.deadzone_weights)
+    # the inverse dead zone: thresholds are the forward outputs at d_k (before the offset)
+    np.testing.assert_allclose(got["inverse_deadzone_thresholds"], [20.0, 50.0 + 0.1 * 30.0])
+    np.testing.assert_allclose(got["inverse_deadzone_weights"], [1 / 1.1 - 1, 1 / 1.05 - 1 / 1.1])
+    st = lay.hysteresis_state_layout(4).unpack(m.initial_state(7.0, "rising"))
+    np.testing.assert_array_equal(st["play"], 7.0 - m.thresholds)
+    assert (st["last_input_V"], st["input_rate_V_per_s"]) == (7.0, 0.0)
+    assert state_size(m.pack()) == lay.hysteresis_state_layout(4).size
+
+
+def test_the_forward_kernel_reads_the_offset_and_weights_where_the_layout_put_them():
+    m = PrandtlIshlinskii([0.0, 1.0], [2.0, 0.5])
+    layout = lay.hysteresis_layout(2, 0)
+    fields = layout.unpack(m.pack())
+    fields.update(offset=10.0, weights=[3.0, 0.0])
+    hp = layout.pack(**fields)
+    y = hyst_step(hp, m.initial_state(4.0), 4.0, 1e-3)
+    assert y == 10.0 + 3.0 * 4.0   # relaxed state: every operator at the input
+
+
+def _models():
+    return tuple(ax.hysteresis for ax in p615_like().axes)
+
+
+def _nets():
+    return (SubNetwork.covering(-2e4, 2e4, L), SubNetwork.covering(-400.0, 400.0, L),
+            SubNetwork.covering(0.0, 100.0, L), SubNetwork.covering(0.0, 100.0, L))
+
+
+def _smc(rng):
+    g = SMCGains(lambda_per_s=300.0, eta1_s=2e-4, eta2_um=0.05, K=(1e-7, 1e-5, 1e-3, 1e-3), nets=_nets(),
+                 gamma_bias=0.5, velocity_filter_s=1e-4, sigma_mod_per_s=0.1, w_max_um=50.0,
+                 freeze_on_saturation=True, use_model=True, model=(2.5e-7, 3e-5, 1.0, 0.01, 0.002, 100.0))
+    gy = g.with_options(lambda_per_s=250.0, reference_inputs=True)
+    W = rng.normal(0.0, 0.1, (2, 4, L + 1))
+    return SlidingModeController(_models(), (g, gy), 1e-4, (-20.0, 120.0), "SMC test",
+                                 initial_weights=W, reference_weights=W + 0.01, lyapunov_mass_s2=(1e-7, 2e-7))
+
+
+def _pid():
+    gx = PIDGains(kp=0.3, ki=400.0, kd=2e-4, tf_s=5e-5, name="PID_x")
+    gy = PIDGains(kp=0.1, ki=900.0, name="PI_y")
+    return PID(_models(), 1e-4, (gx, gy), -20.0, 120.0, slew_V_per_s=2e4, anti_windup=True, name="PID test")
+
+
+def _split(controller, p, s):
+    """The controller's own parameter and state parts, through the layouts."""
+    hp = [m.pack() for m in controller.models]
+    hs = [m.initial_state(0.0) for m in controller.models]
+    pc = lay.controller_layout(hp[0].size, hp[1].size, p.size - hp[0].size - hp[1].size - 3).unpack(p)
+    sc = lay.controller_state_layout(hs[0].size, hs[1].size, s.size - hs[0].size - hs[1].size).unpack(s)
+    np.testing.assert_array_equal(pc["model_x"], hp[0])
+    np.testing.assert_array_equal(pc["model_y"], hp[1])
+    assert (pc["model_x_size"], pc["model_y_size"], pc["dt_s"]) == (hp[0].size, hp[1].size, controller.dt_s)
+    return pc["own"], sc["own"]
+
+
+def test_the_smc_controller_packs_what_the_layout_names():
+    c = _smc(np.random.default_rng(1))
+    p, s = c.setup((40.0, 70.0))
+    own_p, own_s = _split(c, p, s)
+    own = lay.smc_layout(L).unpack(own_p)
+    assert own["n_centres"] == L
+    for i, a in enumerate("xy"):
+        g = c.gains[i]
+        blk = lay.smc_axis_layout(L).unpack(own[f"axis_{a}"])
+        for name in ("lambda_per_s", "eta1_s", "eta2_um", "boundary_layer_um_per_s", "velocity_filter_s",
+                     "sigma_mod_per_s", "w_max_um", "gamma_bias"):
+            assert blk[name] == getattr(g, name), name
+        for name in ("use_rbf", "use_model", "freeze_on_saturation", "reference_inputs"):
+            assert blk[name] == float(getattr(g, name)), name
+        assert (blk["v_min_V"], blk["v_max_V"]) == (-20.0, 120.0)
+        assert tuple(blk[k] for k in ("a_m_s2", "a_c_s", "a_k", "c1", "c2", "travel_um")) == g.model
+        np.testing.assert_array_equal(blk["K"], g.K)
+        np.testing.assert_array_equal(blk["widths"], [n.width for n in g.nets])
+        np.testing.assert_array_equal(blk["centres"], np.concatenate([n.centres for n in g.nets]))
+        np.testing.assert_array_equal(blk["reference_weights"], c.reference_weights[i].ravel())
+        assert blk["lyapunov_mass_s2"] == c.lyapunov_mass_s2[i]
+    st = lay.smc_state_layout(L).unpack(own_s)
+    for i, a in enumerate("xy"):
+        ax = lay.smc_axis_state_layout(L).unpack(st[f"axis_{a}"])
+        assert (ax["last_position_um"], ax["velocity_um_per_s"], ax["started"]) == (0.0, 0.0, 0.0)
+        np.testing.assert_array_equal(ax["weights"], c.initial_weights[i].ravel())
+        np.testing.assert_array_equal(c.weights(s, i), c.initial_weights[i])
+
+
+def test_the_pid_controller_packs_what_the_layout_names():
+    c = _pid()
+    p, s = c.setup((40.0, 70.0))
+    own_p, own_s = _split(c, p, s)
+    own = lay.pid_layout().unpack(own_p)
+    assert (own["v_min_V"], own["v_max_V"], own["anti_windup"]) == (-20.0, 120.0, 1.0)
+    assert own["dv_max_V"] == 2e4 * 1e-4
+    for a, g in zip("xy", c.gains):
+        blk = lay.pid_axis_layout().unpack(own[f"axis_{a}"])
+        assert (blk["kp"], blk["kiT"], blk["a"], blk["b"]) == discrete_coefficients(g, 1e-4)
+    m = [mm.initial_state(0.0).size for mm in c.models]
+    st = lay.pid_state_layout(*m).unpack(own_s)
+    assert st["started"] == 0.0 and not np.any(st["scratch_x"]) and not np.any(st["axis_y"])
+
+
+def test_hysteresis_views_cut_the_arrays_where_the_packer_put_them():
+    c = InverseFeedforward(_models(), 1e-4)
+    p, s = c.setup((30.0, 50.0))
+    hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
+    np.testing.assert_array_equal(hp0, c.models[0].pack())
+    np.testing.assert_array_equal(hp1, c.models[1].pack())
+    np.testing.assert_array_equal(hs0, c.models[0].settled_state(30.0)[0])
+    np.testing.assert_array_equal(hs1, c.models[1].settled_state(50.0)[0])
+    assert p[po + lay.CTRL_DT] == 1e-4 and po + lay.CTRL_OWN == p.size and so == s.size
+
+
+def _one_step(kernel, p, s, y_meas, ref, n_log):
+    v, log = np.empty(2), np.zeros(n_log)
+    kernel(p, s, 0.0, np.asarray(y_meas, float), np.ascontiguousarray(ref, dtype=float), v, log)
+    return v, log
+
+
+def test_the_smc_kernel_reads_lambda_and_the_reaching_gains_from_their_named_slots():
+    # no networks, no model: u = -eta1 S - eta2 sgn(S); on the first sample the velocity
+    # estimate is 0, so S = -xd_dot + lambda (y - xd)
+    gx = SMCGains(lambda_per_s=123.0, eta1_s=4e-3, eta2_um=0.7, K=(0, 0, 0, 0), nets=_nets(), use_rbf=False)
+    gy = gx.with_options(lambda_per_s=45.0, eta1_s=1e-3, eta2_um=0.2)
+    c = SlidingModeController(_models(), (gx, gy), 1e-4)
+    p, s = c.setup((40.0, 60.0))
+    ref = [[40.5, 30.0, 0.0], [59.0, -20.0, 0.0]]
+    y = (40.0, 60.0)
+    _, log = _one_step(smc_step, p, s, y, ref, len(c.log_names))
+    for i, g in enumerate((gx, gy)):
+        S = -ref[i][1] + g.lambda_per_s * (y[i] - ref[i][0])
+        assert log[c.log_names.index(f"S_{'xy'[i]}")] == pytest.approx(S, rel=1e-12)
+        u = -g.eta1_s * S - g.eta2_um * np.sign(S)
+        assert log[c.log_names.index(f"u_{'xy'[i]}")] == pytest.approx(u, rel=1e-12)
+
+
+def test_the_pid_kernel_reads_each_axis_gain_from_its_named_slot():
+    # P only: u = x_d + kp e on the first sample
+    c = PID(_models(), 1e-4, (PIDGains(kp=0.25), PIDGains(kp=2.0)), -20.0, 120.0)
+    p, s = c.setup((40.0, 60.0))
+    ref = [[41.0, 0.0, 0.0], [58.0, 0.0, 0.0]]
+    _, log = _one_step(pid_step, p, s, (40.0, 60.0), ref, len(c.log_names))
+    assert log[c.log_names.index("u_x_um")] == 41.0 + 0.25 * 1.0
+    assert log[c.log_names.index("u_y_um")] == 58.0 + 2.0 * -2.0
+
+
+# ---------------------------------------------------------------- the artefact loader
+@pytest.mark.parametrize("make", [_smc, _pid], ids=["smc", "pid"])
+def test_a_saved_and_loaded_controller_has_identical_arrays_and_run(make, tmp_path):
+    c = make(np.random.default_rng(7)) if make is _smc else make()
+    path = tmp_path / "controller.json"
+    save_controller(c, path)
+    loaded = load_controller(path)
+    assert type(loaded) is type(c) and loaded.kernel is c.kernel
+    for y0 in ((40.0, 70.0), (0.0, 10.0)):
+        p0, s0 = c.setup(y0)
+        p1, s1 = loaded.setup(y0)
+        np.testing.assert_array_equal(p0, p1)
+        np.testing.assert_array_equal(s0, s1)
+    stage = p615_like()
+    for ref in (circle(), step_reference((45.0, 35.0))):
+        a = simulate(stage, c, ref, 0.05)
+        b = simulate(stage, loaded, ref, 0.05)
+        for name in ("x_um", "y_meas_um", "v_cmd_V", "v_applied_V", "log"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+# ---------------------------------------------------------------- where kernels live
+#: Modules outside piezodesign/kernels/ that still compile a kernel, being moved there.
+#: hysteresis/identification.py: its one kernel (_play_sensitivity) moves to
+#: kernels/identification.py in the identification split; remove it here once it has.
+PENDING_KERNELS = {"hysteresis/identification.py"}
+_JIT = re.compile(r"@\s*(numba\s*\.\s*)?(njit|jit|generated_jit|vectorize|guvectorize|cfunc|stencil)\b"
+                  r"|\bnumba\s*\.\s*(njit|jit)\s*\(")
+
+
+def _modules_with_kernels():
+    return {f.relative_to(PACKAGE).as_posix() for f in PACKAGE.rglob("*.py")
+            if _JIT.search(f.read_text(encoding="utf-8"))}
+
+
+def test_the_jit_pattern_sees_every_spelling():
+    for src in ("@njit\ndef f(): pass", "@njit(cache=True)", "@numba.njit(cache=True)", "@ jit",
+                "g = numba.njit(f)", "@vectorize(['f8(f8)'])"):
+        assert _JIT.search(src), src
+    assert not _JIT.search("from numba import njit  # in a comment: njit")
+
+
+def test_every_compiled_kernel_lives_in_the_kernels_package():
+    outside = {m for m in _modules_with_kernels() if not m.startswith("kernels/")}
+    assert outside <= PENDING_KERNELS, f"compiled kernels outside piezodesign/kernels/: {sorted(outside - PENDING_KERNELS)}"
+    inside = {m for m in _modules_with_kernels() if m.startswith("kernels/")}
+    assert {"kernels/hysteresis.py", "kernels/smc.py", "kernels/pid.py", "kernels/simulator.py"} <= inside
+
+
+def test_the_kernel_cache_key_covers_every_file_of_the_kernels_package():
+    keyed = {f.relative_to(PACKAGE).as_posix() for f in piezodesign._kernel_sources()}
+    assert keyed == {f.relative_to(PACKAGE).as_posix() for f in KERNELS.rglob("*.py")}
+    assert {"kernels/__init__.py", "kernels/layout.py", "kernels/hysteresis.py"} <= keyed
+
+
+def _imports(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            yield node.module
+
+
+@pytest.mark.parametrize("path", sorted(KERNELS.glob("*.py")), ids=lambda p: p.name)
+def test_kernels_import_nothing_above_errors(path):
+    mods = [m for m in _imports(ast.parse(path.read_text(encoding="utf-8"))) if m.split(".")[0] == "piezodesign"]
+    bad = [m for m in mods if not (m == "piezodesign.errors" or m.startswith("piezodesign.kernels"))]
+    assert not bad, f"{path.name} imports {bad}"
+
+
+#: The names the kernels give their parameter and state arrays.
+_ARRAYS = {"p", "s", "hp", "hs", "state", "cp", "cs"}
+
+
+def _terms(node):
+    """The terms of a top-level sum or difference."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub)):
+        return _terms(node.left) + _terms(node.right)
+    return [node]
+
+
+def _bare_offsets(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and node.value.id in _ARRAYS:
+            idx = node.slice
+            parts = [idx.lower, idx.upper] if isinstance(idx, ast.Slice) else [idx]
+            if any(isinstance(t, ast.Constant) for part in parts if part is not None for t in _terms(part)):
+                yield node.lineno, ast.unparse(node)
+
+
+def test_the_offset_finder_sees_bare_indices():
+    assert len(list(_bare_offsets(ast.parse("p[6]; hp[pb + 1]; s[0:3]; p[SMC_K + k]; p[A:(k + 1) * L]")))) == 3
+
+
+@pytest.mark.parametrize("path", sorted(KERNELS.glob("*.py")), ids=lambda p: p.name)
+def test_kernels_index_their_arrays_by_name_only(path):
+    bare = list(_bare_offsets(ast.parse(path.read_text(encoding="utf-8"))))
+    assert not bare, f"{path.name}: bare offsets {bare}"
