@@ -310,7 +310,12 @@ class Layout:
 
     @property
     def names(self):
-        """The field names, in array order (tuple of str)."""
+        """The field names, in array order.
+
+        Returns
+        -------
+        tuple of str
+        """
         return tuple(f for f, _, _ in self.fields)
 
     def slot(self, name):

@@ -35,10 +35,17 @@ __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
 class Reference:
     """A reference for both axes.
 
-    ``position``, ``velocity`` and ``acceleration`` map a time array (N,) to (N, 2)
-    arrays in um, um/s and um/s^2.  ``voltage`` (optional) maps time to (N, 2) voltages
-    for axes driven open loop, NaN where the controller acts (the paper drives Y by a
-    voltage in Section 4.1).
+    Parameters
+    ----------
+    name : str
+        Identifier of the reference.
+    position, velocity, acceleration : callable
+        Map a time array (N,) to (N, 2) arrays in um, um/s and um/s^2.
+    voltage : callable, optional
+        Maps time to (N, 2) voltages for axes driven open loop, NaN where the controller
+        acts (the paper drives Y by a voltage in Section 4.1).
+    description : str
+        One line for reports.
     """
 
     name: str
@@ -49,7 +56,20 @@ class Reference:
     description: str = ""
 
     def sample(self, t):
-        """``(ref (N, 2, 3), v_override (N, 2))`` at times ``t``."""
+        """The reference and the voltage override at times ``t``.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        ref : ndarray, shape (N, 2, 3)
+            Position, velocity, acceleration per sample and axis.
+        v_override : ndarray, shape (N, 2)
+            Voltages, NaN where the controller acts.
+        """
         ref = np.stack([self.position(t), self.velocity(t), self.acceleration(t)], axis=2)
         v = np.full((t.size, 2), np.nan) if self.voltage is None else self.voltage(t)
         return np.ascontiguousarray(ref, dtype=float), np.ascontiguousarray(v, dtype=float)
@@ -64,7 +84,21 @@ def _const(c):
 
 
 def sine_with_y_drive(offset_um=40.0, amp_um=30.0, w_rad_s=1.0, y_drive=(50.0, 30.0, 10.0)):
-    """Section 4.1: ``x_d = 40 + 30 sin t`` um, Y driven by ``V_y = 50 + 30 sin 10t`` V."""
+    """Section 4.1: ``x_d = 40 + 30 sin t`` um, Y driven by ``V_y = 50 + 30 sin 10t`` V.
+
+    Parameters
+    ----------
+    offset_um, amp_um : float
+        Offset and amplitude of ``x_d``.
+    w_rad_s : float
+        Angular frequency of ``x_d``.
+    y_drive : (float, float, float)
+        Offset (V), amplitude (V) and angular frequency (rad/s) of the Y voltage.
+
+    Returns
+    -------
+    Reference
+    """
     v0, va, vw = y_drive
     return Reference(
         "sine_y_driven",
@@ -76,7 +110,21 @@ def sine_with_y_drive(offset_um=40.0, amp_um=30.0, w_rad_s=1.0, y_drive=(50.0, 3
 
 
 def multisine(offset_um=70.0, amp_um=10.5, w_rad_s=(5.0, 7.0, 10.0), y_voltage_V=0.0):
-    """Section 4.1: ``x_d = 70 + 10.5 [sin 5t + sin 7t + sin 10t]`` um; Y held at a voltage."""
+    """Section 4.1: ``x_d = 70 + 10.5 [sin 5t + sin 7t + sin 10t]`` um; Y held at a voltage.
+
+    Parameters
+    ----------
+    offset_um, amp_um : float
+        Offset and amplitude of each sine of ``x_d``.
+    w_rad_s : sequence of float
+        Angular frequencies of the sines.
+    y_voltage_V : float
+        Voltage Y is held at.
+
+    Returns
+    -------
+    Reference
+    """
     w = np.asarray(w_rad_s, float)
     return Reference(
         "multisine",
@@ -88,7 +136,19 @@ def multisine(offset_um=70.0, amp_um=10.5, w_rad_s=(5.0, 7.0, 10.0), y_voltage_V
 
 
 def circle(offset_um=40.0, amp_um=30.0, w_rad_s=1.0):
-    """Section 4.3: ``x_d = 40 + 30 sin t``, ``y_d = 40 + 30 cos t`` um, both axes controlled."""
+    """Section 4.3: ``x_d = 40 + 30 sin t``, ``y_d = 40 + 30 cos t`` um, both axes controlled.
+
+    Parameters
+    ----------
+    offset_um, amp_um : float
+        Centre coordinate and radius of the circle.
+    w_rad_s : float
+        Angular frequency.
+
+    Returns
+    -------
+    Reference
+    """
     a, w = amp_um, w_rad_s
     return Reference(
         "circle",
@@ -100,7 +160,21 @@ def circle(offset_um=40.0, amp_um=30.0, w_rad_s=1.0):
 
 
 def triangle_voltage(amplitude_V=100.0, freq_Hz=0.125, axes=(True, False)):
-    """Fig. 9: triangular voltage 0 to ``amplitude_V`` at ``freq_Hz``, open loop."""
+    """Fig. 9: triangular voltage 0 to ``amplitude_V`` at ``freq_Hz``, open loop.
+
+    Parameters
+    ----------
+    amplitude_V : float
+        Peak voltage.
+    freq_Hz : float
+        Frequency of the triangle.
+    axes : (bool, bool)
+        Which axes the triangle drives (the others are held at 0 V).
+
+    Returns
+    -------
+    Reference
+    """
     def tri(t):
         ph = (t * freq_Hz) % 1.0
         return amplitude_V * np.where(ph < 0.5, 2 * ph, 2 - 2 * ph)
@@ -114,10 +188,31 @@ def voltage_path(points_V, rate_V_per_s=25.0, axes=(True, False)):
     """Open-loop voltage moving linearly through ``points_V`` at ``rate_V_per_s``.
 
     With ``rate_V_per_s = 25`` a 0-100 V leg takes 4 s, the pace of Fig. 9.
+
+    Parameters
+    ----------
+    points_V : sequence of float
+        The voltages to pass through, at least two.
+    rate_V_per_s : float
+        Speed of the voltage.
+    axes : (bool, bool)
+        Which axes the path drives (the others are held at 0 V).
+
+    Returns
+    -------
+    ref : Reference
+    knots_s : ndarray
+        The time at which each point is reached.
+
+    Raises
+    ------
+    ConfigError
+        When there are fewer than two finite points or the rate is not positive.
     """
     pts = np.asarray(points_V, float)
     if pts.ndim != 1 or pts.size < 2 or not np.all(np.isfinite(pts)):
         raise ConfigError("points_V must be at least two finite voltages")
+    rate_V_per_s = number("rate_V_per_s", rate_V_per_s, positive=True)
     knots = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts)) / rate_V_per_s)])
     path = lambda t: np.interp(t, knots, pts)  # noqa: E731
     volt = _pair(*(path if on else _const(0.0) for on in axes))
@@ -128,7 +223,19 @@ def voltage_path(points_V, rate_V_per_s=25.0, axes=(True, False)):
 
 
 def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
-    """A position step at ``t_step_s`` (both axes controlled)."""
+    """A position step at ``t_step_s`` (both axes controlled).
+
+    Parameters
+    ----------
+    x_um : (float, float)
+        Position after the step.
+    t_step_s : float
+        Time of the step.
+
+    Returns
+    -------
+    Reference
+    """
     x = np.asarray(x_um, float)
     zero = _pair(_const(0.0), _const(0.0))
     return Reference("step", lambda t: np.outer(t >= t_step_s, x), zero, zero, None,
@@ -159,7 +266,29 @@ def _advanced(model, ramp, v_hold, hold=50):
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """What one run recorded, sample by sample (positions um, voltages V)."""
+    """What one run recorded, sample by sample (positions um, voltages V).
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (N,)
+        Times.
+    x_um, y_meas_um : ndarray, shape (N, 2)
+        True and measured positions.
+    ref_um : ndarray, shape (N, 2, 3)
+        Reference position, velocity, acceleration.
+    v_cmd_V, v_applied_V : ndarray, shape (N, 2)
+        Controller output and amplifier output.
+    log : ndarray, shape (N, L)
+        The controller's internal signals.
+    log_names : tuple of str
+        Their names.
+    controlled : (bool, bool)
+        Which axes the controller drives.
+    reference, controller : str
+        Names of the reference and the controller.
+    meta : dict
+        ``dt_s``, ``seed`` and the reference's description.
+    """
 
     t_s: np.ndarray
     x_um: np.ndarray          # true positions (N, 2)
@@ -176,15 +305,40 @@ class SimulationResult:
 
     @property
     def error_um(self):
-        """Tracking error ``x - x_d`` (N, 2) on the true position."""
+        """Tracking error ``x - x_d`` on the true position.
+
+        Returns
+        -------
+        ndarray, shape (N, 2)
+        """
         return self.x_um - self.ref_um[:, :, 0]
 
     def signal(self, name):
-        """One of the controller's logged signals by name."""
+        """One of the controller's logged signals by name.
+
+        Parameters
+        ----------
+        name : str
+            One of :attr:`log_names`.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+        """
         return self.log[:, self.log_names.index(name)]
 
     def metrics(self, settle_s=0.0):
-        """:func:`tracking_metrics` of this run."""
+        """:func:`tracking_metrics` of this run.
+
+        Parameters
+        ----------
+        settle_s : float
+            Samples before this time are left out.
+
+        Returns
+        -------
+        dict
+        """
         return tracking_metrics(self, settle_s)
 
 
@@ -193,6 +347,24 @@ def tracking_metrics(result, settle_s=0.0):
 
     Chattering is the total variation of the commanded voltage per second (V/s);
     ``max_dv_V`` is its largest change in one period.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    settle_s : float
+        Samples before this time are left out.
+
+    Returns
+    -------
+    dict
+        Per controlled axis (``"x"``, ``"y"``): ``rms_um``, ``max_um``,
+        ``chatter_v_per_s``, ``max_dv_V``.
+
+    Raises
+    ------
+    ConfigError
+        When ``settle_s`` leaves no samples.
     """
     sel = result.t_s >= settle_s
     if not np.any(sel):
@@ -238,6 +410,9 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
 
     Raises
     ------
+    ConfigError
+        For a non-positive duration, a controller at another control period, a
+        voltage-only run without a voltage override, or an unknown ``start``.
     SimulationError
         When the state becomes non-finite; ``err.partial`` holds the samples so far.
     """
