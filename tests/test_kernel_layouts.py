@@ -38,19 +38,19 @@ KERNELS = PACKAGE / "kernels"
 L = 5  # Gaussians per sub-network in these tests
 
 LAYOUTS = {
-    "hysteresis": lambda: lay.hysteresis_layout(4, 2),
-    "hysteresis, no dead zone": lambda: lay.hysteresis_layout(3, 0),
-    "hysteresis state": lambda: lay.hysteresis_state_layout(4),
-    "controller": lambda: lay.controller_layout(20, 26, 7),
-    "controller state": lambda: lay.controller_state_layout(6, 8, 5),
-    "smc": lambda: lay.smc_layout(L),
-    "smc axis": lambda: lay.smc_axis_layout(L),
-    "smc state": lambda: lay.smc_state_layout(L),
-    "smc axis state": lambda: lay.smc_axis_state_layout(L),
-    "pid": lay.pid_layout,
-    "pid axis": lay.pid_axis_layout,
-    "pid state": lambda: lay.pid_state_layout(6, 8),
-    "pid axis state": lay.pid_axis_state_layout,
+    "hysteresis": lambda: lay.hysteresis_layouts(4, 2).params,
+    "hysteresis, no dead zone": lambda: lay.hysteresis_layouts(3, 0).params,
+    "hysteresis state": lambda: lay.hysteresis_layouts(4, 2).state,
+    "controller": lambda: lay.controller_layouts((20, 26), (6, 8), (7, 5)).params,
+    "controller state": lambda: lay.controller_layouts((20, 26), (6, 8), (7, 5)).state,
+    "smc": lambda: lay.smc_layouts(L).params,
+    "smc axis": lambda: lay.smc_layouts(L).axis,
+    "smc state": lambda: lay.smc_layouts(L).state,
+    "smc axis state": lambda: lay.smc_layouts(L).axis_state,
+    "pid": lambda: lay.pid_layouts((6, 8)).params,
+    "pid axis": lambda: lay.pid_layouts((6, 8)).axis,
+    "pid state": lambda: lay.pid_layouts((6, 8)).state,
+    "pid axis state": lambda: lay.pid_layouts((6, 8)).axis_state,
 }
 
 
@@ -83,14 +83,14 @@ def test_pack_then_unpack_by_name_gives_the_inputs(which):
 
 
 def test_a_layout_refuses_missing_unknown_and_misshapen_fields():
-    layout = lay.pid_axis_layout()
+    layout = lay.pid_layouts((6, 8)).axis
     good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0)
     with pytest.raises(ModelError, match="missing field 'b'"):
         layout.pack(**{k: v for k, v in good.items() if k != "b"})
     with pytest.raises(ModelError, match="unknown field 'kd'"):
         layout.pack(**good, kd=1.0)
     with pytest.raises(ModelError, match="'axis_x' needs 4 values, got 3"):
-        lay.pid_layout().pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, axis_x=[1, 2, 3],
+        lay.pid_layouts((6, 8)).params.pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, axis_x=[1, 2, 3],
                               axis_y=[1, 2, 3, 4])
     with pytest.raises(ModelError, match="expected 4 values"):
         layout.unpack(np.zeros(5))
@@ -112,7 +112,7 @@ def _asymmetric_model():
 
 def test_the_model_packs_what_the_layout_names():
     m = _asymmetric_model()
-    got = lay.hysteresis_layout(4, 2).unpack(m.pack())
+    got = lay.hysteresis_layouts(4, 2).params.unpack(m.pack())
     assert (got["n_operators"], got["n_deadzones"]) == (4.0, 2.0)
     assert (got["offset"], got["rate_gain_s_per_V"], got["rate_max_V_per_s"], got["rate_time_constant_s"]) \
         == (1.5, 1e-3, 500.0, 2e-3)
@@ -123,15 +123,15 @@ def test_the_model_packs_what_the_layout_names():
     # the inverse dead zone: thresholds are the forward outputs at d_k (before the offset)
     np.testing.assert_allclose(got["inverse_deadzone_thresholds"], [20.0, 50.0 + 0.1 * 30.0])
     np.testing.assert_allclose(got["inverse_deadzone_weights"], [1 / 1.1 - 1, 1 / 1.05 - 1 / 1.1])
-    st = lay.hysteresis_state_layout(4).unpack(m.initial_state(7.0, "rising"))
+    st = lay.hysteresis_layouts(4, 2).state.unpack(m.initial_state(7.0, "rising"))
     np.testing.assert_array_equal(st["play"], 7.0 - m.thresholds)
     assert (st["last_input_V"], st["input_rate_V_per_s"]) == (7.0, 0.0)
-    assert state_size(m.pack()) == lay.hysteresis_state_layout(4).size
+    assert state_size(m.pack()) == lay.hysteresis_layouts(4, 2).state.size
 
 
 def test_the_forward_kernel_reads_the_offset_and_weights_where_the_layout_put_them():
     m = PrandtlIshlinskii([0.0, 1.0], [2.0, 0.5])
-    layout = lay.hysteresis_layout(2, 0)
+    layout = lay.hysteresis_layouts(2, 0).params
     fields = layout.unpack(m.pack())
     fields.update(offset=10.0, weights=[3.0, 0.0])
     hp = layout.pack(**fields)
@@ -168,8 +168,9 @@ def _split(controller, p, s):
     """The controller's own parameter and state parts, through the layouts."""
     hp = [m.pack() for m in controller.models]
     hs = [m.initial_state(0.0) for m in controller.models]
-    pc = lay.controller_layout(hp[0].size, hp[1].size, p.size - hp[0].size - hp[1].size - 3).unpack(p)
-    sc = lay.controller_state_layout(hs[0].size, hs[1].size, s.size - hs[0].size - hs[1].size).unpack(s)
+    layout = lay.controller_layouts([h.size for h in hp], [h.size for h in hs],
+                                    (p.size - hp[0].size - hp[1].size - 3, s.size - hs[0].size - hs[1].size))
+    pc, sc = layout.params.unpack(p), layout.state.unpack(s)
     np.testing.assert_array_equal(pc["model_x"], hp[0])
     np.testing.assert_array_equal(pc["model_y"], hp[1])
     assert (pc["model_x_size"], pc["model_y_size"], pc["dt_s"]) == (hp[0].size, hp[1].size, controller.dt_s)
@@ -180,11 +181,12 @@ def test_the_smc_controller_packs_what_the_layout_names():
     c = _smc(np.random.default_rng(1))
     p, s = c.setup((40.0, 70.0))
     own_p, own_s = _split(c, p, s)
-    own = lay.smc_layout(L).unpack(own_p)
+    layout = lay.smc_layouts(L)
+    own = layout.params.unpack(own_p)
     assert own["n_centres"] == L
     for i, a in enumerate("xy"):
         g = c.gains[i]
-        blk = lay.smc_axis_layout(L).unpack(own[f"axis_{a}"])
+        blk = layout.axis.unpack(own[f"axis_{a}"])
         for name in ("lambda_per_s", "eta1_s", "eta2_um", "boundary_layer_um_per_s", "velocity_filter_s",
                      "sigma_mod_per_s", "w_max_um", "gamma_bias"):
             assert blk[name] == getattr(g, name), name
@@ -197,9 +199,9 @@ def test_the_smc_controller_packs_what_the_layout_names():
         np.testing.assert_array_equal(blk["centres"], np.concatenate([n.centres for n in g.nets]))
         np.testing.assert_array_equal(blk["reference_weights"], c.reference_weights[i].ravel())
         assert blk["lyapunov_mass_s2"] == c.lyapunov_mass_s2[i]
-    st = lay.smc_state_layout(L).unpack(own_s)
+    st = layout.state.unpack(own_s)
     for i, a in enumerate("xy"):
-        ax = lay.smc_axis_state_layout(L).unpack(st[f"axis_{a}"])
+        ax = layout.axis_state.unpack(st[f"axis_{a}"])
         assert (ax["last_position_um"], ax["velocity_um_per_s"], ax["started"]) == (0.0, 0.0, 0.0)
         np.testing.assert_array_equal(ax["weights"], c.initial_weights[i].ravel())
         np.testing.assert_array_equal(c.weights(s, i), c.initial_weights[i])
@@ -209,14 +211,14 @@ def test_the_pid_controller_packs_what_the_layout_names():
     c = _pid()
     p, s = c.setup((40.0, 70.0))
     own_p, own_s = _split(c, p, s)
-    own = lay.pid_layout().unpack(own_p)
+    layout = lay.pid_layouts([mm.initial_state(0.0).size for mm in c.models])
+    own = layout.params.unpack(own_p)
     assert (own["v_min_V"], own["v_max_V"], own["anti_windup"]) == (-20.0, 120.0, 1.0)
     assert own["dv_max_V"] == 2e4 * 1e-4
     for a, g in zip("xy", c.gains):
-        blk = lay.pid_axis_layout().unpack(own[f"axis_{a}"])
+        blk = layout.axis.unpack(own[f"axis_{a}"])
         assert (blk["kp"], blk["kiT"], blk["a"], blk["b"]) == discrete_coefficients(g, 1e-4)
-    m = [mm.initial_state(0.0).size for mm in c.models]
-    st = lay.pid_state_layout(*m).unpack(own_s)
+    st = layout.state.unpack(own_s)
     assert st["started"] == 0.0 and not np.any(st["scratch_x"]) and not np.any(st["axis_y"])
 
 

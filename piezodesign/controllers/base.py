@@ -26,7 +26,7 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 from piezodesign.kernels.controller import feedforward_step
-from piezodesign.kernels.layout import controller_layout, controller_state_layout
+from piezodesign.kernels.layout import controller_layouts
 
 __all__ = ["Controller", "OpenLoop", "InverseFeedforward", "pack_controller"]
 
@@ -52,18 +52,16 @@ def pack_controller(models, dt_s, own_params, own_state, y0_um):
     Returns
     -------
     p, s : ndarray
-        Laid out as :func:`~piezodesign.kernels.layout.controller_layout` and
-        :func:`~piezodesign.kernels.layout.controller_state_layout`.
+        Laid out as :func:`~piezodesign.kernels.layout.controller_layouts` says.
     """
     hp = [m.pack() for m in models]
     states = [m.settled_state(y)[0] for m, y in zip(models, y0_um)]
     own_params = np.asarray(own_params, float)
     own_state = np.asarray(own_state, float)
-    p = controller_layout(hp[0].size, hp[1].size, own_params.size).pack(
-        model_x_size=hp[0].size, model_y_size=hp[1].size, model_x=hp[0], model_y=hp[1],
-        dt_s=dt_s, own=own_params)
-    s = controller_state_layout(states[0].size, states[1].size, own_state.size).pack(
-        model_x=states[0], model_y=states[1], own=own_state)
+    layout = controller_layouts([h.size for h in hp], [x.size for x in states], (own_params.size, own_state.size))
+    p = layout.params.pack(model_x_size=hp[0].size, model_y_size=hp[1].size, model_x=hp[0], model_y=hp[1],
+                           dt_s=dt_s, own=own_params)
+    s = layout.state.pack(model_x=states[0], model_y=states[1], own=own_state)
     return p, s
 
 
@@ -124,10 +122,8 @@ class InverseFeedforward(Controller):
 
     Parameters
     ----------
-    models : tuple of two PrandtlIshlinskii
-        The hysteresis models whose inverses drive the stage.
-    dt_s : float
-        Control period (s).
+    models, dt_s
+        As for :class:`Controller`: the models whose inverses drive the stage.
     """
 
     kernel = staticmethod(feedforward_step)

@@ -51,7 +51,7 @@ import numpy as np
 from piezodesign.checks import number
 from piezodesign.controllers.base import Controller
 from piezodesign.errors import ConfigError
-from piezodesign.kernels.layout import pid_axis_layout, pid_layout, pid_state_layout
+from piezodesign.kernels.layout import pid_layouts
 from piezodesign.kernels.pid import pid_step
 
 __all__ = ["PIDGains", "PID", "discrete_coefficients"]
@@ -234,12 +234,10 @@ class PID(Controller):
 
     def _own(self):
         dv = self.slew_V_per_s * self.dt_s if np.isfinite(self.slew_V_per_s) else 1e300
-        axis = pid_axis_layout()
-        p = pid_layout().pack(
+        layout = pid_layouts([m.initial_state(0.0).size for m in self.models])
+        p = layout.params.pack(
             v_min_V=self.v_min_V, v_max_V=self.v_max_V, anti_windup=1.0 if self.anti_windup else 0.0,
-            dv_max_V=dv, **{f"axis_{a}": axis.pack(**dict(zip(("kp", "kiT", "a", "b"),
-                                                             discrete_coefficients(g, self.dt_s))))
+            dv_max_V=dv, **{f"axis_{a}": layout.axis.pack(**dict(zip(("kp", "kiT", "a", "b"),
+                                                                    discrete_coefficients(g, self.dt_s))))
                             for a, g in zip("xy", self.gains)})
-        m = [m.initial_state(0.0).size for m in self.models]
-        s = np.zeros(pid_state_layout(*m).size)
-        return p, s
+        return p, np.zeros(layout.state.size)

@@ -42,9 +42,7 @@ from piezodesign.checks import number
 from piezodesign.controllers.base import Controller
 from piezodesign.controllers.rbf import SUBNETS, SubNetwork
 from piezodesign.errors import ConfigError
-from piezodesign.kernels.layout import (
-    controller_state_layout, smc_axis_layout, smc_axis_state_layout, smc_layout, smc_state_layout,
-)
+from piezodesign.kernels.layout import controller_layouts, smc_layouts
 from piezodesign.kernels.smc import smc_step
 
 __all__ = ["SMCGains", "SlidingModeController"]
@@ -176,7 +174,7 @@ class SMCGains:
         return replace(self, **kw)
 
     def pack(self, v_range_V, reference_weights=None, lyapunov_mass_s2=0.0):
-        """This axis' parameter block for the kernel (:func:`~piezodesign.kernels.layout.smc_axis_layout`).
+        """This axis' parameter block for the kernel (``axis`` of :func:`~piezodesign.kernels.layout.smc_layouts`).
 
         Parameters
         ----------
@@ -195,7 +193,7 @@ class SMCGains:
         if reference_weights is None:
             reference_weights = np.zeros((4, L + 1))
         a_m, a_c, a_k, c1, c2, travel = self.model
-        return smc_axis_layout(L).pack(
+        return smc_layouts(L).axis.pack(
             lambda_per_s=self.lambda_per_s, eta1_s=self.eta1_s, eta2_um=self.eta2_um,
             boundary_layer_um_per_s=self.boundary_layer_um_per_s,
             use_rbf=float(self.use_rbf), use_model=float(self.use_model),
@@ -265,13 +263,13 @@ class SlidingModeController(Controller):
 
     def _own(self):
         L = self.gains[0].n_centres
-        p = smc_layout(L).pack(n_centres=L, **{
+        layout = smc_layouts(L)
+        p = layout.params.pack(n_centres=L, **{
             f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i])
             for i, (a, g) in enumerate(zip("xy", self.gains))})
-        axis = smc_axis_state_layout(L)
-        s = smc_state_layout(L).pack(**{
-            f"axis_{a}": axis.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
-                                   weights=self.initial_weights[i])
+        s = layout.state.pack(**{
+            f"axis_{a}": layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
+                                                weights=self.initial_weights[i])
             for i, a in enumerate("xy")})
         return p, s
 
@@ -291,7 +289,9 @@ class SlidingModeController(Controller):
             A copy of the weights, one row per sub-network m, c, k, co.
         """
         L = self.gains[0].n_centres
-        own = smc_state_layout(L)
-        sizes = [m.initial_state(0.0).size for m in self.models]
-        blk = own.unpack(controller_state_layout(*sizes, own.size).unpack(state)["own"])[f"axis_{'xy'[axis]}"]
-        return smc_axis_state_layout(L).unpack(blk)["weights"].reshape(4, L + 1)
+        own = smc_layouts(L)
+        ctrl = controller_layouts([m.pack().size for m in self.models],
+                                  [m.initial_state(0.0).size for m in self.models],
+                                  (own.params.size, own.state.size))
+        blk = own.state.unpack(ctrl.state.unpack(state)["own"])[f"axis_{'xy'[axis]}"]
+        return own.axis_state.unpack(blk)["weights"].reshape(4, L + 1)

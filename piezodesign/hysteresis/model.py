@@ -41,7 +41,7 @@ import numpy as np
 from piezodesign.errors import ModelError, NotInvertibleError
 from piezodesign.kernels.hysteresis import hyst_evaluate, hyst_inverse_step, hyst_invert, hyst_step
 from piezodesign.kernels.hysteresis import play_bank  # noqa: F401  (still imported from here by identification)
-from piezodesign.kernels.layout import hysteresis_layout, hysteresis_state_layout
+from piezodesign.kernels.layout import hysteresis_layouts
 
 __all__ = ["PrandtlIshlinskii", "INITIAL_HISTORIES"]
 
@@ -232,7 +232,7 @@ class PrandtlIshlinskii:
     def pack(self):
         """The model as one float array for the kernels of :mod:`piezodesign.kernels.hysteresis`.
 
-        The layout is :func:`piezodesign.kernels.layout.hysteresis_layout`:
+        The layout is ``params`` of :func:`piezodesign.kernels.layout.hysteresis_layouts`:
         ``[n, m, offset, a, rate_max, tau, r (n), w (n), d (m), g (m), d' (m), g' (m)]``
         where ``d', g'`` describe the inverse dead-zone part (zeros when not invertible).
 
@@ -251,7 +251,7 @@ class PrandtlIshlinskii:
             d_inv = np.zeros(m)
             g_inv = np.zeros(m)
         rate_max = self.rate_max_V_per_s if np.isfinite(self.rate_max_V_per_s) else 1e300
-        return hysteresis_layout(n, m).pack(
+        return hysteresis_layouts(n, m).params.pack(
             n_operators=n, n_deadzones=m, offset=self.offset, rate_gain_s_per_V=self.rate_gain_s_per_V,
             rate_max_V_per_s=rate_max, rate_time_constant_s=self.rate_time_constant_s,
             thresholds=self.thresholds, weights=self.weights, deadzone_thresholds=d, deadzone_weights=g,
@@ -275,7 +275,7 @@ class PrandtlIshlinskii:
         Returns
         -------
         ndarray
-            The state (:func:`piezodesign.kernels.layout.hysteresis_state_layout`).
+            The state (``state`` of :func:`piezodesign.kernels.layout.hysteresis_layouts`).
 
         Raises
         ------
@@ -293,7 +293,7 @@ class PrandtlIshlinskii:
             p = np.clip(0.0, v0 - r, v0 + r)
         else:
             raise ModelError(f"history must be one of {INITIAL_HISTORIES}, got {history!r}")
-        return hysteresis_state_layout(r.size).pack(play=p, last_input_V=v0, input_rate_V_per_s=0.0)
+        return hysteresis_layouts(r.size, self.deadzone_thresholds.size).state.pack(play=p, last_input_V=v0, input_rate_V_per_s=0.0)
 
     def settled_state(self, y_target, history="falling", v_rest=0.0, ramp_s=2.0, hold_s=0.05):
         """The state after a slow approach to the output ``y_target``.
@@ -415,7 +415,7 @@ class PrandtlIshlinskii:
         """The input ``v0`` at which :meth:`initial_state` of ``history`` outputs ``y0``."""
         if history == "virgin":
             return hyst_inverse_step(hp, self.initial_state(0.0, "relaxed"), y0, dt)
-        packed = hysteresis_layout(self.thresholds.size, self.deadzone_thresholds.size).unpack(hp)
+        packed = hysteresis_layouts(self.thresholds.size, self.deadzone_thresholds.size).params.unpack(hp)
         u = y0 - self.offset
         z = u + float(np.sum(packed["inverse_deadzone_weights"]
                              * np.maximum(u - packed["inverse_deadzone_thresholds"], 0.0)))

@@ -169,10 +169,6 @@ def load_controller(path):
     Returns
     -------
     SlidingModeController or PID
-
-    Raises
-    ------
-    ConfigError
-        When the file is not a valid artefact (the message names the file and key).
+        Built by :func:`controller_from_dict`, whose errors name the file and the key.
     """
     return controller_from_dict(load_json(path), source=str(path))

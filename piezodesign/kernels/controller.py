@@ -58,18 +58,9 @@ def feedforward_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s : ndarray
-        Parameters and state (models only; no own part).
-    t : float
-        Time (s), unused.
-    y_meas : ndarray, shape (2,)
-        Measured positions (um); only logged.
-    ref : ndarray, shape (2, 3)
-        Reference position, velocity, acceleration per axis.
-    v_out : ndarray, shape (2,)
-        Written: the voltages (V).
-    log : ndarray, shape (2,)
-        Written: the tracking errors ``x_d - y`` (um).
+    p, s, t, y_meas, ref, v_out, log
+        The step convention of :mod:`piezodesign.kernels` (no own part in ``p`` or ``s``);
+        ``log`` (2,) receives the errors ``x_d - y`` (um).
     """
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po + CTRL_DT]

@@ -176,14 +176,10 @@ def hyst_inverse_step(hp, state, y, dt):
 
     Parameters
     ----------
-    hp : ndarray
-        The packed model.
-    state : ndarray
-        Its state, updated in place.
+    hp, state, dt
+        As for :func:`hyst_step`.
     y : float
         Desired output (um).
-    dt : float
-        Sample time (s); used by rate-dependent models.
 
     Returns
     -------
@@ -237,14 +233,10 @@ def hyst_evaluate(hp, state, v, dt):
 
     Parameters
     ----------
-    hp : ndarray
-        The packed model.
-    state : ndarray
-        Its state, updated in place.
+    hp, state, dt
+        As for :func:`hyst_step`.
     v : ndarray, shape (N,)
         Input signal (V).
-    dt : float
-        Sample time (s).
 
     Returns
     -------
@@ -263,14 +255,10 @@ def hyst_invert(hp, state, y, dt):
 
     Parameters
     ----------
-    hp : ndarray
-        The packed model.
-    state : ndarray
-        Its state, updated in place.
+    hp, state, dt
+        As for :func:`hyst_step`.
     y : ndarray, shape (N,)
-        Desired output (um).
-    dt : float
-        Sample time (s).
+        Desired output (um), one sample after the other through :func:`hyst_inverse_step`.
 
     Returns
     -------

@@ -9,7 +9,9 @@ compiled function that returns the start of each part from those lengths
   as compile-time constants, so ``p[SMC_LAMBDA]`` costs what ``p[0]`` costs) and call the
   offset functions;
 * the packers (:meth:`PrandtlIshlinskii.pack <piezodesign.hysteresis.model.PrandtlIshlinskii.pack>`,
-  the controllers' ``setup``) fill arrays through a :class:`Layout` by field name;
+  the controllers' ``setup``) fill arrays through a :class:`Layout` by field name (the
+  layouts: :func:`hysteresis_layouts`, :func:`controller_layouts`, :func:`smc_layouts`,
+  :func:`pid_layouts`, built from the offsets below);
 * anything that reads an array back (a controller's weights, the tests) unpacks it by
   name through the same :class:`Layout`.
 
@@ -37,30 +39,13 @@ PD/PI own part
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
 from piezodesign.errors import ModelError
 
-__all__ = [
-    "Layout",
-    "HYST_N", "HYST_M", "HYST_OFFSET", "HYST_RATE_GAIN", "HYST_RATE_MAX", "HYST_RATE_TAU",
-    "HYST_THRESHOLDS", "hyst_blocks", "HS_PLAY", "hyst_state_slots",
-    "PLANT_X", "PLANT_Y", "PLANT_SIZE",
-    "CTRL_SIZE_X", "CTRL_SIZE_Y", "CTRL_MODEL_X", "CTRL_DT", "CTRL_OWN", "CTRL_STATE_X",
-    "controller_blocks", "controller_state_blocks",
-    "SMC_N_CENTRES", "SMC_AXES", "SMC_SCALARS", "SMC_K", "SMC_WIDTHS", "SMC_CENTRES",
-    "smc_axis_blocks", "SMC_S_AXES", "SMC_S_LAST_Y", "SMC_S_VELOCITY", "SMC_S_STARTED",
-    "SMC_S_WEIGHTS", "smc_axis_state_size",
-    "PID_V_MIN", "PID_V_MAX", "PID_ANTI_WINDUP", "PID_DV_MAX", "PID_AXES",
-    "PID_KP", "PID_KIT", "PID_A", "PID_B", "PID_AXIS_SIZE",
-    "PID_S_AXES", "PID_S_INTEGRAL", "PID_S_DERIVATIVE", "PID_S_ERROR", "PID_S_VOLTAGE", "PID_S_AXIS_SIZE",
-    "PID_S_STARTED", "PID_S_SCRATCH",
-    "hysteresis_layout", "hysteresis_state_layout", "controller_layout",
-    "controller_state_layout", "smc_layout", "smc_axis_layout", "smc_state_layout",
-    "smc_axis_state_layout", "pid_layout", "pid_axis_layout", "pid_state_layout",
-    "pid_axis_state_layout",
-]
 
 
 # ================================================================ the offsets
@@ -217,7 +202,7 @@ SMC_CENTRES = 28      # centres (4 L), sub-network after sub-network
 
 @njit(cache=True)
 def smc_axis_blocks(L):
-    """The parts of an SMC axis block after the centres, for ``L`` Gaussians.
+    """The parts of an SMC axis block after the centres, and the size of an axis' state.
 
     Parameters
     ----------
@@ -226,13 +211,14 @@ def smc_axis_blocks(L):
 
     Returns
     -------
-    reference_weights, lyapunov_mass, size : int
+    reference_weights, lyapunov_mass, size, state_size : int
         Offsets of the reference weights ``W*`` (4 (L + 1)) and of the Lyapunov mass
-        ``m/k`` (s^2), and the length of the block.
+        ``m/k`` (s^2), the length of the parameter block, and the length of one axis'
+        state (:data:`SMC_S_WEIGHTS` onwards).
     """
     ws = SMC_CENTRES + 4 * L
     mass = ws + 4 * (L + 1)
-    return ws, mass, mass + 1
+    return ws, mass, mass + 1, SMC_S_WEIGHTS + 4 * (L + 1)
 
 
 SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
@@ -240,22 +226,6 @@ SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
 SMC_S_VELOCITY = 1    # velocity estimate (um/s)
 SMC_S_STARTED = 2     # 0 before the first sample, then 1
 SMC_S_WEIGHTS = 3     # network weights (4 (L + 1)), sub-network after sub-network
-
-
-@njit(cache=True)
-def smc_axis_state_size(L):
-    """Length of one axis' SMC state for ``L`` Gaussians.
-
-    Parameters
-    ----------
-    L : int
-        Number of Gaussians per sub-network.
-
-    Returns
-    -------
-    int
-    """
-    return SMC_S_WEIGHTS + 4 * (L + 1)
 
 
 # ---- the PD/PI controller's own part (relative to its start)
@@ -396,203 +366,167 @@ class Layout:
                 for f, start, n in self.fields}
 
 
-def hysteresis_layout(n, m):
-    """The layout of a packed hysteresis model.
+class HysteresisLayouts(NamedTuple):
+    """The layouts of one hysteresis model's arrays.
 
     Parameters
     ----------
-    n : int
-        Number of play operators.
-    m : int
-        Number of dead-zone operators.
+    params : Layout
+        The packed model.
+    state : Layout
+        Its state.
+    """
+
+    params: Layout
+    state: Layout
+
+
+class ControllerLayouts(NamedTuple):
+    """The layouts of a controller's two arrays (the parts every controller shares).
+
+    Parameters
+    ----------
+    params : Layout
+        The parameter array: models, control period, own part.
+    state : Layout
+        The state array: model states, own part.
+    """
+
+    params: Layout
+    state: Layout
+
+
+class AxisLayouts(NamedTuple):
+    """The layouts of a controller's own part, made of one block per axis.
+
+    Parameters
+    ----------
+    params : Layout
+        The own parameters.
+    axis : Layout
+        One axis block of them.
+    state : Layout
+        The own state.
+    axis_state : Layout
+        One axis block of it.
+    """
+
+    params: Layout
+    axis: Layout
+    state: Layout
+    axis_state: Layout
+
+
+def hysteresis_layouts(n, m):
+    """The layouts of a packed hysteresis model with ``n`` play and ``m`` dead-zone operators.
+
+    Parameters
+    ----------
+    n, m : int
+        Numbers of play and of dead-zone operators.
 
     Returns
     -------
-    Layout
+    HysteresisLayouts
     """
     w, d, g, d_inv, g_inv, _ = hyst_blocks(n, m)
-    return Layout("packed hysteresis model", [
-        ("n_operators", HYST_N, None), ("n_deadzones", HYST_M, None), ("offset", HYST_OFFSET, None),
-        ("rate_gain_s_per_V", HYST_RATE_GAIN, None), ("rate_max_V_per_s", HYST_RATE_MAX, None),
-        ("rate_time_constant_s", HYST_RATE_TAU, None), ("thresholds", HYST_THRESHOLDS, n),
-        ("weights", w, n), ("deadzone_thresholds", d, m), ("deadzone_weights", g, m),
-        ("inverse_deadzone_thresholds", d_inv, m), ("inverse_deadzone_weights", g_inv, m)])
-
-
-def hysteresis_state_layout(n):
-    """The layout of the state of a hysteresis model with ``n`` play operators.
-
-    Parameters
-    ----------
-    n : int
-
-    Returns
-    -------
-    Layout
-    """
     last, rate, _ = hyst_state_slots(n)
-    return Layout("hysteresis state", [("play", HS_PLAY, n), ("last_input_V", last, None),
-                                       ("input_rate_V_per_s", rate, None)])
+    return HysteresisLayouts(
+        Layout("packed hysteresis model", [
+            ("n_operators", HYST_N, None), ("n_deadzones", HYST_M, None), ("offset", HYST_OFFSET, None),
+            ("rate_gain_s_per_V", HYST_RATE_GAIN, None), ("rate_max_V_per_s", HYST_RATE_MAX, None),
+            ("rate_time_constant_s", HYST_RATE_TAU, None), ("thresholds", HYST_THRESHOLDS, n),
+            ("weights", w, n), ("deadzone_thresholds", d, m), ("deadzone_weights", g, m),
+            ("inverse_deadzone_thresholds", d_inv, m), ("inverse_deadzone_weights", g_inv, m)]),
+        Layout("hysteresis state", [("play", HS_PLAY, n), ("last_input_V", last, None),
+                                    ("input_rate_V_per_s", rate, None)]))
 
 
-def controller_layout(size_x, size_y, own_size):
-    """The layout of a controller's parameter array.
-
-    Parameters
-    ----------
-    size_x, size_y : int
-        Lengths of the two packed hysteresis models.
-    own_size : int
-        Length of the controller's own parameters.
-
-    Returns
-    -------
-    Layout
-    """
-    model_y, part = controller_blocks(size_x, size_y)
-    return Layout("controller parameters", [
-        ("model_x_size", CTRL_SIZE_X, None), ("model_y_size", CTRL_SIZE_Y, None),
-        ("model_x", CTRL_MODEL_X, size_x), ("model_y", model_y, size_y),
-        ("dt_s", part + CTRL_DT, None), ("own", part + CTRL_OWN, own_size)])
-
-
-def controller_state_layout(state_x, state_y, own_size):
-    """The layout of a controller's state array.
+def controller_layouts(model_sizes, state_sizes, own_sizes):
+    """The layouts of a controller's parameter and state arrays.
 
     Parameters
     ----------
-    state_x, state_y : int
-        Lengths of the two hysteresis states.
-    own_size : int
-        Length of the controller's own state.
+    model_sizes : (int, int)
+        Lengths of the two packed hysteresis models (x, y).
+    state_sizes : (int, int)
+        Lengths of their states.
+    own_sizes : (int, int)
+        Lengths of the controller's own parameters and own state.
 
     Returns
     -------
-    Layout
+    ControllerLayouts
     """
-    model_y, own = controller_state_blocks(state_x, state_y)
-    return Layout("controller state", [("model_x", CTRL_STATE_X, state_x), ("model_y", model_y, state_y),
-                                       ("own", own, own_size)])
+    model_y, part = controller_blocks(*model_sizes)
+    state_y, own = controller_state_blocks(*state_sizes)
+    return ControllerLayouts(
+        Layout("controller parameters", [
+            ("model_x_size", CTRL_SIZE_X, None), ("model_y_size", CTRL_SIZE_Y, None),
+            ("model_x", CTRL_MODEL_X, model_sizes[0]), ("model_y", model_y, model_sizes[1]),
+            ("dt_s", part + CTRL_DT, None), ("own", part + CTRL_OWN, own_sizes[0])]),
+        Layout("controller state", [("model_x", CTRL_STATE_X, state_sizes[0]),
+                                    ("model_y", state_y, state_sizes[1]), ("own", own, own_sizes[1])]))
 
 
-def smc_axis_layout(L):
-    """The layout of one axis block of the sliding-mode parameters.
+def _two_axes(start, size):
+    """Fields ``axis_x`` and ``axis_y`` of ``size`` values each, from ``start``."""
+    return [(f"axis_{a}", start + i * size, size) for i, a in enumerate("xy")]
+
+
+def smc_layouts(L):
+    """The layouts of the sliding-mode controller's own part, for ``L`` Gaussians per sub-network.
 
     Parameters
     ----------
     L : int
-        Number of Gaussians per sub-network.
+        Gaussians per sub-network.
 
     Returns
     -------
-    Layout
+    AxisLayouts
     """
-    ws, mass, _ = smc_axis_blocks(L)
+    ws, mass, pb, sb = smc_axis_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
-    return Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
-        ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
-        ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None)])
+    return AxisLayouts(
+        Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
+        Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
+            ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
+            ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None)]),
+        Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
+        Layout("sliding-mode axis state", [
+            ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
+            ("started", SMC_S_STARTED, None), ("weights", SMC_S_WEIGHTS, 4 * (L + 1))]))
 
 
-def smc_layout(L):
-    """The layout of the sliding-mode controller's own parameters.
-
-    Parameters
-    ----------
-    L : int
-        Number of Gaussians per sub-network.
-
-    Returns
-    -------
-    Layout
-    """
-    pb = smc_axis_blocks(L)[2]
-    return Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None),
-                                              ("axis_x", SMC_AXES, pb), ("axis_y", SMC_AXES + pb, pb)])
-
-
-def smc_axis_state_layout(L):
-    """The layout of one axis' sliding-mode state.
+def pid_layouts(state_sizes):
+    """The layouts of the PD/PI controller's own part.
 
     Parameters
     ----------
-    L : int
-        Number of Gaussians per sub-network.
+    state_sizes : (int, int)
+        Lengths of the two hysteresis states (the scratch copies in the own state).
 
     Returns
     -------
-    Layout
+    AxisLayouts
     """
-    return Layout("sliding-mode axis state", [
-        ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
-        ("started", SMC_S_STARTED, None), ("weights", SMC_S_WEIGHTS, 4 * (L + 1))])
+    return AxisLayouts(
+        Layout("PD/PI parameters", [
+            ("v_min_V", PID_V_MIN, None), ("v_max_V", PID_V_MAX, None),
+            ("anti_windup", PID_ANTI_WINDUP, None), ("dv_max_V", PID_DV_MAX, None)]
+            + _two_axes(PID_AXES, PID_AXIS_SIZE)),
+        Layout("PD/PI axis parameters", [("kp", PID_KP, None), ("kiT", PID_KIT, None),
+                                         ("a", PID_A, None), ("b", PID_B, None)]),
+        Layout("PD/PI state", _two_axes(PID_S_AXES, PID_S_AXIS_SIZE) + [
+            ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_sizes[0]),
+            ("scratch_y", PID_S_SCRATCH + state_sizes[0], state_sizes[1])]),
+        Layout("PD/PI axis state", [
+            ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
+            ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None)]))
 
 
-def smc_state_layout(L):
-    """The layout of the sliding-mode controller's own state.
-
-    Parameters
-    ----------
-    L : int
-        Number of Gaussians per sub-network.
-
-    Returns
-    -------
-    Layout
-    """
-    sb = smc_axis_state_size(L)
-    return Layout("sliding-mode state", [("axis_x", SMC_S_AXES, sb), ("axis_y", SMC_S_AXES + sb, sb)])
-
-
-def pid_axis_layout():
-    """The layout of one axis block of the PD/PI parameters.
-
-    Returns
-    -------
-    Layout
-    """
-    return Layout("PD/PI axis parameters", [("kp", PID_KP, None), ("kiT", PID_KIT, None),
-                                            ("a", PID_A, None), ("b", PID_B, None)])
-
-
-def pid_layout():
-    """The layout of the PD/PI controller's own parameters.
-
-    Returns
-    -------
-    Layout
-    """
-    return Layout("PD/PI parameters", [
-        ("v_min_V", PID_V_MIN, None), ("v_max_V", PID_V_MAX, None),
-        ("anti_windup", PID_ANTI_WINDUP, None), ("dv_max_V", PID_DV_MAX, None),
-        ("axis_x", PID_AXES, PID_AXIS_SIZE), ("axis_y", PID_AXES + PID_AXIS_SIZE, PID_AXIS_SIZE)])
-
-
-def pid_axis_state_layout():
-    """The layout of one axis' PD/PI state.
-
-    Returns
-    -------
-    Layout
-    """
-    return Layout("PD/PI axis state", [
-        ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
-        ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None)])
-
-
-def pid_state_layout(state_x, state_y):
-    """The layout of the PD/PI controller's own state.
-
-    Parameters
-    ----------
-    state_x, state_y : int
-        Lengths of the two hysteresis states (the scratch copies).
-
-    Returns
-    -------
-    Layout
-    """
-    return Layout("PD/PI state", [
-        ("axis_x", PID_S_AXES, PID_S_AXIS_SIZE), ("axis_y", PID_S_AXES + PID_S_AXIS_SIZE, PID_S_AXIS_SIZE),
-        ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_x),
-        ("scratch_y", PID_S_SCRATCH + state_x, state_y)])
+__all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
+           "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
+           "controller_blocks", "controller_state_blocks", "smc_axis_blocks"]
+__all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

@@ -59,18 +59,11 @@ def pid_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s : ndarray
-        Parameters and state (:func:`piezodesign.kernels.layout.pid_layout` after the models).
-    t : float
-        Time (s), unused.
-    y_meas : ndarray, shape (2,)
-        Measured positions (um).
-    ref : ndarray, shape (2, 3)
-        Reference per axis; only the position is used.
-    v_out : ndarray, shape (2,)
-        Written: the voltages (V).
-    log : ndarray, shape (6,)
-        Written: error (um), integrator state (um) and compensated command (um) per axis.
+    p, s, t, y_meas, ref, v_out, log
+        The step convention of :mod:`piezodesign.kernels` (only the reference position is
+        used); the own parts of ``p`` and ``s`` as :func:`piezodesign.kernels.layout.pid_layouts`
+        lays them out.  ``log`` (6,) receives the error, the integrator and the compensated
+        command (um), per axis.
     """
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po + CTRL_DT]

@@ -147,18 +147,8 @@ def voltage_only_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s : ndarray
-        Unused.
-    t : float
-        Unused.
-    y_meas : ndarray, shape (2,)
-        Unused.
-    ref : ndarray, shape (2, 3)
-        Unused.
-    v_out : ndarray, shape (2,)
-        Written: zeros.
-    log : ndarray
-        Unused.
+    p, s, t, y_meas, ref, v_out, log
+        The step convention of :mod:`piezodesign.kernels`; only ``v_out`` is written.
     """
     v_out[0] = 0.0
     v_out[1] = 0.0

@@ -13,7 +13,7 @@ from piezodesign.kernels.layout import (
     SMC_CENTRES, SMC_ETA1, SMC_ETA2, SMC_FREEZE, SMC_GAMMA_BIAS, SMC_K, SMC_LAMBDA, SMC_N_CENTRES,
     SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY, SMC_S_WEIGHTS,
     SMC_SIGMA_MOD, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
-    SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_WIDTHS, smc_axis_blocks, smc_axis_state_size,
+    SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_WIDTHS, smc_axis_blocks,
 )
 from piezodesign.kernels.rbf import rbf_activations
 
@@ -88,7 +88,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
                         W[j] = -w_max
                 wnorm += W[j] * W[j]
     # Lyapunov function (26) per unit stiffness: (1/2)(m/k) S^2 + (1/2) Wt' Gamma^-1 Wt
-    ws, mass, _ = smc_axis_blocks(L)
+    ws, mass, _, _ = smc_axis_blocks(L)
     V = 0.5 * p[mass] * S * S
     if use_rbf:
         for k in range(4):
@@ -112,25 +112,16 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s : ndarray
-        Parameters and state (:func:`piezodesign.kernels.layout.smc_layout` after the models).
-    t : float
-        Time (s), unused.
-    y_meas : ndarray, shape (2,)
-        Measured positions (um).
-    ref : ndarray, shape (2, 3)
-        Reference position, velocity, acceleration per axis (um, um/s, um/s^2).
-    v_out : ndarray, shape (2,)
-        Written: the voltages (V).
-    log : ndarray, shape (10,)
-        Written: ``S``, weight norm, ``G_hat``, ``u`` and the Lyapunov function per axis.
+    p, s, t, y_meas, ref, v_out, log
+        The step convention of :mod:`piezodesign.kernels`; the own parts of ``p`` and ``s``
+        as :func:`piezodesign.kernels.layout.smc_layouts` lays them out.  ``log`` (10,)
+        receives ``S``, the weight norm, ``G_hat``, ``u`` and the Lyapunov function, x then y.
     """
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po + CTRL_DT]
     own = po + CTRL_OWN
     L = int(p[own + SMC_N_CENTRES])
-    pb = smc_axis_blocks(L)[2]
-    sb = smc_axis_state_size(L)
+    _, _, pb, sb = smc_axis_blocks(L)
     a0 = own + SMC_AXES
     s0 = so + SMC_S_AXES
     v_out[0] = _smc_axis(p[a0:a0 + pb], s[s0:s0 + sb], dt, L, y_meas[0], y_meas[1],
