@@ -3,17 +3,16 @@
 The user-facing names are re-exported here (:data:`__all__`) and imported on first use,
 so ``import piezodesign`` (and ``import piezodesign.runtime``) stays light.
 
-The compiled kernels are cached by numba.  numba invalidates a cached function only
-when its own file changes, not when a function it calls (in another module) does, so
-the cache lives in a folder named after a hash of every module of the package that
-compiles a kernel (found by reading the sources, no list to keep): any change to any of
-them starts a fresh cache.  ``NUMBA_CACHE_DIR`` sets the parent folder.
+The compiled kernels (all in :mod:`piezodesign.kernels`) are cached by numba.  numba
+invalidates a cached function only when its own file changes, not when a function or a
+layout constant it takes from another module does (``hyst_inverse_step`` inside a
+controller step, ``SMC_LAMBDA`` from the layout module), so the cache lives in a folder
+named after a hash of every ``.py`` file of ``piezodesign/kernels/`` (the folder is
+listed, no list to keep): any change to any kernel or layout starts a fresh cache.
+``NUMBA_CACHE_DIR`` sets the parent folder.
 """
 
-import hashlib
 import importlib
-import os
-from pathlib import Path
 
 __version__ = "0.1.0"
 
@@ -69,29 +68,3 @@ def __getattr__(name):
 
 def __dir__():
     return sorted(set(globals()) | set(__all__))
-
-
-def _kernel_sources():
-    """The package's source files that compile a kernel, in a fixed order."""
-    here = Path(__file__).resolve().parent
-    return [f for f in sorted(here.rglob("*.py")) if "@njit" in f.read_text(encoding="utf-8")]
-
-
-def _kernel_cache_dir():
-    here = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for f in _kernel_sources():
-        h.update(f.relative_to(here).as_posix().encode())
-        h.update(f.read_bytes())
-    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "piezodesign")
-    return os.path.join(base, h.hexdigest()[:16])
-
-
-def _set_kernel_cache():
-    import numba
-    numba.config.CACHE_DIR = _kernel_cache_dir()
-
-
-_set_kernel_cache()

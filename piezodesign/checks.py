@@ -12,12 +12,14 @@ __all__ = ["number"]
 def number(name, x, *, positive=False, nonneg=False, above=None, optional=False):
     """``x`` as a finite float, or :class:`ConfigError` naming ``name``.
 
+    Booleans and strings are not numbers (``"1"`` is rejected, not converted).
+
     Parameters
     ----------
     name : str
         The argument's name (or dotted key) as the message should show it.
     x : object
-        The value; anything ``float()`` accepts except booleans.
+        The value: an int or float (not a boolean or a string).
     positive : bool, optional
         Require ``x > 0``.
     nonneg : bool, optional
@@ -42,7 +44,7 @@ def number(name, x, *, positive=False, nonneg=False, above=None, optional=False)
         if optional:
             return None
         raise ConfigError(f"{name} is required")
-    if isinstance(x, (bool, np.bool_)):
+    if isinstance(x, (bool, np.bool_, str, bytes)):
         raise ConfigError(f"{name} must be a number, got {x!r}")
     try:
         x = float(x)

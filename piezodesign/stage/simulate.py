@@ -19,10 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
+from piezodesign.checks import number
 from piezodesign.errors import ConfigError, SimulationError
-from piezodesign.hysteresis.model import hyst_evaluate, hyst_step
+from piezodesign.kernels.hysteresis import hyst_evaluate
+from piezodesign.kernels.simulator import simulation_loop, voltage_only_step
 
 __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
            "sine_with_y_drive", "multisine", "circle", "triangle_voltage", "voltage_path",
@@ -34,10 +35,17 @@ __all__ = ["Reference", "SimulationResult", "simulate", "tracking_metrics",
 class Reference:
     """A reference for both axes.
 
-    ``position``, ``velocity`` and ``acceleration`` map a time array (N,) to (N, 2)
-    arrays in um, um/s and um/s^2.  ``voltage`` (optional) maps time to (N, 2) voltages
-    for axes driven open loop, NaN where the controller acts (the paper drives Y by a
-    voltage in Section 4.1).
+    Parameters
+    ----------
+    name : str
+        Identifier of the reference.
+    position, velocity, acceleration : callable
+        Map a time array (N,) to (N, 2) arrays in um, um/s and um/s^2.
+    voltage : callable, optional
+        Maps time to (N, 2) voltages for axes driven open loop, NaN where the controller
+        acts (the paper drives Y by a voltage in Section 4.1).
+    description : str
+        One line for reports.
     """
 
     name: str
@@ -48,7 +56,20 @@ class Reference:
     description: str = ""
 
     def sample(self, t):
-        """``(ref (N, 2, 3), v_override (N, 2))`` at times ``t``."""
+        """The reference and the voltage override at times ``t``.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        ref : ndarray, shape (N, 2, 3)
+            Position, velocity, acceleration per sample and axis.
+        v_override : ndarray, shape (N, 2)
+            Voltages, NaN where the controller acts.
+        """
         ref = np.stack([self.position(t), self.velocity(t), self.acceleration(t)], axis=2)
         v = np.full((t.size, 2), np.nan) if self.voltage is None else self.voltage(t)
         return np.ascontiguousarray(ref, dtype=float), np.ascontiguousarray(v, dtype=float)
@@ -63,7 +84,21 @@ def _const(c):
 
 
 def sine_with_y_drive(offset_um=40.0, amp_um=30.0, w_rad_s=1.0, y_drive=(50.0, 30.0, 10.0)):
-    """Section 4.1: ``x_d = 40 + 30 sin t`` um, Y driven by ``V_y = 50 + 30 sin 10t`` V."""
+    """Section 4.1: ``x_d = 40 + 30 sin t`` um, Y driven by ``V_y = 50 + 30 sin 10t`` V.
+
+    Parameters
+    ----------
+    offset_um, amp_um : float
+        Offset and amplitude of ``x_d``.
+    w_rad_s : float
+        Angular frequency of ``x_d``.
+    y_drive : (float, float, float)
+        Offset (V), amplitude (V) and angular frequency (rad/s) of the Y voltage.
+
+    Returns
+    -------
+    Reference
+    """
     v0, va, vw = y_drive
     return Reference(
         "sine_y_driven",
@@ -75,7 +110,21 @@ def sine_with_y_drive(offset_um=40.0, amp_um=30.0, w_rad_s=1.0, y_drive=(50.0, 3
 
 
 def multisine(offset_um=70.0, amp_um=10.5, w_rad_s=(5.0, 7.0, 10.0), y_voltage_V=0.0):
-    """Section 4.1: ``x_d = 70 + 10.5 [sin 5t + sin 7t + sin 10t]`` um; Y held at a voltage."""
+    """Section 4.1: ``x_d = 70 + 10.5 [sin 5t + sin 7t + sin 10t]`` um; Y held at a voltage.
+
+    Parameters
+    ----------
+    offset_um, amp_um : float
+        Offset and amplitude of each sine of ``x_d``.
+    w_rad_s : sequence of float
+        Angular frequencies of the sines.
+    y_voltage_V : float
+        Voltage Y is held at.
+
+    Returns
+    -------
+    Reference
+    """
     w = np.asarray(w_rad_s, float)
     return Reference(
         "multisine",
@@ -87,7 +136,19 @@ def multisine(offset_um=70.0, amp_um=10.5, w_rad_s=(5.0, 7.0, 10.0), y_voltage_V
 
 
 def circle(offset_um=40.0, amp_um=30.0, w_rad_s=1.0):
-    """Section 4.3: ``x_d = 40 + 30 sin t``, ``y_d = 40 + 30 cos t`` um, both axes controlled."""
+    """Section 4.3: ``x_d = 40 + 30 sin t``, ``y_d = 40 + 30 cos t`` um, both axes controlled.
+
+    Parameters
+    ----------
+    offset_um, amp_um : float
+        Centre coordinate and radius of the circle.
+    w_rad_s : float
+        Angular frequency.
+
+    Returns
+    -------
+    Reference
+    """
     a, w = amp_um, w_rad_s
     return Reference(
         "circle",
@@ -99,7 +160,21 @@ def circle(offset_um=40.0, amp_um=30.0, w_rad_s=1.0):
 
 
 def triangle_voltage(amplitude_V=100.0, freq_Hz=0.125, axes=(True, False)):
-    """Fig. 9: triangular voltage 0 to ``amplitude_V`` at ``freq_Hz``, open loop."""
+    """Fig. 9: triangular voltage 0 to ``amplitude_V`` at ``freq_Hz``, open loop.
+
+    Parameters
+    ----------
+    amplitude_V : float
+        Peak voltage.
+    freq_Hz : float
+        Frequency of the triangle.
+    axes : (bool, bool)
+        Which axes the triangle drives (the others are held at 0 V).
+
+    Returns
+    -------
+    Reference
+    """
     def tri(t):
         ph = (t * freq_Hz) % 1.0
         return amplitude_V * np.where(ph < 0.5, 2 * ph, 2 - 2 * ph)
@@ -113,10 +188,31 @@ def voltage_path(points_V, rate_V_per_s=25.0, axes=(True, False)):
     """Open-loop voltage moving linearly through ``points_V`` at ``rate_V_per_s``.
 
     With ``rate_V_per_s = 25`` a 0-100 V leg takes 4 s, the pace of Fig. 9.
+
+    Parameters
+    ----------
+    points_V : sequence of float
+        The voltages to pass through, at least two.
+    rate_V_per_s : float
+        Speed of the voltage.
+    axes : (bool, bool)
+        Which axes the path drives (the others are held at 0 V).
+
+    Returns
+    -------
+    ref : Reference
+    knots_s : ndarray
+        The time at which each point is reached.
+
+    Raises
+    ------
+    ConfigError
+        When there are fewer than two finite points or the rate is not positive.
     """
     pts = np.asarray(points_V, float)
     if pts.ndim != 1 or pts.size < 2 or not np.all(np.isfinite(pts)):
         raise ConfigError("points_V must be at least two finite voltages")
+    rate_V_per_s = number("rate_V_per_s", rate_V_per_s, positive=True)
     knots = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(pts)) / rate_V_per_s)])
     path = lambda t: np.interp(t, knots, pts)  # noqa: E731
     volt = _pair(*(path if on else _const(0.0) for on in axes))
@@ -127,104 +223,30 @@ def voltage_path(points_V, rate_V_per_s=25.0, axes=(True, False)):
 
 
 def step_reference(x_um=(40.0, 0.0), t_step_s=0.0):
-    """A position step at ``t_step_s`` (both axes controlled)."""
+    """A position step at ``t_step_s`` (both axes controlled).
+
+    Parameters
+    ----------
+    x_um : (float, float)
+        Position after the step.
+    t_step_s : float
+        Time of the step.
+
+    Returns
+    -------
+    Reference
+    """
     x = np.asarray(x_um, float)
     zero = _pair(_const(0.0), _const(0.0))
     return Reference("step", lambda t: np.outer(t >= t_step_s, x), zero, zero, None,
                      f"step to {x.tolist()} um at {t_step_s:g} s")
 
 
-# ---------------------------------------------------------------- the loop
-# not cached: numba cannot always pickle the index of a function that takes another
-# compiled function as an argument ("underlying object has vanished")
-@njit(cache=False)
-def _loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
-          Ad, Bd, X0, u0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
-          out_x, out_y, out_vc, out_va, out_log):
-    """Run the loop; return the number of completed periods (less than N if unhealthy)."""
-    N = ref.shape[0]
-    X = X0.copy()
-    nc = creep_w.shape[0]
-    creep = np.zeros((2, nc))
-    for i in range(2):
-        for c in range(nc):
-            creep[i, c] = u0[i]  # the creep lags start settled at the initial hysteresis output
-    v_amp = np.zeros(2)
-    queue = np.zeros((delay + 1, 2))
-    y_meas = np.empty(2)
-    v_cmd = np.empty(2)
-    u = np.empty(2)
-    log = np.zeros(out_log.shape[1])
-    first = True
-    for k in range(N):
-        t = k * dt
-        y_meas[0] = X[0] + noise[k, 0]
-        y_meas[1] = X[2] + noise[k, 1]
-        step(cp, cs, t, y_meas, ref[k], v_cmd, log)
-        for i in range(2):
-            if not np.isnan(v_override[k, i]):
-                v_cmd[i] = v_override[k, i]
-        if not (np.isfinite(v_cmd[0]) and np.isfinite(v_cmd[1])):
-            return k
-        if first:
-            for i in range(2):
-                v_amp[i] = min(v_hi, max(v_lo, v_cmd[i]))
-                for j in range(delay + 1):
-                    queue[j, i] = v_amp[i]
-            first = False
-        # computation delay: the command computed now is applied `delay` periods later
-        for j in range(delay):
-            queue[j, 0] = queue[j + 1, 0]
-            queue[j, 1] = queue[j + 1, 1]
-        queue[delay, 0] = v_cmd[0]
-        queue[delay, 1] = v_cmd[1]
-        for i in range(2):
-            dv = min(dv_max, max(-dv_max, queue[0, i] - v_amp[i]))
-            v_amp[i] = min(v_hi, max(v_lo, v_amp[i] + dv))
-        uh0 = hyst_step(hp0, hs0, v_amp[0], dt)
-        uh1 = hyst_step(hp1, hs1, v_amp[1], dt)
-        for i in range(2):
-            uh = uh0 if i == 0 else uh1
-            acc = (1.0 - nc * creep_w[0]) * uh if nc > 0 else uh
-            for c in range(nc):
-                creep[i, c] += creep_a[c] * (uh - creep[i, c])
-                acc += creep_w[c] * creep[i, c]
-            # nonlinear part of the coupling (the linear part is in Ad)
-            xo = X[2 * (1 - i)] / travel
-            cnl = 0.0
-            pw = xo
-            for p in range(coup_nl.shape[1]):
-                pw *= xo
-                cnl += coup_nl[i, p] * pw
-            u[i] = acc + pert[k, i] + travel * cnl
-        out_x[k, 0] = X[0]
-        out_x[k, 1] = X[2]
-        out_y[k, 0] = y_meas[0]
-        out_y[k, 1] = y_meas[1]
-        out_vc[k, 0] = v_cmd[0]
-        out_vc[k, 1] = v_cmd[1]
-        out_va[k, 0] = v_amp[0]
-        out_va[k, 1] = v_amp[1]
-        for j in range(log.shape[0]):
-            out_log[k, j] = log[j]
-        Xn = Ad @ X + Bd @ u
-        for j in range(4):
-            if not np.isfinite(Xn[j]):
-                return k + 1
-        X = Xn
-    return N
-
-
-@njit(cache=True)
-def _voltage_only_step(p, s, t, y_meas, ref, v_out, log):
-    v_out[0] = 0.0
-    v_out[1] = 0.0
-
-
+# ---------------------------------------------------------------- the loop (kernel: piezodesign.kernels.simulator)
 class _VoltageOnly:
     """No controller: the reference's voltage override, 0 V where it has none."""
 
-    kernel = staticmethod(_voltage_only_step)
+    kernel = staticmethod(voltage_only_step)
     log_names = ()
     name = "voltage drive"
 
@@ -244,7 +266,29 @@ def _advanced(model, ramp, v_hold, hold=50):
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """What one run recorded, sample by sample (positions um, voltages V)."""
+    """What one run recorded, sample by sample (positions um, voltages V).
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (N,)
+        Times.
+    x_um, y_meas_um : ndarray, shape (N, 2)
+        True and measured positions.
+    ref_um : ndarray, shape (N, 2, 3)
+        Reference position, velocity, acceleration.
+    v_cmd_V, v_applied_V : ndarray, shape (N, 2)
+        Controller output and amplifier output.
+    log : ndarray, shape (N, L)
+        The controller's internal signals.
+    log_names : tuple of str
+        Their names.
+    controlled : (bool, bool)
+        Which axes the controller drives.
+    reference, controller : str
+        Names of the reference and the controller.
+    meta : dict
+        ``dt_s``, ``seed`` and the reference's description.
+    """
 
     t_s: np.ndarray
     x_um: np.ndarray          # true positions (N, 2)
@@ -261,15 +305,40 @@ class SimulationResult:
 
     @property
     def error_um(self):
-        """Tracking error ``x - x_d`` (N, 2) on the true position."""
+        """Tracking error ``x - x_d`` on the true position.
+
+        Returns
+        -------
+        ndarray, shape (N, 2)
+        """
         return self.x_um - self.ref_um[:, :, 0]
 
     def signal(self, name):
-        """One of the controller's logged signals by name."""
+        """One of the controller's logged signals by name.
+
+        Parameters
+        ----------
+        name : str
+            One of :attr:`log_names`.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+        """
         return self.log[:, self.log_names.index(name)]
 
     def metrics(self, settle_s=0.0):
-        """:func:`tracking_metrics` of this run."""
+        """:func:`tracking_metrics` of this run.
+
+        Parameters
+        ----------
+        settle_s : float
+            Samples before this time are left out.
+
+        Returns
+        -------
+        dict
+        """
         return tracking_metrics(self, settle_s)
 
 
@@ -278,6 +347,24 @@ def tracking_metrics(result, settle_s=0.0):
 
     Chattering is the total variation of the commanded voltage per second (V/s);
     ``max_dv_V`` is its largest change in one period.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    settle_s : float
+        Samples before this time are left out.
+
+    Returns
+    -------
+    dict
+        Per controlled axis (``"x"``, ``"y"``): ``rms_um``, ``max_um``,
+        ``chatter_v_per_s``, ``max_dv_V``.
+
+    Raises
+    ------
+    ConfigError
+        When ``settle_s`` leaves no samples.
     """
     sel = result.t_s >= settle_s
     if not np.any(sel):
@@ -323,12 +410,14 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
 
     Raises
     ------
+    ConfigError
+        For a non-positive duration, a controller at another control period, a
+        voltage-only run without a voltage override, or an unknown ``start``.
     SimulationError
         When the state becomes non-finite; ``err.partial`` holds the samples so far.
     """
     dt = stage.control_period_s
-    if not (np.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"duration_s must be positive and finite, got {duration_s!r}")
+    duration_s = number("duration_s", duration_s, positive=True)
     if controller is None:
         if reference.voltage is None:
             raise ConfigError("controller=None needs a reference with a voltage override")
@@ -370,9 +459,9 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     cp, cs = controller.setup(y0_um=tuple(y0))  # its inverse starts as the stage did
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
-    done = _loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
-                 Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
-                 stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
+    done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
+                           Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
+                           stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
     controlled = tuple(bool(np.all(np.isnan(v_override[:, i]))) for i in range(2))
     result = SimulationResult(t[:done], *(o[:done] for o in out[:2]), ref[:done],
                               *(o[:done] for o in out[2:]), log[:done], tuple(controller.log_names),
