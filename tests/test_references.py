@@ -24,9 +24,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from piezodesign.controllers import smc_design
-from piezodesign.controllers.rbf import SubNetwork, fit_offline, rbf_activations
+from piezodesign.controllers.rbf import SubNetwork, fit_offline
+from piezodesign.kernels.rbf import rbf_activations
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
-from piezodesign.hysteresis.model import (PrandtlIshlinskii, hyst_evaluate, hyst_invert, hyst_step)
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.kernels.hysteresis import hyst_evaluate, hyst_invert, hyst_step
 from piezodesign.stage.plant import axis_model, p615_like
 
 # python-control warns that it computes these loops' margins on a frequency grid, and scipy
