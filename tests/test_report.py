@@ -1,8 +1,8 @@
 """The paper report: pages, metadata, the metrics file, printed numbers, determinism, atomic writes.
 
-The whole report is built once for the module (``built``); at the same time a second,
-independent process builds it again with the same SOURCE_DATE_EPOCH, for the determinism
-check (two cores: the two builds run side by side).  The other tests reuse the built
+The whole report is built once per session (``built``, tests/conftest.py, shared with the
+golden metrics test); at the same time a second, independent process builds it again with
+the same SOURCE_DATE_EPOCH, for the determinism check.  The other tests reuse the built
 report, its data, or monkeypatch the pipeline, so that nothing else runs the study.
 """
 
@@ -16,7 +16,6 @@ import re
 import shutil
 import subprocess
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -26,7 +25,6 @@ from piezodesign.cli import report as report_cli
 from piezodesign.study import report
 from piezodesign.errors import ConfigError, DataError
 
-EPOCH = 1_700_000_000                     # 2023-11-14 22:13:20 UTC
 PDFTOTEXT = shutil.which("pdftotext")
 need_pdftotext = pytest.mark.skipif(PDFTOTEXT is None, reason="pdftotext (poppler-utils) is not installed")
 
@@ -36,45 +34,6 @@ SECTIONS = ("Summary", "1. The stage", "2. The linearised model", "3. Hysteresis
             "7. The effect of axis coupling (Fig. 3)", "(Fig. 11)", "(Fig. 12)", "(Fig. 13)", "(Fig. 14)",
             "(Fig. 16)", "(Fig. 17)", "(Fig. 18)", "(Fig. 19)", "(Fig. 20)", "11. Every controller on every task",
             "12. Ablation")
-
-_TWIN = """
-import sys
-from piezodesign.study.report import build_report
-r = build_report(out=sys.argv[1], quiet=True)
-print(r.n_pages)
-"""
-
-
-@dataclass
-class Built:
-    result: object
-    data: object
-    twin_pdf: Path
-    twin_returncode: int
-    twin_stderr: str
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report")
-    twin = tmp_path_factory.mktemp("twin") / "paper_report.pdf"
-    env = {**os.environ, "SOURCE_DATE_EPOCH": str(EPOCH), "MPLBACKEND": "Agg"}
-    proc = subprocess.Popen([sys.executable, "-c", _TWIN, str(twin)], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    captured = {}
-    compute = report.compute_report
-
-    def keep(*a, **kw):
-        captured["data"] = compute(*a, **kw)
-        return captured["data"]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("SOURCE_DATE_EPOCH", str(EPOCH))
-        mp.setattr(report, "compute_report", keep)
-        result = report.build_report(out=out / "paper_report.pdf", quiet=True)
-    _, err = proc.communicate(timeout=900)
-    return Built(result, captured["data"], twin, proc.returncode, err)
-
 
 def _page_count(pdf_bytes):
     """Page objects in the file (``/Type /Page``, not ``/Pages``): matplotlib leaves them uncompressed."""
