@@ -17,6 +17,7 @@ from piezodesign.io.artefacts import save_controller
 from piezodesign.io.config import load_config
 from piezodesign.errors import PiezoDesignError
 from piezodesign.study.experiments import controllers_of, design_study
+from piezodesign.study.registry import REGISTRY
 from piezodesign.io.files import safe_output_path
 from piezodesign.study.report import build_report
 
@@ -34,9 +35,10 @@ def main():
     try:
         stage, spec = load_config(args.config)
         study = design_study(stage, spec)
-        for name, c in controllers_of(study).items():
-            if name in ("SMC+RBF", "PD", "PI"):
-                save_controller(c, safe_output_path(out, name.lower().replace("+", "_") + ".json"))
+        controllers = controllers_of(study)
+        for entry in REGISTRY:
+            if entry.artefact:
+                save_controller(controllers[entry.label], safe_output_path(out, entry.artefact))
         for a in study.axes:
             print(a.bound.table(), end="\n\n")
         report = build_report(args.config, "report.pdf", out_dir=out, tasks=args.task,

@@ -13,20 +13,16 @@ import json
 import math
 import os
 import re
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from pypdf import PdfReader
 
 from piezodesign.io import files as fileio
 from piezodesign.cli import report as report_cli
 from piezodesign.study import report
 from piezodesign.errors import ConfigError, DataError
 
-PDFTOTEXT = shutil.which("pdftotext")
-need_pdftotext = pytest.mark.skipif(PDFTOTEXT is None, reason="pdftotext (poppler-utils) is not installed")
 
 SECTIONS = ("Summary", "1. The stage", "2. The linearised model", "3. Hysteresis identification on the simulated",
             "3. Hysteresis identification on measured data", "4. Inverse feedforward alone",
@@ -46,9 +42,9 @@ def _info(pdf_bytes, key):
     return re.sub(rb"\\(.)", rb"\1", m.group(1)).decode("latin-1")
 
 
-def _pdf_text(path, page=None):
-    cmd = [PDFTOTEXT, "-layout"] + (["-f", str(page), "-l", str(page)] if page else []) + [str(path), "-"]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+def _pdf_text(path, page):
+    """The text of one page (1-based), extracted with pypdf (the test extras)."""
+    out = PdfReader(str(path)).pages[page - 1].extract_text()
     return out.replace("\u2212", "-")
 
 
@@ -67,7 +63,6 @@ def test_page_count_and_titles(built):
 
 
 @pytest.mark.slow
-@need_pdftotext
 def test_every_page_shows_its_title(built):
     for k, title in enumerate(built.result.pages, start=1):
         text = " ".join(_pdf_text(built.result.pdf_path, k).split())
@@ -131,7 +126,9 @@ def test_metrics_file_schema(built):
             assert c["sense"] in (">", "<") and isinstance(c["ok"], bool)
         assert s["bound_um"] == pytest.approx(s["perturbation"]["total_um"] + s["delta_eps_um"])
         assert s["eta2_um"] == s["checks"][0]["value"]
-        assert M["stability"]["lyapunov"][a]["ok"] in (True, False)
+        lyapunov = M["stability"]["lyapunov"][a]
+        assert lyapunov["ok"] is (lyapunov["n_increasing"] == 0)     # ok: V never increased outside the layer
+        assert 0 <= lyapunov["n_increasing"] <= lyapunov["n_outside"]
     dbo = M["identification"]["dbo"]
     assert isinstance(dbo["available"], bool)
     assert ("classical" in dbo and "asymmetric" in dbo) if dbo["available"] else isinstance(dbo["skipped"], str)
@@ -178,7 +175,6 @@ def test_printed_numbers_are_formatted_from_the_metrics_file(built):
 
 
 @pytest.mark.slow
-@need_pdftotext
 def test_printed_numbers_appear_on_their_pages(built):
     r = built.result
     texts = {t: _pdf_text(r.pdf_path, k) for k, t in enumerate(r.pages, start=1)}
@@ -223,9 +219,8 @@ def test_a_failed_run_leaves_the_earlier_report_untouched(built, tmp_path, monke
     first = report.render_report(data, pdf, js)
     assert first.metrics["identification"]["dbo"]["available"] is False
     assert "skipped" in first.metrics["identification"]["dbo"]["skipped"]
-    if PDFTOTEXT:
-        k = next(i for i, t in enumerate(first.pages, 1) if t.startswith("3. Hysteresis identification on measured"))
-        assert "Skipped: the DBO data folder was not found" in " ".join(_pdf_text(pdf, k).split())
+    k = next(i for i, t in enumerate(first.pages, 1) if t.startswith("3. Hysteresis identification on measured"))
+    assert "Skipped: the DBO data folder was not found" in " ".join(_pdf_text(pdf, k).split())
     before = (pdf.read_bytes(), js.read_bytes())
 
     # a later step raises: drawing the comparison page, after most pages are done

@@ -57,7 +57,7 @@ def test_model_based_smc_with_exact_parameters_gives_closed_loop_13():
 
 
 def test_the_papers_coupling_sign_breaks_closed_loop_13():
-    # reading note 2: with +C_i in G (as printed) the coupling is doubled instead of cancelled
+    # the sign of the coupling in G: with +C_i (as printed in the paper) the coupling is doubled instead of cancelled
     st, r_ok, w, eta = _model_based_run(+1.0)
     _, r_bad, _, _ = _model_based_run(-1.0)
     late = r_ok.t_s > 0.3
@@ -111,7 +111,7 @@ def test_the_network_matters(runs, task):
 
 @pytest.mark.slow
 def test_the_papers_gains_as_written_do_not_transfer(runs):
-    # reading note 4: Table 1 in the authors' dSPACE units; on this stage the loop goes unstable
+    # Table 1 is in the internal units of the authors' dSPACE model; on this stage the loop goes unstable
     r, m = runs["SMC+RBF paper gains", "sine_y_driven"]
     assert m["x"]["rms_um"] > 10.0
     assert np.max(np.abs(r.v_cmd_V[:, 0])) > 1e3     # the command runs away; the amplifier clips

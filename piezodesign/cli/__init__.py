@@ -22,7 +22,18 @@ SUBCOMMANDS = (identify, validate, design, simulate, report)
 
 
 def main(argv=None) -> int:
-    """Run the command line; return the exit code."""
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit code: 0 success, 1 a check failed, 2 bad input.
+    """
     parser = _parser()
     try:
         args = parser.parse_args(argv)

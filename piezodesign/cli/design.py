@@ -25,7 +25,18 @@ example:
 
 
 def add_parser(subparsers):
-    """Add the subcommand to an ``argparse`` subparsers object; return its parser."""
+    """Add the ``design`` subcommand.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The subcommand's parser.
+    """
     p = subparsers.add_parser("design", help="identify a stage and write tuned controllers (SMC+RBF, PD, PI)",
                               description=HELP, epilog=EXAMPLE,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -39,14 +50,31 @@ def add_parser(subparsers):
 
 
 def run(args):
-    """Run the subcommand; return the exit code."""
+    """Run ``piezodesign design``: design, write the artefacts and design.json, print a summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments (``config``, ``out``, ``json``).
+
+    Returns
+    -------
+    int
+        0 when every stability condition holds, 1 when one fails.
+
+    Raises
+    ------
+    PiezoDesignError
+        For a bad config file or output folder.
+    """
     from piezodesign.io.artefacts import save_controller
     from piezodesign.study.experiments import controllers_of, design_study
-    stage, spec = stage_and_spec(args.config)
+    from piezodesign.study.registry import REGISTRY
+    stage, spec, _ = stage_and_spec(args.config)
     study = design_study(stage, spec)
     ctrls = controllers_of(study)
     out = Path(args.out)
-    files = {"smc_rbf.json": ctrls["SMC+RBF"], "pd.json": ctrls["PD"], "pi.json": ctrls["PI"]}
+    files = {e.artefact: ctrls[e.label] for e in REGISTRY if e.artefact}
     for name, c in files.items():
         save_controller(c, fileio.safe_output_path(out, name))
     summary = {"command": "design", "config": args.config, "out": str(out),

@@ -9,7 +9,7 @@ from piezodesign.cli.common import EXIT_OK
 from piezodesign.errors import DataError
 from piezodesign.io import files as fileio
 from piezodesign.study.experiments import TASKS
-from piezodesign.study.report import DEFAULT_OUT, build_report
+from piezodesign.study.report import DEFAULT_OUT, VERDICTS, build_report
 
 HELP = """\
 Run the paper's study on a stage and write a multi-page PDF report with a metrics file
@@ -34,7 +34,18 @@ examples:
 
 
 def add_parser(subparsers):
-    """Add the ``report`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    """Add the ``report`` subcommand.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The subcommand's parser.
+    """
     p = subparsers.add_parser("report", help="build the paper report (PDF) and its metrics (JSON)",
                               description=HELP, epilog=EXAMPLE,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -56,7 +67,26 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    """Run the subcommand: 0 when the report is written (errors raise PiezoDesignError)."""
+    """Run ``piezodesign report``: build the report and print where it went and its summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments (``config``, ``out``, ``data``, ``task``, ``no_ablation``,
+        ``quiet``, ``json``).
+
+    Returns
+    -------
+    int
+        0 when the report is written.
+
+    Raises
+    ------
+    DataError
+        When ``--data`` is not a folder, or for a refused output name.
+    PiezoDesignError
+        For any other bad input (config file, task, ``SOURCE_DATE_EPOCH``).
+    """
     if args.data is not None and not Path(args.data).is_dir():
         raise DataError(f"--data {args.data}: not a folder")
     r = build_report(args.config, args.out, tasks=args.task, dbo_dir=args.data,
@@ -71,6 +101,5 @@ def run(args) -> int:
         print(f"summary: {S['n_agree']} agree with the paper, {S['n_differ']} differ, "
               f"{S['n_not_judged']} not judged")
         for s in S["statements"]:
-            tag = {True: "agrees ", False: "differs", None: "n/j    "}[s["agrees"]]
-            print(f"  [{tag}] {s['paper']}")
+            print(f"  [{VERDICTS[s['agrees']].short}] {s['paper']}")
     return EXIT_OK

@@ -27,7 +27,18 @@ example:
 
 
 def add_parser(subparsers):
-    """Add the subcommand to an ``argparse`` subparsers object; return its parser."""
+    """Add the ``simulate`` subcommand.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The subcommand's parser.
+    """
     p = subparsers.add_parser("simulate", help="run one experiment of the paper with one controller",
                               description=HELP, epilog=EXAMPLE,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -50,17 +61,37 @@ def add_parser(subparsers):
 
 
 def run(args):
-    """Run the subcommand; return the exit code."""
+    """Run ``piezodesign simulate``: one task with one controller; print or write its metrics.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments (``config``, ``task``, ``controller`` or ``controller_file``,
+        ``out``, ``every``, ``json``).
+
+    Returns
+    -------
+    int
+        0.
+
+    Raises
+    ------
+    DataError
+        For ``--every`` below 1 or an ``-o`` name not ending in .json or .csv.
+    PiezoDesignError
+        For a bad config file or controller artefact.
+    """
     import numpy as np
     from piezodesign.io.artefacts import load_controller
-    from piezodesign.study.experiments import controllers_of, design_study, run_task
+    from piezodesign.study.experiments import design_study, run_task
+    from piezodesign.study.registry import entry
     if args.every < 1:
         raise DataError(f"--every must be a positive integer, got {args.every}")
-    stage, spec = stage_and_spec(args.config)
+    stage, spec, _ = stage_and_spec(args.config)
     if args.controller_file:
         controller = load_controller(args.controller_file)
     else:
-        controller = controllers_of(design_study(stage, spec))[CONTROLLER_IDS[args.controller]]
+        controller = entry(args.controller).factory(design_study(stage, spec))
     res, metrics = run_task(stage, controller, args.task, seed=spec.seed)
     summary = {"command": "simulate", "config": args.config, "task": args.task,
                "controller": controller.name, "metrics": metrics}

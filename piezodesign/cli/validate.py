@@ -32,7 +32,18 @@ example:
 
 
 def add_parser(subparsers):
-    """Add the subcommand to an ``argparse`` subparsers object; return its parser."""
+    """Add the ``validate`` subcommand.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The subcommand's parser.
+    """
     p = subparsers.add_parser("validate", help="check a stage's SMC+RBF design against its stability conditions",
                               description=HELP, epilog=EXAMPLE,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -46,7 +57,23 @@ def add_parser(subparsers):
 
 
 def run(args):
-    """Run the subcommand; return the exit code."""
+    """Run ``piezodesign validate``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments.
+
+    Returns
+    -------
+    int
+        0 when every check holds, 1 when one fails.
+
+    Raises
+    ------
+    PiezoDesignError
+        For bad input.
+    """
     from piezodesign.io.config import load_config
     from piezodesign.study.experiments import design_study, validate_study
     stage, spec = load_config(args.config)

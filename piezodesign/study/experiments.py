@@ -1,7 +1,8 @@
 """The paper's experiments as data, run on the simulated stage.
 
-The pipeline of the paper, on a stage whose "true" hysteresis, creep, coupling, noise
-and delay differ from what the controllers are designed with (reading note 8):
+The pipeline of the paper, on a simulated stage standing in for the authors' rig: its
+"true" hysteresis, creep, coupling, noise and delay differ from the models the
+controllers are designed with, and the design only sees what it identifies on the stage:
 
 1. identify each axis' hysteresis on the stage from the Fig. 9 input followed by minor
    loops, validated on other minor loops (:func:`identify_hysteresis_on_stage`);
@@ -19,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-import control
 import numpy as np
 
 from piezodesign.io.data import Measurement
@@ -28,22 +28,29 @@ from piezodesign.stage.dynamics_fit import excite_stage, fit_dynamics
 from piezodesign.errors import ConfigError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
-from piezodesign.controllers.pid import PID
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
-from piezodesign.controllers.smc import SlidingModeController
-from piezodesign.controllers.smc_design import OperatingSet, design_smc, paper_gains
+from piezodesign.controllers.smc_design import OperatingSet, design_smc
 from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
-from piezodesign.controllers.tuning import best_pd, tune_pi
+from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
            "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "design_study",
-           "controllers_of", "run_task", "CONTROLLERS", "Validation", "validate_study",
+           "controllers_of", "run_task", "CONTROLLERS", "stage_and_spec", "DEFAULT_STAGE_SOURCE", "Validation", "validate_study",
            "Comparison", "compare"]
 
 
 @dataclass(frozen=True)
 class Task:
-    """One experiment of the paper: a reference, how long to run, when to start measuring."""
+    """One experiment of the paper: a reference, how long to run, when to start measuring.
+
+    Parameters
+    ----------
+    title : str
+    reference : callable
+        Returns the task's :class:`~piezodesign.stage.simulate.Reference`.
+    duration_s, settle_s : float
+        Run length; the first ``settle_s`` are not measured.
+    """
 
     title: str
     reference: object
@@ -62,8 +69,41 @@ TASKS = {
                    3 * 2 * np.pi, 2 * np.pi),
 }
 
-#: The controllers of the comparison, in report order.
-CONTROLLERS = ("SMC+RBF", "SMC alone", "SMC+RBF paper gains", "PD", "PI")
+#: The controllers of the comparison, in report order (labels of :mod:`piezodesign.study.registry`).
+CONTROLLERS = registry.LABELS
+
+#: What the report and the metrics say the default stage is.
+DEFAULT_STAGE_SOURCE = "default P-615-like stage (piezodesign.stage.plant.p615_like)"
+
+
+def stage_and_spec(config=None):
+    """The stage and design specification of a TOML file, or the default ones.
+
+    Parameters
+    ----------
+    config : str or path-like, optional
+        A stage TOML file (:func:`piezodesign.io.config.load_config`); None or empty: the
+        P-615-like default stage (:func:`piezodesign.stage.plant.p615_like`) and the default
+        :class:`~piezodesign.controllers.spec.DesignSpec`.
+
+    Returns
+    -------
+    stage : Stage
+    spec : DesignSpec
+    source : str
+        Where the stage comes from: the file name, or :data:`DEFAULT_STAGE_SOURCE`.
+
+    Raises
+    ------
+    ConfigError, DataError
+        As :func:`piezodesign.io.config.load_config` does for a bad file.
+    """
+    from piezodesign.io.config import load_config
+    from piezodesign.stage.plant import p615_like
+    if not config:
+        return p615_like(), DesignSpec(), DEFAULT_STAGE_SOURCE
+    stage, spec = load_config(config)
+    return stage, spec, str(config)
 
 
 #: Identification input: two periods of Fig. 9 (0-100 V triangle, 0.125 Hz), minor loops
@@ -84,6 +124,25 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
     feedback then sees as a 2.8x gain error; with the minor loops the small-signal gain
     through the inverse comes out at 1.0.  Loading slopes are kept above
     ``min_slope_fraction`` of the mean slope.
+
+    Parameters
+    ----------
+    stage : Stage
+    axis : int
+        0 (X) or 1 (Y).
+    kind : str
+        Model kind (``"asymmetric"`` or ``"classical"``).
+    n_operators : int
+    decimate : int
+        Keep every ``decimate``-th sample of the simulated record.
+    seed : int
+        Noise seed of the run.
+    min_slope_fraction : float
+
+    Returns
+    -------
+    IdentificationResult
+        What :func:`piezodesign.hysteresis.identification.fit_hysteresis` returns.
     """
     ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
     res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
@@ -106,6 +165,20 @@ def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 
     stage's history (cycled, back at 0 V, ramped to the operating voltage).  Returns the
     fits, one per operating voltage: their spread in gain is the gain uncertainty the
     feedback must tolerate (the inverse is exact only where the model is).
+
+    Parameters
+    ----------
+    stage : Stage
+    model : PrandtlIshlinskii
+        The identified hysteresis model of this axis.
+    axis : int
+    seed : int
+    operating_V : sequence of float
+
+    Returns
+    -------
+    tuple of DynamicsFit
+        One per operating voltage.
     """
     hp = model.pack()
     fits = []
@@ -124,8 +197,22 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
     other driven slowly over 0-100 V and back.
 
     Fits ``x_i - x_i(0) = L sum_p a_p (x_j / L)^p - L sum_p a_p (x_j(0) / L)^p + b t``
-    (the ``b t`` term takes up this axis' creep at constant voltage).  Returns
-    ``(coefficients a_1..a_order, fit RMS in um)``.
+    (the ``b t`` term takes up this axis' creep at constant voltage).
+
+    Parameters
+    ----------
+    stage : Stage
+    axis : int
+    order : int
+        Polynomial order of the coupling.
+    seed : int
+
+    Returns
+    -------
+    coefficients : tuple of float
+        ``a_1..a_order``.
+    rms_um : float
+        RMS of the fit residual.
     """
     j = 1 - axis
     ref, knots = voltage_path((0, 100, 0), 25.0, axes=(j == 0, j == 1))
@@ -145,7 +232,24 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
 
 @dataclass(frozen=True)
 class AxisDesign:
-    """Everything designed for one axis."""
+    """Everything identified and designed for one axis.
+
+    Parameters
+    ----------
+    identification : IdentificationResult
+    dynamics : DynamicsFit
+        The fit at the middle operating voltage.
+    dynamics_fits : tuple of DynamicsFit
+    coupling : tuple of float
+    coupling_fit_rms_um : float
+    smc : SMCDesign
+    network_fit : object
+        The offline network fit of ``G`` (weights ``W*``, ``delta_eps``).
+    bound : object
+        The stability conditions (:func:`~piezodesign.controllers.stability.check_design`).
+    visited : tuple of ndarray
+        The network inputs over every task.
+    """
 
     identification: object
     dynamics: object
@@ -160,7 +264,14 @@ class AxisDesign:
 
 @dataclass(frozen=True)
 class StudyDesign:
-    """The identified models and designed controllers of both axes."""
+    """The identified models and designed controllers of both axes.
+
+    Parameters
+    ----------
+    stage : Stage
+    axes : tuple of AxisDesign
+    spec : DesignSpec
+    """
 
     stage: object
     axes: tuple
@@ -195,6 +306,15 @@ def design_study(stage, spec=None):
     small-signal gain through the inverse, and the coupling; the stage's own parameters
     are never read, except its control period, delay and amplifier range, which a user
     knows.
+
+    Parameters
+    ----------
+    stage : Stage
+    spec : DesignSpec, optional
+
+    Returns
+    -------
+    StudyDesign
     """
     spec = DesignSpec() if spec is None else spec
     axes = []
@@ -235,49 +355,55 @@ def design_study(stage, spec=None):
     return StudyDesign(stage, tuple(axes), spec)
 
 
-def controllers_of(design):
-    """The controllers of the comparison, by name (:data:`CONTROLLERS`).
+def controllers_of(design, names=None):
+    """New controllers of the comparison for a study, by label (:data:`CONTROLLERS`).
 
-    ``"SMC+RBF"`` starts its weights at the offline fit ``W*`` of the identified ``G``
-    (the fit that gives ``delta_eps``), not at zero as the paper does: from zero, on the
-    default stage, this design reached 0.43-0.52 um RMS on the sine task and went
-    unstable on the multisine and circle tasks during the learning transient.
+    The controllers and their factories are those of :mod:`piezodesign.study.registry`.
+    ``"SMC+RBF"`` starts its weights at the offline fit ``W*`` of the identified ``G``, not
+    at zero as the paper does (:func:`piezodesign.study.registry.smc_rbf` says why);
     ``"SMC+RBF paper gains"`` (Table 1 as written) starts at zero.
+
+    Parameters
+    ----------
+    design : StudyDesign
+    names : sequence of str, optional
+        Labels to build (default all, in report order).
+
+    Returns
+    -------
+    dict
+        ``{label: controller}``.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown label.
     """
-    st = design.stage
-    dt = st.control_period_s
-    models = design.models
-    vr = (st.v_min_V, st.v_max_V)
-    g = tuple(a.smc.gains for a in design.axes)
-    W = np.stack([a.network_fit.weights for a in design.axes])
-    mass = tuple(1.0 / (2 * np.pi * a.dynamics.natural_freq_Hz) ** 2 for a in design.axes)
-    out = {
-        "SMC+RBF": SlidingModeController(models, g, dt, vr, "SMC+RBF", initial_weights=W,
-                                         reference_weights=W, lyapunov_mass_s2=mass),
-        "SMC alone": SlidingModeController(models, tuple(x.with_options(use_rbf=False) for x in g), dt, vr,
-                                           "SMC alone", lyapunov_mass_s2=mass),
-        "SMC+RBF paper gains": SlidingModeController(
-            models, tuple(paper_gains(x.nets) for x in g), dt, vr, "SMC+RBF paper gains",
-            lyapunov_mass_s2=mass),
-    }
-    # PD and PI comparators tuned on the same identified dynamics and worst-case gain
-    pd, pi = [], []
-    for i, a in enumerate(design.axes):
-        w = 2 * np.pi * a.dynamics.natural_freq_Hz
-        g = a.smc.gain
-        G = control.tf([g * w * w], [1.0, 2 * a.dynamics.damping_ratio * w, w * w])
-        spec = design.spec
-        pd.append(best_pd(G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
-                          dt_s=dt, delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains)
-        pi.append(tune_pi(G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=2.0, dt_s=dt,
-                          delay_samples=st.delay_samples, name=f"PI_{'xy'[i]}").gains)
-    out["PD"] = PID.for_stage(st, models, tuple(pd), name="PD")
-    out["PI"] = PID.for_stage(st, models, tuple(pi), name="PI")
-    return out
+    return registry.build(design, names)
 
 
 def run_task(stage, controller, task, seed=0):
-    """Run one task (an id of :data:`TASKS`) on ``stage``; returns ``(result, metrics)`` after its settle time."""
+    """Run one task on ``stage``.
+
+    Parameters
+    ----------
+    stage : Stage
+    controller : Controller
+    task : str
+        An id of :data:`TASKS`.
+    seed : int
+
+    Returns
+    -------
+    result : SimulationResult
+    metrics : dict
+        Per axis, measured after the task's settle time.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown task.
+    """
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
     t = TASKS[task]
@@ -287,7 +413,15 @@ def run_task(stage, controller, task, seed=0):
 
 @dataclass(frozen=True)
 class Validation:
-    """Every stability condition of a study's SMC+RBF design, and the Lyapunov check."""
+    """Every stability condition of a study's SMC+RBF design, and the Lyapunov check.
+
+    Parameters
+    ----------
+    study : StudyDesign
+    task : str
+    lyapunov : tuple of (axis name, LyapunovCheck)
+    metrics : dict
+    """
 
     study: StudyDesign
     task: str
@@ -321,9 +455,19 @@ class Validation:
 
 
 def validate_study(study, task="circle"):
-    """Check the design's conditions, and the Lyapunov function along one simulated task."""
+    """Check the design's conditions, and the Lyapunov function along one simulated task.
+
+    Parameters
+    ----------
+    study : StudyDesign
+    task : str
+
+    Returns
+    -------
+    Validation
+    """
     from piezodesign.controllers.stability import lyapunov_check
-    c = controllers_of(study)["SMC+RBF"]
+    c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     res, metrics = run_task(study.stage, c, task, seed=study.spec.seed)
     checks = []
     for i, name in enumerate("xy"):
@@ -336,7 +480,14 @@ def validate_study(study, task="circle"):
 
 @dataclass(frozen=True)
 class Comparison:
-    """Every controller on every task: the runs and their metrics."""
+    """Every controller on every task: the runs and their metrics.
+
+    Parameters
+    ----------
+    rows : tuple of (controller, task, axis, metrics dict)
+    results : dict
+        ``(controller, task) -> SimulationResult``.
+    """
 
     rows: tuple      # (controller, task, axis, metrics dict)
     results: dict    # (controller, task) -> SimulationResult
@@ -359,9 +510,23 @@ class Comparison:
 
 
 def compare(study, tasks=None, names=CONTROLLERS, seed=0):
-    """Run every controller in ``names`` on every task (ids of :data:`TASKS`)."""
+    """Run every controller in ``names`` on every task.
+
+    Parameters
+    ----------
+    study : StudyDesign
+    tasks : sequence of str, optional
+        Ids of :data:`TASKS` (default all).
+    names : sequence of str
+        Controller labels (default :data:`CONTROLLERS`).
+    seed : int
+
+    Returns
+    -------
+    Comparison
+    """
     tasks = list(TASKS) if tasks is None else list(tasks)
-    ctrls = controllers_of(study)
+    ctrls = controllers_of(study, names)
     rows, results = [], {}
     for name in names:
         for task in tasks:

@@ -1,0 +1,243 @@
+"""The controllers of the comparison: one registry of id, label, factory and artefact file name.
+
+Every part that lists the controllers reads it from here: the experiments
+(:data:`piezodesign.study.experiments.CONTROLLERS`, :func:`~piezodesign.study.experiments.controllers_of`),
+the report (its tables, in registry order), and the command line (``piezodesign simulate
+--controller ID``, the artefacts ``piezodesign design`` writes).
+
+Each factory takes a :class:`~piezodesign.study.experiments.StudyDesign` (the identified
+models and designed gains of both axes) and returns a new controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import control
+import numpy as np
+
+from piezodesign.controllers.pid import PID
+from piezodesign.controllers.smc import SlidingModeController
+from piezodesign.controllers.smc_design import paper_gains
+from piezodesign.controllers.tuning import best_pd, tune_pi
+from piezodesign.errors import ConfigError
+
+__all__ = ["ControllerEntry", "REGISTRY", "LABELS", "IDS", "entry", "entry_by_label", "build"]
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """One controller of the comparison.
+
+    Parameters
+    ----------
+    id : str
+        Command-line id (``piezodesign simulate --controller ID``).
+    label : str
+        Name in the experiments, the report and the metrics file.
+    factory : callable
+        ``factory(study) -> Controller``, from a :class:`~piezodesign.study.experiments.StudyDesign`.
+    artefact : str or None
+        File name of its artefact written by ``piezodesign design``; None: not written.
+    """
+
+    id: str
+    label: str
+    factory: Callable
+    artefact: str | None = None
+
+
+def _voltage_range(study):
+    return (study.stage.v_min_V, study.stage.v_max_V)
+
+
+def _lyapunov_mass(study):
+    """``1 / w_n^2`` per axis (the mass of the per-unit-stiffness plant)."""
+    return tuple(1.0 / (2 * np.pi * a.dynamics.natural_freq_Hz) ** 2 for a in study.axes)
+
+
+def smc_rbf(study):
+    """SMC+RBF as designed, its networks starting at the offline fit ``W*``.
+
+    The weights start at the offline fit ``W*`` of the identified ``G`` (the fit that gives
+    ``delta_eps``), not at zero as the paper does: from zero, on the default stage, this
+    design reached 0.43-0.52 um RMS on the sine task and went unstable on the multisine and
+    circle tasks during the learning transient.
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    SlidingModeController
+    """
+    weights = np.stack([a.network_fit.weights for a in study.axes])
+    return SlidingModeController(study.models, tuple(a.smc.gains for a in study.axes),
+                                 study.stage.control_period_s, _voltage_range(study), "SMC+RBF",
+                                 initial_weights=weights, reference_weights=weights,
+                                 lyapunov_mass_s2=_lyapunov_mass(study))
+
+
+def smc_alone(study):
+    """The designed sliding-mode controller without the networks (``use_rbf`` off; Fig. 12).
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    SlidingModeController
+    """
+    gains = tuple(a.smc.gains.with_options(use_rbf=False) for a in study.axes)
+    return SlidingModeController(study.models, gains, study.stage.control_period_s, _voltage_range(study),
+                                 "SMC alone", lyapunov_mass_s2=_lyapunov_mass(study))
+
+
+def smc_rbf_paper_gains(study):
+    """SMC+RBF with the paper's Table 1 as written (:func:`~piezodesign.controllers.smc_design.paper_gains`),
+    networks starting at zero.
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    SlidingModeController
+    """
+    gains = tuple(paper_gains(a.smc.gains.nets) for a in study.axes)
+    return SlidingModeController(study.models, gains, study.stage.control_period_s, _voltage_range(study),
+                                 "SMC+RBF paper gains", lyapunov_mass_s2=_lyapunov_mass(study))
+
+
+def _axis_plant(axis_design):
+    """The identified second-order dynamics times the largest small-signal gain, as a transfer function."""
+    w = 2 * np.pi * axis_design.dynamics.natural_freq_Hz
+    gain = axis_design.smc.gain
+    return control.tf([gain * w * w], [1.0, 2 * axis_design.dynamics.damping_ratio * w, w * w])
+
+
+def pd(study):
+    """PD with inverse feedforward, tuned with python-control on the identified dynamics
+    (:func:`~piezodesign.controllers.tuning.best_pd`).
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    PID
+    """
+    st, spec = study.stage, study.spec
+    gains = tuple(best_pd(_axis_plant(a), gain_margin_dB=spec.gain_margin_dB,
+                          phase_margin_deg=spec.phase_margin_deg, dt_s=st.control_period_s,
+                          delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains
+                  for i, a in enumerate(study.axes))
+    return PID.for_stage(st, study.models, gains, name="PD")
+
+
+def pi(study):
+    """PI with inverse feedforward, tuned by crossover and gain margin / peak sensitivity
+    (:func:`~piezodesign.controllers.tuning.tune_pi`).
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    PID
+    """
+    st, spec = study.stage, study.spec
+    gains = tuple(tune_pi(_axis_plant(a), gain_margin_dB=spec.gain_margin_dB, max_sensitivity=2.0,
+                          dt_s=st.control_period_s, delay_samples=st.delay_samples,
+                          name=f"PI_{'xy'[i]}").gains
+                  for i, a in enumerate(study.axes))
+    return PID.for_stage(st, study.models, gains, name="PI")
+
+
+#: The controllers of the comparison, in report order.
+REGISTRY = (
+    ControllerEntry("smc_rbf", "SMC+RBF", smc_rbf, "smc_rbf.json"),
+    ControllerEntry("smc_alone", "SMC alone", smc_alone),
+    ControllerEntry("smc_paper_gains", "SMC+RBF paper gains", smc_rbf_paper_gains),
+    ControllerEntry("pd", "PD", pd, "pd.json"),
+    ControllerEntry("pi", "PI", pi, "pi.json"),
+)
+#: Their labels, in report order.
+LABELS = tuple(e.label for e in REGISTRY)
+#: Their command-line ids, in report order.
+IDS = tuple(e.id for e in REGISTRY)
+
+
+def entry(controller_id):
+    """The registry entry of a command-line id.
+
+    Parameters
+    ----------
+    controller_id : str
+        One of :data:`IDS`.
+
+    Returns
+    -------
+    ControllerEntry
+
+    Raises
+    ------
+    ConfigError
+        For an unknown id (the message lists the known ones).
+    """
+    for e in REGISTRY:
+        if e.id == controller_id:
+            return e
+    raise ConfigError(f"unknown controller id {controller_id!r}; ids are {', '.join(IDS)}")
+
+
+def entry_by_label(label):
+    """The registry entry of a label.
+
+    Parameters
+    ----------
+    label : str
+        One of :data:`LABELS`.
+
+    Returns
+    -------
+    ControllerEntry
+
+    Raises
+    ------
+    ConfigError
+        For an unknown label (the message lists the known ones).
+    """
+    for e in REGISTRY:
+        if e.label == label:
+            return e
+    raise ConfigError(f"unknown controller {label!r}; controllers are {', '.join(LABELS)}")
+
+
+def build(study, labels=None):
+    """New controllers for a study, by label.
+
+    Parameters
+    ----------
+    study : StudyDesign
+    labels : sequence of str, optional
+        Labels of :data:`LABELS` (default all), built in that order.
+
+    Returns
+    -------
+    dict
+        ``{label: controller}``.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown label.
+    """
+    labels = LABELS if labels is None else tuple(labels)
+    return {label: entry_by_label(label).factory(study) for label in labels}
