@@ -430,9 +430,16 @@ class Validation:
 
     @property
     def ok(self):
+        """Every stability condition and every Lyapunov check holds."""
         return all(a.bound.ok for a in self.study.axes) and all(c.ok for _, c in self.lyapunov)
 
     def to_dict(self):
+        """The validation as plain JSON values.
+
+        Returns
+        -------
+        dict
+        """
         axes = {}
         for name, a in zip("xy", self.study.axes):
             axes[name] = {
@@ -493,7 +500,12 @@ class Comparison:
     results: dict    # (controller, task) -> SimulationResult
 
     def table(self):
-        """Plain-text table: RMS and max error, chattering, largest voltage step."""
+        """Plain-text table: RMS and max error, chattering, largest voltage step.
+
+        Returns
+        -------
+        str
+        """
         head = (f"{'controller':22s} {'task':14s} {'axis':4s} {'RMS um':>9s} {'max um':>9s}"
                 f" {'chatter V/s':>12s} {'max dV V':>9s}")
         lines = [head, "-" * len(head)]
@@ -503,6 +515,21 @@ class Comparison:
         return "\n".join(lines)
 
     def metric(self, controller, task, axis="x", key="rms_um"):
+        """One metric of one run.
+
+        Parameters
+        ----------
+        controller, task, axis, key : str
+
+        Returns
+        -------
+        float
+
+        Raises
+        ------
+        KeyError
+            When that run is not in the comparison.
+        """
         for c, t, ax, m in self.rows:
             if (c, t, ax) == (controller, task, axis):
                 return m[key]

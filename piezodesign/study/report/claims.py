@@ -106,29 +106,104 @@ class Judge:
         return self.metrics["report"]["tasks"]
 
     def threshold(self, key, fmt="g"):
-        """A threshold, printed (and recorded) with ``fmt``."""
+        """A threshold, printed (and recorded) with ``fmt``.
+
+        Parameters
+        ----------
+        key : str
+            A key of :data:`THRESHOLDS`.
+        fmt : str
+
+        Returns
+        -------
+        str
+        """
         return self.num("summary", "thresholds", key, fmt=fmt)
 
     def derived(self, name, value, fmt=".3g"):
-        """Store ``value`` under ``summary.derived.name`` and print it."""
+        """Store ``value`` under ``summary.derived.name`` and print it (recorded).
+
+        Parameters
+        ----------
+        name : str
+        value : float or int
+        fmt : str
+
+        Returns
+        -------
+        str
+        """
         self.metrics["summary"]["derived"][name] = value.item() if isinstance(value, np.generic) else value
         return self.num("summary", "derived", name, fmt=fmt)
 
     def run(self, task, controller):
-        """The completed run's metrics entry, or None (:func:`~piezodesign.study.report.numbers.ok_run`)."""
+        """The completed run's metrics entry, or None (:func:`~piezodesign.study.report.numbers.ok_run`).
+
+        Parameters
+        ----------
+        task, controller : str
+
+        Returns
+        -------
+        dict or None
+        """
         return ok_run(self.metrics, task, controller)
 
     def axes(self, task, controller):
-        """The axes measured in a completed run (empty when it did not complete)."""
+        """The axes measured in a completed run (empty when it did not complete).
+
+        Parameters
+        ----------
+        task, controller : str
+
+        Returns
+        -------
+        list of str
+        """
         return run_axes(self.metrics, task, controller)
 
     def value(self, task, controller, axis, key="rms_um"):
-        """One run metric, as a number."""
+        """One run metric, as a number.
+
+        Parameters
+        ----------
+        task, controller, axis : str
+        key : str
+
+        Returns
+        -------
+        float
+        """
         return self.metrics["experiments"][task]["controllers"][controller]["axes"][axis][key]
 
     def show(self, task, controller, axis, key="rms_um", fmt=".3g"):
-        """One run metric, printed (and recorded)."""
+        """One run metric, printed (and recorded).
+
+        Parameters
+        ----------
+        task, controller, axis : str
+        key, fmt : str
+
+        Returns
+        -------
+        str
+        """
         return self.num("experiments", task, "controllers", controller, "axes", axis, key, fmt=fmt)
+
+
+_CLAIM_SECTIONS = """
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
 
 
 def _statement(claim_id, paper, agrees, finding):
@@ -138,7 +213,19 @@ def _statement(claim_id, paper, agrees, finding):
 # ---------------------------------------------------------------- the claims, in summary order
 def identification(judge):
     """Fig. 10: the modified Prandtl-Ishlinskii model identifies the simulated stage's hysteresis
-    (held-out RMS below ``identification_rms_pct`` on both axes)."""
+    (held-out RMS below ``identification_rms_pct`` on both axes).
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     num, ident = judge.num, judge.metrics["identification"]["stage"]
     ok = all(ident[a]["holdout_rms_pct"] < judge.thresholds["identification_rms_pct"] for a in "xy")
     return _statement(
@@ -152,7 +239,19 @@ def identification(judge):
 
 def identification_dbo(judge):
     """Fig. 10 on measured data: the asymmetric model fits the DBO actuator (held-out RMS below
-    ``identification_rms_pct``); not judged when the data are absent."""
+    ``identification_rms_pct``); not judged when the data are absent.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     num, dbo = judge.num, judge.metrics["identification"]["dbo"]
     paper = "Fig. 10 on real data: the modified model fits a real actuator."
     if not dbo["available"]:
@@ -170,7 +269,19 @@ def identification_dbo(judge):
 
 
 def coupling(judge):
-    """Fig. 3: actuating Y raises the X error of a simple closed loop at least ``coupling_factor`` times."""
+    """Fig. 3: actuating Y raises the X error of a simple closed loop at least ``coupling_factor`` times.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     num, effect = judge.num, judge.metrics["coupling_effect"]
     ok = effect["ratio"] >= judge.thresholds["coupling_factor"]
     return _statement(
@@ -199,7 +310,8 @@ def _precise_tracking(task, figure):
             f"{judge.threshold('precise_rms_pct_of_range')} % of the reference's range taken as precise.")
     claim.__name__ = claim.__qualname__ = f"precise_{task}"
     claim.__doc__ = (f"{figure}: SMC+RBF tracks the {task} task with an RMS error below "
-                     "``precise_rms_pct_of_range`` % of the reference's range on every axis.")
+                     "``precise_rms_pct_of_range`` % of the reference's range on every axis."
+                     + _CLAIM_SECTIONS)
     return claim
 
 
@@ -210,7 +322,19 @@ precise_circle = _precise_tracking("circle", "Figs. 19-20")
 
 def network(judge):
     """Fig. 12 against Fig. 11: SMC alone is at least ``network_factor`` times worse than SMC+RBF on every
-    task axis."""
+    task axis.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     pairs = [(t, a) for t in judge.tasks if judge.run(t, "SMC+RBF") and judge.run(t, "SMC alone")
              for a in judge.axes(t, "SMC+RBF")]
     if not pairs:
@@ -227,7 +351,19 @@ def network(judge):
 
 
 def bounded_input(judge):
-    """Fig. 14: the SMC+RBF command on the multi-frequency task stays within the amplifier range."""
+    """Fig. 14: the SMC+RBF command on the multi-frequency task stays within the amplifier range.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     if "multisine" not in judge.tasks or not judge.run("multisine", "SMC+RBF"):
         return None
     num, stage = judge.num, judge.metrics["stage"]
@@ -245,7 +381,19 @@ def bounded_input(judge):
 def paper_gains(judge):
     """Table 1: the paper's gains as written give stable, precise tracking here (no run at an amplifier
     limit over ``unstable_saturated_fraction``, none off by more than ``unstable_max_error_pct_travel`` %
-    of the travel, none diverged); says which stability condition predicts a failure."""
+    of the travel, none diverged); says which stability condition predicts a failure.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     num, limits, label = judge.num, judge.thresholds, "SMC+RBF paper gains"
     travel = judge.metrics["stage"]["travel_um"]
     runs = [(t, a) for t in judge.tasks for a in judge.axes(t, label)]
@@ -283,7 +431,19 @@ def paper_gains(judge):
 
 def pd_poor(judge):
     """Fig. 16: PD with inverse feedforward leaves at least ``pd_poor_factor`` times SMC+RBF's RMS error on
-    every task axis."""
+    every task axis.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     both = [(t, a) for t in judge.tasks if judge.run(t, "PD") and judge.run(t, "SMC+RBF")
             for a in judge.axes(t, "SMC+RBF")]
     if not both:
@@ -305,7 +465,19 @@ def _pd_pi_smc_axes(judge):
 
 
 def pi_vs_pd(judge):
-    """Fig. 17: PI is below PD on every task axis, but not below SMC+RBF on all of them."""
+    """Fig. 17: PI is below PD on every task axis, but not below SMC+RBF on all of them.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     trio = _pd_pi_smc_axes(judge)
     if not trio:
         return None
@@ -322,7 +494,19 @@ def pi_vs_pd(judge):
 
 def proposed_best(judge):
     """Fig. 18: SMC+RBF has the lowest RMS error of every controller (and of inverse feedforward alone)
-    on every task axis."""
+    on every task axis.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     trio = _pd_pi_smc_axes(judge)
     if not trio:
         return None
@@ -344,7 +528,19 @@ def pi_bursts(judge):
     """Fig. 17: PI lacks robustness to the sensor noise and the coupling.  Judged by the ablation: when
     making the stage's hysteresis rate-independent cuts the bursting run's RMS to ``ablation_factor`` or
     less, the rate dependence (not noise or coupling) accounts for the bursts and the claim differs; not
-    judged without bursts or without the ablation."""
+    judged without bursts or without the ablation.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     num, limits = judge.num, judge.thresholds
     if not any(judge.run(t, "PI") for t in judge.tasks):
         return None
@@ -380,7 +576,19 @@ def pi_bursts(judge):
 
 def stability(judge):
     """Section 3.3: every stability condition of the designed gains holds, and the Lyapunov function does
-    not increase outside the boundary layer (``metrics["stability"]["ok"]``)."""
+    not increase outside the boundary layer (``metrics["stability"]["ok"]``).
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
+        did not run what the claim needs.
+    """
     num, checked = judge.num, judge.metrics["stability"]
     lyapunov_ok = all(v["ok"] for v in checked["lyapunov"].values())
     n_checks = sum(len(checked["axes"][a]["checks"]) for a in "xy")

@@ -58,22 +58,50 @@ class Page:
         self.overflow = False
 
     def text(self, s, size=9.0, **kw):
-        """A paragraph, wrapped to the region's width (``kw``: matplotlib text properties, ``indent``)."""
+        """A paragraph, wrapped to the region's width.
+
+        Parameters
+        ----------
+        s : str
+        size : float
+            Font size, points.
+        **kw
+            Matplotlib text properties, and ``indent`` (axes fraction).
+        """
         width = int(100 * 9.0 / size * self.width_in / 7.07)
         self.y = _draw_text(self, units(s), size, width, **kw)
         self._check()
 
     def gap(self, lines=0.6):
-        """Vertical space of ``lines`` lines of 9-point text."""
+        """Vertical space.
+
+        Parameters
+        ----------
+        lines : float
+            In lines of 9-point text.
+        """
         self.y -= lines * 9.0 * 1.38 / 72.0 / self.height_in
 
     def heading(self, s):
-        """A bold 10-point heading after a small gap."""
+        """A bold 10-point heading after a small gap.
+
+        Parameters
+        ----------
+        s : str
+        """
         self.gap(0.3)
         self.text(s, size=10.0, weight="bold")
 
     def table(self, columns, rows, **kw):
-        """A table (:func:`piezodesign.plotting.draw_table`; ``kw``: its options, ``fontsize`` 8 by default)."""
+        """A table (:func:`piezodesign.plotting.draw_table`).
+
+        Parameters
+        ----------
+        columns : list of str
+        rows : list of list of str
+        **kw
+            Options of ``draw_table`` (``fontsize`` 8 by default, ``align``, ``highlight``).
+        """
         from piezodesign.plotting import draw_table
         kw.setdefault("fontsize", 8.0)
         columns = [units(c) for c in columns]
@@ -87,7 +115,15 @@ class Page:
             self.overflow = True
 
     def finish(self, k, n, label):
-        """Write the footer: ``label`` on the left, "page k of n" on the right."""
+        """Write the footer.
+
+        Parameters
+        ----------
+        k, n : int
+            This page's number and the page count ("page k of n", on the right).
+        label : str
+            On the left.
+        """
         width_in = PAGE_IN[0]
         self.footer.text(MARGIN_IN / width_in, 0.5, label, fontsize=7.5, color="0.45", ha="left", va="center")
         self.footer.text(1 - MARGIN_IN / width_in, 0.5, f"page {k} of {n}", fontsize=7.5, color="0.45",

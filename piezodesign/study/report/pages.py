@@ -95,7 +95,7 @@ def _run_rows(ctx, task, controllers, keys=("rms_um", "max_um", "chatter_v_per_s
 
 
 # ---------------------------------------------------------------- title and summary
-def title_page(ctx, page):
+def _title_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     page.text(metrics["report"]["title"], size=11, weight="bold")
     page.gap()
@@ -117,7 +117,7 @@ def title_page(ctx, page):
     for k, t in enumerate(ctx.contents, start=1):
         page.text(f"{k:>3}   {t}", size=9)
 
-def summary_page(ctx, page):
+def _summary_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     page.text(f"{num('summary', 'n_agree', fmt='d')} statements agree with the paper, "
            f"{num('summary', 'n_differ', fmt='d')} differ, {num('summary', 'n_not_judged', fmt='d')} are not "
@@ -136,7 +136,7 @@ def summary_page(ctx, page):
            size=8.5, color="0.25")
 
 # ---------------------------------------------------------------- 1. the stage
-def stage_page(ctx, page):
+def _stage_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     page.text(f"{ctx.stage['source']}. The two axes are written per unit stiffness (displacement-equivalent inputs, um).")
     rows = []
@@ -167,7 +167,7 @@ def stage_page(ctx, page):
         page.text(f"{k}: {v}", size=8.3)
 
 # ---------------------------------------------------------------- 2. linear model
-def linear_model_page(ctx, page):
+def _linear_model_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     plotting.fig_bode(ctx.data.extra["linear"]["stage"], margins=False, target=page.plot,
                title="Stage after inverse compensation, coupling linearised at ("
@@ -198,7 +198,7 @@ def linear_model_page(ctx, page):
     page.table(["axis", "f_n true (Hz)", "f_n identified (Hz)", "zeta true", "zeta identified",
              "small-signal gains through the inverse"], rows)
 
-def smc_loop_page(ctx, page):
+def _smc_loop_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     plotting.fig_bode(ctx.data.extra["linear"]["loops"]["x"], target=page.plot,
                title="X loop transfer function L(z) of SMC+RBF (smc_design.smc_loop)", freq_range_Hz=(1.0, 4999.0))
@@ -222,7 +222,7 @@ def smc_loop_page(ctx, page):
            f"margin at least {num('report', 'design_spec', 'phase_margin_deg', fmt='g')} deg (DesignSpec).")
 
 # ---------------------------------------------------------------- 3. identification
-def identification_stage_page(ctx, page):
+def _identification_stage_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     t, v, y, ym, split = ctx.data.extra["ident_records"]["x"]
     top, bottom = page.plot.subfigures(2, 1, height_ratios=[1.0, 1.3])
@@ -256,7 +256,7 @@ def identification_stage_page(ctx, page):
         page.text("Note: the record drawn here was re-simulated and does not reproduce the fit's training error "
                "exactly; the table's numbers are those of the fit.", size=8.5, color="#a11d1d")
 
-def identification_dbo_page(ctx, page):
+def _identification_dbo_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     dbo = metrics["identification"]["dbo"]
     if not dbo["available"]:
@@ -282,7 +282,7 @@ def identification_dbo_page(ctx, page):
     page.table(["model", "operators", "lag", "train RMS %", "train max %", "holdout RMS %", "holdout max %"], rows)
 
 # ---------------------------------------------------------------- 4. inverse feedforward
-def feedforward_page(ctx, page):
+def _feedforward_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     t0 = ctx.tasks[0]
     res = ctx.runs[FEEDFORWARD, t0]
@@ -294,7 +294,7 @@ def feedforward_page(ctx, page):
             align=["left", "left", "right", "right", "right", "right"])
 
 # ---------------------------------------------------------------- 5. gains
-def gains_page(ctx, page):
+def _gains_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     rows = [["lambda", "1/s", num("design", "paper_table1", "lambda", fmt="g"), "as Table 1"] +
             [num("design", "axes", a, "lambda_per_s", fmt=".4g") for a in "xy"],
@@ -325,7 +325,7 @@ def gains_page(ctx, page):
             rows.append([kind.upper(), a.upper()] + [num("design", "axes", a, kind, k, fmt=".4g") for k in ("kp", "ki", "kd", "tf_s")])
     page.table(["controller", "axis", "kp", "ki (1/s)", "kd (s)", "filter (s)"], rows)
 
-def paper_gains_page(ctx, page):
+def _paper_gains_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     t_pg = ctx.paper_gains_task
     if ("SMC+RBF paper gains", t_pg) in ctx.runs:
@@ -348,7 +348,7 @@ def paper_gains_page(ctx, page):
             align=["left", "right", "center", "right", "center"])
 
 # ---------------------------------------------------------------- 6. stability
-def stability_page(ctx, page):
+def _stability_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     stability = metrics["stability"]
     for a in "xy":
@@ -381,7 +381,7 @@ def stability_page(ctx, page):
            "When |S| never leaves the layer there is nothing outside to judge.", size=8.3)
 
 # ---------------------------------------------------------------- 7. Fig. 3
-def coupling_page(ctx, page):
+def _coupling_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     held, moved = ctx.data.extra["fig3"]
     plotting.fig_coupling_effect(held, moved, 0, FIG3_SETTLE_S, target=page.plot, max_points=MAX_POINTS)
@@ -411,7 +411,7 @@ def _tracking(controller, task, note, axis=0):
     return tracking_page
 
 
-def bounded_input_page(ctx, page):
+def _bounded_input_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     plotting.fig_voltage(ctx.runs["SMC+RBF", "multisine"], target=page.plot, max_points=MAX_POINTS, settle_s=ctx.experiments["multisine"]["settle_s"],
                   v_range_V=(ctx.stage["v_min_V"], ctx.stage["v_max_V"]), title="SMC+RBF on the multi-frequency task: voltages")
@@ -426,7 +426,7 @@ def bounded_input_page(ctx, page):
              "time at a limit"], rows)
 
 # ---------------------------------------------------------------- 9. experiment 4.2
-def pd_pi_smc_page(ctx, page):
+def _pd_pi_smc_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     t = "sine_y_driven"
     plotting.fig_error_overlay([ctx.runs["PD", t], ctx.runs["PI", t], ctx.runs["SMC+RBF", t]], 0, target=page.plot, max_points=MAX_POINTS,
@@ -444,7 +444,7 @@ def pd_pi_smc_page(ctx, page):
            "reference's range.", size=8.3)
 
 # ---------------------------------------------------------------- 10. experiment 4.3
-def planar_page(ctx, page):
+def _planar_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     plotting.fig_planar(ctx.runs["SMC+RBF", "circle"], target=page.plot, max_points=MAX_POINTS,
                  title="SMC+RBF: x_d = 40 + 30 sin t, y_d = 40 + 30 cos t (\u00b5m)")
@@ -452,14 +452,14 @@ def planar_page(ctx, page):
            "adaptation gains keep Table 1's ratios on both axes (Table 2's differ only in scale here).")
     page.table(_RUN_COLS, _run_rows(ctx, "circle", ("SMC+RBF",)))
 
-def circle_errors_page(ctx, page):
+def _circle_errors_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     plotting.fig_errors(ctx.runs["SMC+RBF", "circle"], (0, 1), target=page.plot, max_points=MAX_POINTS,
                  settle_s=ctx.experiments["circle"]["settle_s"], title="SMC+RBF on the circle: X and Y tracking errors")
     page.table(_RUN_COLS, _run_rows(ctx, "circle", CONTROLLERS + (FEEDFORWARD,)))
 
 # ---------------------------------------------------------------- 11. comparison
-def comparison_page(ctx, page):
+def _comparison_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     vals = {}
     for c in CONTROLLERS + (FEEDFORWARD,):
@@ -483,7 +483,7 @@ def comparison_page(ctx, page):
         page.text(f"The rate-dependence ablation was not run: {metrics['ablation']['skipped']}.", size=8.0)
 
 # ---------------------------------------------------------------- 12. ablation
-def ablation_page(ctx, page):
+def _ablation_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     ablation, t_ab = metrics["ablation"], ctx.ablation_task
     if ("PI", t_ab) in ctx.runs and ("ablation PI", t_ab) in ctx.runs:
@@ -544,22 +544,22 @@ def _has_runs(controllers, task):
 
 #: Every page, in report order.
 PAGES = (
-    PageSpec("Paper report: robust control of a 2-axis piezo stage", title_page, 0.0,
+    PageSpec("Paper report: robust control of a 2-axis piezo stage", _title_page, 0.0,
              subtitle="The experiments of the paper run on a simulated stage"),
-    PageSpec("Summary: where the simulation agrees with the paper", summary_page, 0.0,
+    PageSpec("Summary: where the simulation agrees with the paper", _summary_page, 0.0,
              subtitle="Generated from the measured numbers; thresholds in the metrics file (summary.thresholds)"),
-    PageSpec("1. The stage and its assumptions", stage_page, 0.0),
-    PageSpec("2. The linearised model of the compensated stage (Eq. 10)", linear_model_page, 0.5),
-    PageSpec("2. The designed SMC+RBF loop, linearised", smc_loop_page, 0.5),
-    PageSpec("3. Hysteresis identification on the simulated stage (Figs. 9, 10)", identification_stage_page, 0.6),
-    PageSpec("3. Hysteresis identification on measured data (DBO actuator)", identification_dbo_page,
+    PageSpec("1. The stage and its assumptions", _stage_page, 0.0),
+    PageSpec("2. The linearised model of the compensated stage (Eq. 10)", _linear_model_page, 0.5),
+    PageSpec("2. The designed SMC+RBF loop, linearised", _smc_loop_page, 0.5),
+    PageSpec("3. Hysteresis identification on the simulated stage (Figs. 9, 10)", _identification_stage_page, 0.6),
+    PageSpec("3. Hysteresis identification on measured data (DBO actuator)", _identification_dbo_page,
              lambda ctx: 0.45 if ctx.metrics["identification"]["dbo"]["available"] else 0.0),
-    PageSpec("4. Inverse feedforward alone (Fig. 6, Eq. 8)", feedforward_page, 0.5),
-    PageSpec("5. Designed gains beside the paper's Tables 1 and 2", gains_page, 0.0),
-    PageSpec("5. The paper's gains as written, on this stage", paper_gains_page,
+    PageSpec("4. Inverse feedforward alone (Fig. 6, Eq. 8)", _feedforward_page, 0.5),
+    PageSpec("5. Designed gains beside the paper's Tables 1 and 2", _gains_page, 0.0),
+    PageSpec("5. The paper's gains as written, on this stage", _paper_gains_page,
              lambda ctx: 0.5 if ("SMC+RBF paper gains", ctx.paper_gains_task) in ctx.runs else 0.0),
-    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the Lyapunov check", stability_page, 0.0),
-    PageSpec("7. The effect of axis coupling (Fig. 3)", coupling_page, 0.5),
+    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the Lyapunov check", _stability_page, 0.0),
+    PageSpec("7. The effect of axis coupling (Fig. 3)", _coupling_page, 0.5),
     PageSpec("8. Experiment 4.1: SMC+RBF, x_d = 40 + 30 sin t with Y driven (Fig. 11)",
              _tracking("SMC+RBF", "sine_y_driven", "Y is driven open loop by V_y = 50 + 30 sin 10t while SMC+RBF "
                        "tracks X (Table 1 structure, gains designed from the identified plant)."),
@@ -571,7 +571,7 @@ PAGES = (
     PageSpec("8. Experiment 4.1: a multi-frequency reference (Fig. 13)",
              _tracking("SMC+RBF", "multisine", "x_d = 70 + 10.5 (sin 5t + sin 7t + sin 10t) um; Y held at 0 V."),
              shown=_has_run("SMC+RBF", "multisine")),
-    PageSpec("8. Experiment 4.1: the bounded control input (Fig. 14)", bounded_input_page, 0.55,
+    PageSpec("8. Experiment 4.1: the bounded control input (Fig. 14)", _bounded_input_page, 0.55,
              shown=lambda ctx: "multisine" in ctx.tasks),
     PageSpec("9. Experiment 4.2: PD with inverse feedforward (Fig. 16)",
              _tracking("PD", "sine_y_driven", "PD tuned with python-control on the identified dynamics "
@@ -582,14 +582,14 @@ PAGES = (
                        "(tuning.tune_pi): below a lightly damped resonance a PI loop cannot reach a large phase "
                        "margin."),
              shown=_has_run("PI", "sine_y_driven")),
-    PageSpec("9. Experiment 4.2: the proposed controller on the same task (Fig. 18)", pd_pi_smc_page, 0.5,
+    PageSpec("9. Experiment 4.2: the proposed controller on the same task (Fig. 18)", _pd_pi_smc_page, 0.5,
              shown=_has_runs(("PD", "PI", "SMC+RBF"), "sine_y_driven")),
-    PageSpec("10. Experiment 4.3: two axes at once, planar tracking (Fig. 19)", planar_page, 0.6,
+    PageSpec("10. Experiment 4.3: two axes at once, planar tracking (Fig. 19)", _planar_page, 0.6,
              shown=_has_run("SMC+RBF", "circle")),
-    PageSpec("10. Experiment 4.3: axes tracking errors (Fig. 20)", circle_errors_page, 0.55,
+    PageSpec("10. Experiment 4.3: axes tracking errors (Fig. 20)", _circle_errors_page, 0.55,
              shown=_has_run("SMC+RBF", "circle")),
-    PageSpec("11. Every controller on every task", comparison_page, 0.38),
-    PageSpec("12. Ablation: the stage's hysteresis made rate-independent", ablation_page, 0.45,
+    PageSpec("11. Every controller on every task", _comparison_page, 0.38),
+    PageSpec("12. Ablation: the stage's hysteresis made rate-independent", _ablation_page, 0.45,
              shown=lambda ctx: bool(ctx.metrics["ablation"].get("run"))),
 )
 
