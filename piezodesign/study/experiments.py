@@ -279,6 +279,7 @@ class StudyDesign:
 
     @property
     def models(self):
+        """The identified hysteresis model of each axis (tuple of PrandtlIshlinskii)."""
         return tuple(a.identification.model for a in self.axes)
 
 
