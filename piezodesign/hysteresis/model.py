@@ -34,7 +34,7 @@ array (:meth:`PrandtlIshlinskii.pack`, layout in :mod:`piezodesign.kernels.layou
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -189,6 +189,32 @@ class PrandtlIshlinskii:
         ndarray, shape (m,)
         """
         return 1.0 + np.cumsum(self.deadzone_weights)
+
+    def scaled(self, gain):
+        """The model with its output scaled: ``y' = gain * y`` for every input history.
+
+        The play weights, the offset and the dead-zone thresholds scale by ``gain``; the
+        dead-zone weights and the rate dependence stay (``max(g z - g d, 0) = g max(z - d, 0)``).
+
+        Parameters
+        ----------
+        gain : float
+            Positive scale of the output.
+
+        Returns
+        -------
+        PrandtlIshlinskii
+
+        Raises
+        ------
+        ModelError
+            If ``gain`` is not a positive finite number.
+        """
+        if isinstance(gain, bool) or not (np.isfinite(gain) and gain > 0):
+            raise ModelError(f"gain must be a positive finite number, got {gain!r}")
+        g = float(gain)
+        return replace(self, weights=self.weights * g, deadzone_thresholds=self.deadzone_thresholds * g,
+                       offset=self.offset * g)
 
     def check_invertible(self):
         """Check that every slope is positive at every rate.

@@ -95,10 +95,12 @@ from piezodesign.errors import ConfigError, DataError, ModelError
 from piezodesign.io.files import load_json
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 from piezodesign.controllers.spec import DesignSpec
+from piezodesign.stage.uncertainty import UncertaintySet
 from piezodesign.stage.plant import EFFECTS, Axis, Stage, p615_like
 
-__all__ = ["Key", "SCHEMA", "STAGE_KEYS", "AXIS_KEYS", "AXIS_NAMES", "DESIGN_KEYS", "read_toml",
-           "validate", "load_stage", "stage_from_dict", "design_from_dict", "load_config"]
+__all__ = ["Key", "SCHEMA", "STAGE_KEYS", "AXIS_KEYS", "AXIS_NAMES", "DESIGN_KEYS", "UNCERTAINTY_KEYS",
+           "read_toml", "validate", "load_stage", "stage_from_dict", "design_from_dict", "load_config",
+           "uncertainty_from_dict", "load_uncertainty"]
 
 
 # ---------------------------------------------------------------- the schema
@@ -164,11 +166,24 @@ DESIGN_KEYS = {
     "seed": Key("integer", "nonneg", doc="seed of the identification and simulation noise"),
 }
 
+UNCERTAINTY_KEYS = {
+    "natural_freq_pct": Key("number", "nonneg", doc="resonance +- % at fixed mass and damping ratio"),
+    "damping_ratio_min": Key("number", "nonneg", doc="lowest damping ratio"),
+    "mass_pct": Key("number", "nonneg", doc="moving mass +- % at fixed stiffness"),
+    "hysteresis_gain_pct": Key("number", "nonneg", doc="hysteresis gain +- %"),
+    "extra_delay_samples": Key("integer", "nonneg", doc="extra periods of delay"),
+    "hysteresis_shape_pct": Key("number", "nonneg", doc="sampling: each play weight +- %"),
+    "coupling_scale": Key("numbers", doc="sampling: [low, high] factor on the coupling"),
+    "creep_pct_per_decade": Key("numbers", "nonneg", doc="sampling: [low, high] creep (% per decade)"),
+    "noise_rms_um": Key("numbers", "nonneg", doc="sampling: [low, high] sensor noise RMS (um)"),
+}
+
 #: Top-level sections: a table of keys, or a table of named sub-tables of keys.
 SCHEMA = {
     "stage": STAGE_KEYS,
     "axis": {name: AXIS_KEYS for name in AXIS_NAMES},
     "design": DESIGN_KEYS,
+    "uncertainty": UNCERTAINTY_KEYS,
 }
 
 _PHYSICAL = ("mass_kg", "damping_N_s_per_m", "stiffness_N_per_m")
@@ -583,3 +598,55 @@ def load_config(path):
     doc = read_toml(path)
     return (stage_from_dict(doc, source=str(path), base_dir=path.parent),
             design_from_dict(doc, source=str(path)))
+
+
+def uncertainty_from_dict(d, source="<dict>"):
+    """The :class:`~piezodesign.stage.uncertainty.UncertaintySet` of a document's ``[uncertainty]`` section.
+
+    Parameters
+    ----------
+    d : dict
+        A parsed TOML document; a missing section gives the defaults.
+    source : str
+        Name used in the messages (the file name).
+
+    Returns
+    -------
+    UncertaintySet
+
+    Raises
+    ------
+    ConfigError
+        For a bad key or value, naming ``source`` and the dotted key.
+    """
+    cfg = dict(validate(d, source).get("uncertainty", {}))
+    for name in ("coupling_scale", "creep_pct_per_decade", "noise_rms_um"):
+        if name in cfg:
+            if len(cfg[name]) != 2:
+                raise ConfigError(f"{source}: uncertainty.{name} must be [low, high], got {cfg[name]!r}")
+            cfg[name] = tuple(cfg[name])
+    try:
+        return UncertaintySet(**cfg)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load_uncertainty(path):
+    """The uncertainty set of a TOML file (its ``[uncertainty]`` section, or the defaults).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The TOML file.
+
+    Returns
+    -------
+    UncertaintySet
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the dotted key (or the line of a syntax error).
+    """
+    path = Path(path)
+    return uncertainty_from_dict(read_toml(path), source=str(path))
