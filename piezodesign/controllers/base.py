@@ -122,8 +122,10 @@ class InverseFeedforward(Controller):
 
     Parameters
     ----------
-    models, dt_s
+    models : tuple of two PrandtlIshlinskii
         As for :class:`Controller`: the models whose inverses drive the stage.
+    dt_s : float
+        Control period (s).
     """
 
     kernel = staticmethod(feedforward_step)

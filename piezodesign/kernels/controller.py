@@ -58,7 +58,7 @@ def feedforward_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s, t, y_meas, ref, v_out, log
+    p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels` (no own part in ``p`` or ``s``);
         ``log`` (2,) receives the errors ``x_d - y`` (um).
     """

@@ -176,7 +176,7 @@ def hyst_inverse_step(hp, state, y, dt):
 
     Parameters
     ----------
-    hp, state, dt
+    hp, state, dt : ndarray, ndarray, float
         As for :func:`hyst_step`.
     y : float
         Desired output (um).
@@ -233,7 +233,7 @@ def hyst_evaluate(hp, state, v, dt):
 
     Parameters
     ----------
-    hp, state, dt
+    hp, state, dt : ndarray, ndarray, float
         As for :func:`hyst_step`.
     v : ndarray, shape (N,)
         Input signal (V).
@@ -255,7 +255,7 @@ def hyst_invert(hp, state, y, dt):
 
     Parameters
     ----------
-    hp, state, dt
+    hp, state, dt : ndarray, ndarray, float
         As for :func:`hyst_step`.
     y : ndarray, shape (N,)
         Desired output (um), one sample after the other through :func:`hyst_inverse_step`.

@@ -59,7 +59,7 @@ def pid_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s, t, y_meas, ref, v_out, log
+    p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels` (only the reference position is
         used); the own parts of ``p`` and ``s`` as :func:`piezodesign.kernels.layout.pid_layouts`
         lays them out.  ``log`` (6,) receives the error, the integrator and the compensated

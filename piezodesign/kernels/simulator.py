@@ -147,7 +147,7 @@ def voltage_only_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s, t, y_meas, ref, v_out, log
+    p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels`; only ``v_out`` is written.
     """
     v_out[0] = 0.0

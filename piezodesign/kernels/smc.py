@@ -112,7 +112,7 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s, t, y_meas, ref, v_out, log
+    p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels`; the own parts of ``p`` and ``s``
         as :func:`piezodesign.kernels.layout.smc_layouts` lays them out.  ``log`` (10,)
         receives ``S``, the weight norm, ``G_hat``, ``u`` and the Lyapunov function, x then y.

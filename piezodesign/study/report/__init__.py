@@ -61,8 +61,12 @@ def build_report(config=None, out=None, *, out_dir=None, tasks=None, dbo_dir=Non
         (:func:`resolve_outputs`), before any work.
     out_dir : str or path-like, optional
         The output folder (``out`` is then a name inside it).
-    tasks, dbo_dir, ablation :
-        See :func:`compute_report`.
+    tasks : list of str, optional
+        Task ids to run (default all); see :func:`compute_report`.
+    dbo_dir : str or path-like, optional
+        Folder of the measured DBO data; see :func:`compute_report`.
+    ablation : bool
+        Run the rate-dependence ablation; see :func:`compute_report`.
     quiet : bool
         No progress lines (they go to stderr, and only when it is a terminal).
     progress : Progress, optional
