@@ -24,15 +24,13 @@ from piezodesign.study.report.numbers import finite_or_none
 from piezodesign.study.report.progress import Progress
 
 __all__ = ["SCHEMA", "REPORT_TITLE", "ReportData", "compute_report", "dbo_identification", "source_date",
-           "DBO_TRAIN_ROWS", "DBO_HOLDOUT_START", "FIG3_KI_PER_S", "FIG3_DURATION_S", "FIG3_SETTLE_S",
+           "FIG3_KI_PER_S", "FIG3_DURATION_S", "FIG3_SETTLE_S",
            "LINEAR_OP_UM"]
 
 #: Identifier of the metrics file layout (``metrics["schema"]``); see ``reports/metrics_schema.md``.
 SCHEMA = "piezodesign.study.report.metrics/1"
 #: The report's title (``metrics["report"]["title"]``).
 REPORT_TITLE = "Robust control of a 2-axis piezo stage: the paper's experiments in simulation"
-#: The DBO segments of scripts/identify_dbo.py: rows 10..4149 (0-based) train, 4150.. holdout.
-DBO_TRAIN_ROWS, DBO_HOLDOUT_START = (10, 4150), 4150
 #: Fig. 3: a simple closed loop, an integral correction on a straight-line inverse.
 FIG3_KI_PER_S, FIG3_DURATION_S, FIG3_SETTLE_S = 100.0, 0.5 + 2 * np.pi, 0.5
 #: The operating point of the linearised coupled model (um, both axes): the references' centre.
@@ -118,45 +116,21 @@ def _poles(sys_):
     return [[float(z.real), float(z.imag)] for z in p]
 
 
-def _identification_record(stage, axis, seed, decimate=10):
-    """The open-loop record :func:`experiments.identify_hysteresis_on_stage` fits (same input,
-    same seed): ``(t_s, v_V, y_um, split_index)``, for Figs. 9 and 10."""
-    from piezodesign.study.experiments import IDENT_HOLDOUT_V, IDENT_TRAIN_V
-    from piezodesign.stage.simulate import simulate, voltage_path
-    ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
-    res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
-    v = res.v_applied_V[::decimate, axis]
-    y = res.y_meas_um[::decimate, axis]
-    rate = 1.0 / (stage.control_period_s * decimate)
-    split = int(round(knots[len(IDENT_TRAIN_V) - 1] * rate))
-    return np.arange(v.size) / rate, v, y, split, rate
-
-
-def _prediction(model, meas, lag, history=None):
-    """Model output on a measurement (``history`` None: the best initial history, as the
-    identification estimates the holdout's state); ``(y_model, y_aligned, history)``."""
-    from piezodesign.hysteresis.model import INITIAL_HISTORIES
-    from piezodesign.hysteresis.identification import model_error
-    best = None
-    for h in ((history,) if history else INITIAL_HISTORIES):
-        rms, _, res = model_error(model, meas, lag, h)
-        if best is None or rms < best[0]:
-            best = (rms, res, h)
-    _, res, h = best
-    y = np.asarray(meas.output[lag:], float)
-    return res + y, y, h
-
-
-def _fit_record(res, train, hold):
-    """``(t_s, v, y, y_model, split_s)`` over training then holdout (lag-aligned), and the
-    holdout's estimated initial history: what Fig. 10 draws."""
-    lag = res.lag_samples
-    ym_tr, y_tr, _ = _prediction(res.model, train, lag, res.initial_history)
-    ym_ho, y_ho, h_ho = _prediction(res.model, hold, lag)
-    v = np.concatenate([train.input[:len(train.input) - lag], hold.input[:len(hold.input) - lag]])
+def _fit_record(res):
+    """``(t_s, v, y, y_model, split_s)`` over the training then the holdout record the fit
+    compared (lag-aligned, exclusions left out): what Figs. 9-10 draw."""
+    train, hold = res.train, res.holdout
+    v = np.concatenate([train.input, hold.input])
+    y = np.concatenate([train.output, hold.output])
+    y_model = np.concatenate([res.prediction("train"), res.prediction("holdout")])
     rate = train.sample_rate_Hz
-    return (np.arange(v.size) / rate, v, np.concatenate([y_tr, y_ho]), np.concatenate([ym_tr, ym_ho]),
-            (len(train.input) - lag) / rate), h_ho
+    return np.arange(v.size) / rate, v, y, y_model, len(train.input) / rate
+
+
+def _training_rms_pct(res):
+    """The training RMS error recomputed from the carried record (% of its output range)."""
+    error = res.prediction("train") - res.train.output
+    return float(100 * np.sqrt(np.mean(error ** 2)) / np.ptp(res.train.output))
 
 
 def _ident_dict(res):
@@ -166,6 +140,7 @@ def _ident_dict(res):
             "initial_history": res.initial_history, "train_rms_pct": res.train_rms_pct,
             "train_max_pct": res.train_max_pct, "holdout_rms_pct": res.holdout_rms_pct,
             "holdout_max_pct": res.holdout_max_pct, "n_train": int(res.n_train),
+            "lags_searched": [int(k) for k in res.lags_searched],
             "n_holdout": int(res.n_holdout), "solver": res.solver, "solver_status": str(res.solver_status)}
 
 
@@ -219,8 +194,8 @@ def dbo_identification(dbo_dir=None):
     record : tuple or None
         ``(t_s, v, y, y_model, split_s)`` of the asymmetric fit, for the page's figure.
     """
-    from piezodesign.io.data import default_dbo_dir, load_dbo
     from piezodesign.hysteresis.identification import fit_hysteresis
+    from piezodesign.io.data import DBO_HOLDOUT_START, DBO_TRAIN_ROWS, dbo_split, default_dbo_dir, load_dbo
     if dbo_dir is False:
         return {"available": False, "skipped": "skipped on request (no measured data used)"}, None
     folder = default_dbo_dir() if dbo_dir is None else Path(dbo_dir)
@@ -229,15 +204,14 @@ def dbo_identification(dbo_dir=None):
         return {"available": False,
                 "skipped": f"the DBO data folder was not found (looked in {looked}): this section is skipped"}, None
     data = load_dbo(folder)["model"]
-    train, hold = data.slice(*DBO_TRAIN_ROWS), data.slice(DBO_HOLDOUT_START, len(data))
+    train, hold = dbo_split(data)
     dbo = {"available": True, "source": str(data.source), "sample_rate_Hz": data.sample_rate_Hz,
            "train_rows": list(DBO_TRAIN_ROWS), "holdout_start_row": DBO_HOLDOUT_START, "n_samples": len(data)}
     fits = {}
     for kind in ("classical", "asymmetric"):
         fits[kind] = fit_hysteresis(train, hold, kind=kind, lag_samples=None)
         dbo[kind] = _ident_dict(fits[kind])
-    record, _ = _fit_record(fits["asymmetric"], train, hold)
-    return dbo, record
+    return dbo, _fit_record(fits["asymmetric"])
 
 
 # ---------------------------------------------------------------- the steps
@@ -277,22 +251,17 @@ def identification_on_stage(stage, spec, study):
     records : dict
         Per axis, ``(t_s, v, y, y_model, split_s)``.
     """
-    from piezodesign.hysteresis.identification import model_error
-    from piezodesign.io.data import Measurement
     metrics, records = {}, {}
     for i, name in enumerate("xy"):
         axis = study.axes[i]
         fit = axis.identification
-        t, v, y, split, rate = _identification_record(stage, i, spec.seed + 1 + i)
-        train = Measurement(t[:split], v[:split], y[:split], rate, "train", "v", "y")
-        hold = Measurement(t[split:], v[split:], y[split:], rate, "holdout", "v", "y")
-        records[name], holdout_history = _fit_record(fit, train, hold)
-        rms_check = model_error(fit.model, train, fit.lag_samples, fit.initial_history)[0]
+        records[name] = _fit_record(fit)
+        rms_check = _training_rms_pct(fit)
         entry = _ident_dict(fit)
         entry.update({
-            "holdout_initial_history": holdout_history,
+            "holdout_initial_history": fit.holdout_initial_history,
             "record_matches_fit": bool(abs(rms_check - fit.train_rms_pct) <= 1e-6 * max(1.0, fit.train_rms_pct)),
-            "output_range_um": float(np.ptp(y)),
+            "output_range_um": float(np.ptp(records[name][2])),
             "true_kind": stage.axes[i].hysteresis.kind,
             "true_n_operators": int(stage.axes[i].hysteresis.n_operators),
             "natural_freq_Hz": axis.dynamics.natural_freq_Hz, "damping_ratio": axis.dynamics.damping_ratio,

@@ -253,8 +253,8 @@ def _identification_stage_page(ctx, page):
                                   len(metrics['identification']['stage'][ax]['true_coupling']))))
                for ax in "xy") + ".", size=8.5)
     if not all(metrics["identification"]["stage"][ax]["record_matches_fit"] for ax in "xy"):
-        page.text("Note: the record drawn here was re-simulated and does not reproduce the fit's training error "
-               "exactly; the table's numbers are those of the fit.", size=8.5, color="#a11d1d")
+        page.text("Note: the record drawn here does not reproduce the fit's training error exactly; the table's "
+               "numbers are those of the fit.", size=8.5, color="#a11d1d")
 
 def _identification_dbo_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
@@ -272,7 +272,9 @@ def _identification_dbo_page(ctx, page):
            f"{dbo['source']}. Rows {num('identification', 'dbo', 'train_rows', 0, fmt='d')} to "
            f"{num('identification', 'dbo', 'train_rows', 1, fmt='d')} (0-based, end excluded) train, rows from "
            f"{num('identification', 'dbo', 'holdout_start_row', fmt='d')} hold out, as scripts/identify_dbo.py; "
-           "the lag between command and sensor is chosen from 0..3 samples by the training fit.")
+           "the lag between command and sensor is chosen from "
+           f"{num('identification', 'dbo', 'asymmetric', 'lags_searched', 0, fmt='d')}.."
+           f"{num('identification', 'dbo', 'asymmetric', 'lags_searched', 1, fmt='d')} samples by the training fit.")
     rows = []
     for kind in ("classical", "asymmetric"):
         rows.append([kind, num("identification", "dbo", kind, "n_operators", fmt="d"),
