@@ -356,31 +356,9 @@ def design_study(stage, spec=None):
     return StudyDesign(stage, tuple(axes), spec)
 
 
-def controllers_of(design, names=None):
-    """New controllers of the comparison for a study, by label (:data:`CONTROLLERS`).
-
-    The controllers and their factories are those of :mod:`piezodesign.study.registry`.
-    ``"SMC+RBF"`` starts its weights at the offline fit ``W*`` of the identified ``G``, not
-    at zero as the paper does (:func:`piezodesign.study.registry.smc_rbf` says why);
-    ``"SMC+RBF paper gains"`` (Table 1 as written) starts at zero.
-
-    Parameters
-    ----------
-    design : StudyDesign
-    names : sequence of str, optional
-        Labels to build (default all, in report order).
-
-    Returns
-    -------
-    dict
-        ``{label: controller}``.
-
-    Raises
-    ------
-    ConfigError
-        For an unknown label.
-    """
-    return registry.build(design, names)
+#: New controllers of the comparison for a study, by label (:data:`CONTROLLERS`): the
+#: registry's :func:`~piezodesign.study.registry.build`.
+controllers_of = registry.build
 
 
 def run_task(stage, controller, task, seed=0):

@@ -23,7 +23,7 @@ from piezodesign.controllers.smc_design import paper_gains
 from piezodesign.controllers.tuning import best_pd, tune_pi
 from piezodesign.errors import ConfigError
 
-__all__ = ["ControllerEntry", "REGISTRY", "LABELS", "IDS", "entry", "entry_by_label", "build"]
+__all__ = ["ControllerEntry", "REGISTRY", "LABELS", "IDS", "entry", "build"]
 
 
 @dataclass(frozen=True)
@@ -174,13 +174,13 @@ LABELS = tuple(e.label for e in REGISTRY)
 IDS = tuple(e.id for e in REGISTRY)
 
 
-def entry(controller_id):
-    """The registry entry of a command-line id.
+def entry(key):
+    """The registry entry of a command-line id or a label.
 
     Parameters
     ----------
-    controller_id : str
-        One of :data:`IDS`.
+    key : str
+        One of :data:`IDS` (``"smc_rbf"``) or :data:`LABELS` (``"SMC+RBF"``).
 
     Returns
     -------
@@ -189,39 +189,20 @@ def entry(controller_id):
     Raises
     ------
     ConfigError
-        For an unknown id (the message lists the known ones).
+        For an unknown key (the message lists the known ids and labels).
     """
     for e in REGISTRY:
-        if e.id == controller_id:
+        if key in (e.id, e.label):
             return e
-    raise ConfigError(f"unknown controller id {controller_id!r}; ids are {', '.join(IDS)}")
-
-
-def entry_by_label(label):
-    """The registry entry of a label.
-
-    Parameters
-    ----------
-    label : str
-        One of :data:`LABELS`.
-
-    Returns
-    -------
-    ControllerEntry
-
-    Raises
-    ------
-    ConfigError
-        For an unknown label (the message lists the known ones).
-    """
-    for e in REGISTRY:
-        if e.label == label:
-            return e
-    raise ConfigError(f"unknown controller {label!r}; controllers are {', '.join(LABELS)}")
+    raise ConfigError(f"unknown controller {key!r}; ids are {', '.join(IDS)}, labels {', '.join(LABELS)}")
 
 
 def build(study, labels=None):
     """New controllers for a study, by label.
+
+    ``"SMC+RBF"`` starts its weights at the offline fit ``W*`` of the identified ``G``, not
+    at zero as the paper does (:func:`smc_rbf` says why); ``"SMC+RBF paper gains"``
+    (Table 1 as written) starts at zero.
 
     Parameters
     ----------
@@ -240,4 +221,4 @@ def build(study, labels=None):
         For an unknown label.
     """
     labels = LABELS if labels is None else tuple(labels)
-    return {label: entry_by_label(label).factory(study) for label in labels}
+    return {label: entry(label).factory(study) for label in labels}
