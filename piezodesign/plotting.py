@@ -34,6 +34,32 @@ UM = "\u00b5m"
 _AXES = "XY"
 
 
+# The numpydoc entries the figure functions share, written once: ``%(name)s`` in a docstring
+# (at the indentation of a parameter line) stands for ``_DOC_PARTS[name]``.
+_DOC_PARTS = {
+    "target": "target : Figure or SubFigure, optional\n        Draw there instead of on a new figure.",
+    "max_points": "max_points : int, optional\n        Thin each line for drawing (:func:`thin_indices`).",
+    "settle_s": "settle_s : float, optional\n        Shade the start of the run that the metrics leave out (s).",
+    "title": "title : str, optional\n        Replaces the default title.",
+    "result": "result : SimulationResult\n        The run to draw.",
+    "axis": "axis : int, optional\n        0 (X) or 1 (Y).",
+    "split_s": "split_s : float, optional\n        Time that separates training (before) and holdout (after) samples.",
+    "t_s": "t_s : array_like\n        Sample times (s).",
+    "raises_axis": "Raises\n    ------\n    ConfigError\n        If ``axis`` is not 0 or 1.",
+    "returns": "Returns\n    -------\n    matplotlib.figure.Figure or SubFigure\n        The figure drawn on (``target`` when given).",
+}
+# the drawing options of a time-series figure and what it returns, in that order
+_DOC_PARTS["drawing_returns"] = "\n    ".join(
+    [_DOC_PARTS[k] for k in ("target", "max_points", "settle_s", "title")]) + "\n\n    " + _DOC_PARTS["returns"]
+
+
+def _shared_doc(func):
+    """Fill the ``%(name)s`` placeholders of ``func.__doc__`` from ``_DOC_PARTS``."""
+    if func.__doc__:                                  # None under python -OO
+        func.__doc__ %= _DOC_PARTS
+    return func
+
+
 def _figure(nrows=1, ncols=1, size=(7.0, 4.0), target=None, **kw):
     """A new constrained-layout figure, or ``target`` (a Figure or SubFigure), with a grid of axes."""
     fig = Figure(figsize=size, layout="constrained") if target is None else target
@@ -127,6 +153,7 @@ def save_figure(fig, path, *, dpi=120, format=None):
     return path
 
 
+@_shared_doc
 def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0, *, target=None,
                         max_points=None):
     """The paper's Fig. 3: tracking error of one axis with the other axis held and driven.
@@ -140,20 +167,12 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0, *
     settle_s : float
         Start of the plotted window (and of the RMS in the legend): leaves out the
         start transient.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    max_points : int, optional
-        Thin each line for drawing (:func:`thin_indices`).
+    %(target)s
+    %(max_points)s
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
 
-    Raises
-    ------
-    ConfigError
-        If ``axis`` is not 0 or 1.
+    %(raises_axis)s
     """
     i = _axis_index(axis)
     fig, axs = _figure(target=target)
@@ -174,33 +193,23 @@ def fig_coupling_effect(result_without_y, result_with_y, axis=0, settle_s=0.0, *
     return fig
 
 
+@_shared_doc
 def fig_tracking(result, axis=0, *, target=None, max_points=None, settle_s=None, title=None):
     """Reference and position (top) and tracking error (bottom), Figs. 11-13 style.
 
     Parameters
     ----------
-    result : SimulationResult
-        The run to draw.
-    axis : int, optional
-        0 (X) or 1 (Y).
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    max_points : int, optional
-        Thin each line for drawing (:func:`thin_indices`).
-    settle_s : float, optional
-        Shade the start of the run that the metrics leave out (s).
+    %(result)s
+    %(axis)s
+    %(target)s
+    %(max_points)s
+    %(settle_s)s
     title : str, optional
         Replaces the default "controller: reference".
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
 
-    Raises
-    ------
-    ConfigError
-        If ``axis`` is not 0 or 1.
+    %(raises_axis)s
     """
     i = _axis_index(axis)
     fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
@@ -220,28 +229,21 @@ def fig_tracking(result, axis=0, *, target=None, max_points=None, settle_s=None,
     return fig
 
 
+@_shared_doc
 def fig_voltage(result, *, target=None, max_points=None, settle_s=None, v_range_V=None, title=None):
     """Commanded and applied voltage of each axis (Fig. 14).
 
     Parameters
     ----------
-    result : SimulationResult
-        The run to draw.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    max_points : int, optional
-        Thin each line for drawing (:func:`thin_indices`).
-    settle_s : float, optional
-        Shade the start of the run that the metrics leave out (s).
+    %(result)s
+    %(target)s
+    %(max_points)s
+    %(settle_s)s
     v_range_V : (float, float), optional
         Mark the amplifier range (V).
-    title : str, optional
-        Replaces the default title.
+    %(title)s
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
     """
     fig, axs = _figure(2, 1, size=(7.0, 5.0), target=target, sharex=True)
     for i in range(2):
@@ -260,24 +262,19 @@ def fig_voltage(result, *, target=None, max_points=None, settle_s=None, v_range_
     return fig
 
 
+@_shared_doc
 def fig_planar(result, *, target=None, max_points=None, title=None):
     """Planar trajectory, reference and actual (Fig. 19).
 
     Parameters
     ----------
-    result : SimulationResult
-        The run to draw.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
+    %(result)s
+    %(target)s
     max_points : int, optional
         Draw about this many points (every n-th sample).
-    title : str, optional
-        Replaces the default title.
+    %(title)s
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
     """
     fig, axs = _figure(size=(5.5, 5.0), target=target)
     ax = axs[0, 0]
@@ -294,28 +291,16 @@ def fig_planar(result, *, target=None, max_points=None, title=None):
     return fig
 
 
+@_shared_doc
 def fig_errors(result, axes=(0, 1), *, target=None, max_points=None, settle_s=None, title=None):
     """Tracking error of each axis in ``axes``, one panel each (Fig. 20).
 
     Parameters
     ----------
-    result : SimulationResult
-        The run to draw.
+    %(result)s
     axes : sequence of int, optional
         The axes drawn, 0 (X) and 1 (Y).
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    max_points : int, optional
-        Thin each line for drawing (:func:`thin_indices`).
-    settle_s : float, optional
-        Shade the start of the run that the metrics leave out (s).
-    title : str, optional
-        Replaces the default title.
-
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(drawing_returns)s
 
     Raises
     ------
@@ -337,6 +322,7 @@ def fig_errors(result, axes=(0, 1), *, target=None, max_points=None, settle_s=No
     return fig
 
 
+@_shared_doc
 def fig_error_overlay(results, axis=0, *, labels=None, target=None, max_points=None, settle_s=None,
                       title=None):
     """Tracking errors of several runs of one axis on one axes (e.g. Fig. 18 against Figs. 16-17).
@@ -345,23 +331,10 @@ def fig_error_overlay(results, axis=0, *, labels=None, target=None, max_points=N
     ----------
     results : sequence of SimulationResult
         The runs, drawn in order (later on top).
-    axis : int, optional
-        0 (X) or 1 (Y).
+    %(axis)s
     labels : sequence of str, optional
         One per result; default their controllers' names.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    max_points : int, optional
-        Thin each line for drawing (:func:`thin_indices`).
-    settle_s : float, optional
-        Shade the start of the run that the metrics leave out (s).
-    title : str, optional
-        Replaces the default title.
-
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(drawing_returns)s
 
     Raises
     ------
@@ -396,31 +369,24 @@ def _split_lines(ax, t, y, split_s, max_points, lw, labels):
     ax.axvline(split_s, color="0.3", ls=":", lw=0.8)
 
 
+@_shared_doc
 def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=None,
                              axis_name="X", title=None):
     """The open-loop identification input (Fig. 9): voltage against time, training and holdout.
 
     Parameters
     ----------
-    t_s : array_like
-        Sample times (s).
+    %(t_s)s
     v_V : array_like
         Input voltage (V).
-    split_s : float, optional
-        Time that separates training (before) and holdout (after) samples.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    max_points : int, optional
-        Thin each line for drawing (:func:`thin_indices`).
+    %(split_s)s
+    %(target)s
+    %(max_points)s
     axis_name : str, optional
         Axis name for the labels.
-    title : str, optional
-        Replaces the default title.
+    %(title)s
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
     """
     t = np.asarray(t_s, float)
     v = np.asarray(v_V, float)
@@ -435,6 +401,7 @@ def fig_identification_input(t_s, v_V, split_s=None, *, target=None, max_points=
     return fig
 
 
+@_shared_doc
 def fig_hysteresis_fit(t_s, v, y_meas, y_model, split_s=None, *, target=None, max_points=None,
                        input_label="voltage (V)", output_label=f"displacement ({UM})", title=None,
                        model_label="identified model"):
@@ -442,32 +409,25 @@ def fig_hysteresis_fit(t_s, v, y_meas, y_model, split_s=None, *, target=None, ma
 
     Parameters
     ----------
-    t_s : array_like
-        Sample times (s).
+    %(t_s)s
     v : array_like
         Model input.
     y_meas : array_like
         Measured output.
     y_model : array_like
         The model's output for ``v``.
-    split_s : float, optional
-        Time that separates training (before) and holdout (after) samples.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
+    %(split_s)s
+    %(target)s
     max_points : int, optional
         Draw about this many points of the loop (every n-th sample) and thin the error
         lines (:func:`thin_indices`).
     input_label, output_label : str, optional
         Axis labels of the loop, with units.
-    title : str, optional
-        Replaces the default title.
+    %(title)s
     model_label : str, optional
         Legend entry of the model.
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
 
     Raises
     ------
@@ -500,6 +460,7 @@ def fig_hysteresis_fit(t_s, v, y_meas, y_model, split_s=None, *, target=None, ma
     return fig
 
 
+@_shared_doc
 def fig_comparison(values, *, target=None, ylabel=f"RMS tracking error ({UM})", log=True, title=None):
     """Grouped bars: one group per task, one bar per controller.
 
@@ -507,19 +468,14 @@ def fig_comparison(values, *, target=None, ylabel=f"RMS tracking error ({UM})", 
     ----------
     values : dict
         ``{controller: {label: value}}`` in display order; a missing label leaves a gap.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
+    %(target)s
     ylabel : str, optional
         Label of the value axis, with its unit.
     log : bool, optional
         Logarithmic value axis.
-    title : str, optional
-        Replaces the default title.
+    %(title)s
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
     """
     ctrls = list(values)
     labels = []
@@ -542,6 +498,7 @@ def fig_comparison(values, *, target=None, ylabel=f"RMS tracking error ({UM})", 
     return fig
 
 
+@_shared_doc
 def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600, target=None, title=None):
     """Bode plot (magnitude in dB, phase in degrees, frequency in Hz) of an LTI system.
 
@@ -556,15 +513,10 @@ def fig_bode(sys, margins=True, *, freq_range_Hz=None, n_points=600, target=None
         Default from two decades below to one above the system's poles and zeros.
     n_points : int, optional
         Frequencies, spaced logarithmically.
-    target : Figure or SubFigure, optional
-        Draw there instead of on a new figure.
-    title : str, optional
-        Replaces the default title.
+    %(target)s
+    %(title)s
 
-    Returns
-    -------
-    matplotlib.figure.Figure or SubFigure
-        The figure drawn on (``target`` when given).
+    %(returns)s
 
     Raises
     ------
