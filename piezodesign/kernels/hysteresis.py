@@ -18,8 +18,35 @@ from piezodesign.kernels.layout import (
     HYST_THRESHOLDS, hyst_blocks, hyst_state_slots,
 )
 
-__all__ = ["play_operator", "play_bank", "state_size", "hyst_step", "hyst_inverse_step",
+__all__ = ["play_clamp", "play_operator", "play_bank", "state_size", "hyst_step", "hyst_inverse_step",
            "hyst_evaluate", "hyst_invert"]
+
+
+@njit(cache=True)
+def play_clamp(p, v, r):
+    """One sample of a play operator: its output ``p`` moved into ``[v - r, v + r]``.
+
+    Parameters
+    ----------
+    p : float
+        The operator's output before the sample.
+    v : float
+        The input sample.
+    r : float
+        Threshold, ``r >= 0``.
+
+    Returns
+    -------
+    float
+        ``v - r`` if ``p`` is below it, ``v + r`` if ``p`` is above it, else ``p``.
+    """
+    lo = v - r
+    hi = v + r
+    if p < lo:
+        return lo
+    if p > hi:
+        return hi
+    return p
 
 
 @njit(cache=True)
@@ -43,7 +70,7 @@ def play_operator(v, r, y0):
     y = np.empty(v.shape[0])
     p = y0
     for k in range(v.shape[0]):
-        p = max(v[k] - r, min(v[k] + r, p))
+        p = play_clamp(p, v[k], r)
         y[k] = p
     return y
 
@@ -75,7 +102,7 @@ def play_bank(v, r, p0):
     for k in range(v.shape[0]):
         vk = v[k]
         for i in range(n):
-            p[i] = max(vk - r[i], min(vk + r[i], p[i]))
+            p[i] = play_clamp(p[i], vk, r[i])
             out[k, i] = p[i]
     return out
 
@@ -116,14 +143,7 @@ def _advance(hp, state, v, dt):
     n = int(hp[HYST_N])
     r = hp[HYST_THRESHOLDS:HYST_THRESHOLDS + n]
     for i in range(n):
-        lo = v - r[i]
-        hi = v + r[i]
-        p = state[HS_PLAY + i]
-        if p < lo:
-            p = lo
-        elif p > hi:
-            p = hi
-        state[HS_PLAY + i] = p
+        state[HS_PLAY + i] = play_clamp(state[HS_PLAY + i], v, r[i])
     last, rate, _ = hyst_state_slots(n)
     if hp[HYST_RATE_GAIN] != 0.0:
         alpha = dt / (hp[HYST_RATE_TAU] + dt)

@@ -3,6 +3,8 @@
 import numpy as np
 from numba import njit
 
+from piezodesign.kernels.hysteresis import play_clamp
+
 __all__ = ["play_sensitivity"]
 
 
@@ -15,12 +17,9 @@ def play_sensitivity(v, r, p0, s0):
 
     Parameters
     ----------
-    v : ndarray, shape (N,)
-        Input signal.
-    r : ndarray, shape (n,)
-        Thresholds.
-    p0 : ndarray, shape (n,)
-        Initial play outputs (not modified).
+    v, r, p0 : ndarray, ndarray, ndarray
+        Input signal (N,), thresholds (n,) and initial play outputs (n,, not modified), as
+        for :func:`~piezodesign.kernels.hysteresis.play_bank`.
     s0 : ndarray, shape (n,)
         Their initial derivatives with respect to the thresholds (not modified).
 
@@ -38,12 +37,12 @@ def play_sensitivity(v, r, p0, s0):
     s = s0.copy()
     for k in range(v.shape[0]):
         for i in range(n):
-            if p[i] < v[k] - r[i]:
-                p[i] = v[k] - r[i]
+            q = play_clamp(p[i], v[k], r[i])
+            if q > p[i]:                 # pushed up to v - r
                 s[i] = -1.0
-            elif p[i] > v[k] + r[i]:
-                p[i] = v[k] + r[i]
+            elif q < p[i]:               # pushed down to v + r
                 s[i] = 1.0
+            p[i] = q
             P[k, i] = p[i]
             S[k, i] = s[i]
     return P, S
