@@ -204,6 +204,7 @@ class PrandtlIshlinskii:
         Returns
         -------
         PrandtlIshlinskii
+            The scaled model (this one is not changed).
 
         Raises
         ------
@@ -489,6 +490,7 @@ class PrandtlIshlinskii:
         Returns
         -------
         PrandtlIshlinskii
+            The model ``d`` describes.
 
         Raises
         ------

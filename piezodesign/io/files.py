@@ -179,7 +179,7 @@ def load_json(path):
     Returns
     -------
     object
-        The parsed value.
+        The parsed value, as from :func:`loads_json`.
 
     Raises
     ------

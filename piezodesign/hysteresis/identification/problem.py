@@ -243,7 +243,7 @@ class Problem:
         Parameters
         ----------
         model : PrandtlIshlinskii
-            The model.
+            The model compared with the training output.
 
         Returns
         -------
@@ -276,10 +276,8 @@ class Rate:
 
         Parameters
         ----------
-        v : ndarray
-            Input signal.
-        dt : float
-            Sample time, s.
+        v, dt : ndarray, float
+            Input signal and sample time (s), as for :func:`filtered_rate`.
 
         Returns
         -------

@@ -37,12 +37,8 @@ def fit_at(prob, r, kind, tau):
     ----------
     prob : Problem
         The training problem (one lag, one initial history).
-    r : ndarray
-        Thresholds, input units.
-    kind : str
-        Model kind.
-    tau : float
-        Rate filter time constant, s.
+    r, kind, tau : ndarray, str, float
+        Thresholds, model kind and rate filter time constant, as for :func:`search_fit`.
 
     Returns
     -------
@@ -69,10 +65,8 @@ def search_rate(prob, r, tau):
     ----------
     prob : Problem
         The training problem.
-    r : ndarray
-        Thresholds, input units.
-    tau : float
-        Rate filter time constant, s.
+    r, tau : ndarray, float
+        Thresholds and rate filter time constant, as for :func:`search_fit`.
 
     Returns
     -------

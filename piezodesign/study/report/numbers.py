@@ -116,8 +116,8 @@ def run_axes(metrics, task, controller):
 
     Parameters
     ----------
-    metrics : dict
-    task, controller : str
+    metrics, task, controller : dict, str, str
+        As for :func:`ok_run`.
 
     Returns
     -------
