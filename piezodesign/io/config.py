@@ -592,7 +592,7 @@ def load_config(path):
     Raises
     ------
     ConfigError
-        Naming the file and the dotted key (or the line of a syntax error).
+        As for :func:`load_stage`, or for a ``[design]`` value out of range.
     """
     path = Path(path)
     doc = read_toml(path)
@@ -613,6 +613,7 @@ def uncertainty_from_dict(d, source="<dict>"):
     Returns
     -------
     UncertaintySet
+        The section's figures, the defaults where it is silent.
 
     Raises
     ------
@@ -642,11 +643,12 @@ def load_uncertainty(path):
     Returns
     -------
     UncertaintySet
+        As from :func:`uncertainty_from_dict`.
 
     Raises
     ------
     ConfigError
-        Naming the file and the dotted key (or the line of a syntax error).
+        As for :func:`load_stage`, or for an uncertainty figure out of range.
     """
     path = Path(path)
     return uncertainty_from_dict(read_toml(path), source=str(path))
