@@ -44,6 +44,16 @@ eta2_um                   number                  > 0            override the de
 lambda_per_s              number                  > 0            override the designed lambda (1/s)
 eta1_s                    number                  > 0            override the designed eta1 (s)
 seed                      integer                 >= 0           seed of identification and noise
+**[uncertainty]**
+natural_freq_pct          number                  >= 0           resonance +- % at fixed mass and damping ratio
+damping_ratio_min         number                  >= 0           lowest damping ratio
+mass_pct                  number                  >= 0           moving mass +- % at fixed stiffness
+hysteresis_gain_pct       number                  >= 0           hysteresis gain +- %
+extra_delay_samples       integer                 >= 0           extra periods of delay
+hysteresis_shape_pct      number                  >= 0           sampling: each play weight +- %
+coupling_scale            array of numbers        [low, high]    sampling: factor on the coupling
+creep_pct_per_decade      array of numbers        each >= 0      sampling: [low, high] creep (% per decade)
+noise_rms_um              array of numbers        each >= 0      sampling: [low, high] sensor noise RMS (um)
 ========================  ======================  =============  ==========================================
 
 Notes on the keys:
