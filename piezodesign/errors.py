@@ -8,7 +8,7 @@ or key at fault.
 __all__ = [
     "PiezoDesignError", "DataError", "ConfigError", "ModelError",
     "NotInvertibleError", "IdentificationError", "DesignError",
-    "StabilityConditionError", "SimulationError",
+    "StabilityConditionError", "SimulationError", "ArtefactError",
 ]
 
 
@@ -82,3 +82,8 @@ class SimulationError(PiezoDesignError, RuntimeError):
     def __init__(self, message, partial=None):
         super().__init__(message)
         self.partial = partial
+
+
+class ArtefactError(ConfigError):
+    """An artefact that cannot be trusted: another format version, or a content hash that does
+    not match (a file changed after it was written)."""

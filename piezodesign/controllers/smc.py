@@ -269,6 +269,7 @@ class SlidingModeController(Controller):
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         s = layout.state.pack(**{
             f"axis_{a}": layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
+                                                adaptation_hold=0.0,
                                                 weights=self.initial_weights[i])
             for i, a in enumerate("xy")})
         return p, s

@@ -1,9 +1,13 @@
 """Tuned controllers as strict-JSON artefacts: written by ``piezodesign design``, read back to the
 same controller (same kernel, same parameter arrays) by :func:`load_controller`.
 
-Format ``piezodesign.controller/1``: an object with ``format``, ``kind`` (``"smc"`` or
+Format ``piezodesign.controller/2``: an object with ``format``, ``toolbox_version`` (the
+``piezodesign.__version__`` that wrote it), ``content_sha256``, ``kind`` (``"smc"`` or
 ``"pid"``), ``name``, ``dt_s``, ``models`` (two hysteresis models, see
 :meth:`~piezodesign.hysteresis.model.PrandtlIshlinskii.to_dict`) and the kind's own keys.
+``content_sha256`` is the SHA-256 of the canonical JSON (:func:`content_hash`) of the object
+without that key: a file changed after it was written (tampered, truncated, edited) no longer
+matches and is refused.  Files of another format version are refused too.
 
 An artefact holds the controller's construction arguments, never its packed arrays: the
 loader rebuilds the controller, whose ``setup`` packs the arrays through the layouts of
@@ -17,16 +21,74 @@ import dataclasses
 
 import numpy as np
 
-from piezodesign.errors import ConfigError, ModelError
+import hashlib
+import json
+
+from piezodesign import __version__
+from piezodesign.errors import ArtefactError, ConfigError, ModelError
 from piezodesign.io.files import dumps_json, load_json, write_atomic
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 from piezodesign.controllers.pid import PID, PIDGains
 from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.controllers.smc import SMCGains, SlidingModeController
 
-__all__ = ["FORMAT", "controller_to_dict", "controller_from_dict", "save_controller", "load_controller"]
+__all__ = ["FORMAT", "HASH_KEY", "content_hash", "check_artefact", "controller_to_dict", "controller_from_dict", "save_controller", "load_controller"]
 
-FORMAT = "piezodesign.controller/1"
+FORMAT = "piezodesign.controller/2"
+#: The key of the content hash.
+HASH_KEY = "content_sha256"
+
+
+def content_hash(d):
+    """SHA-256 of the canonical JSON of ``d`` without :data:`HASH_KEY`.
+
+    Canonical: keys sorted, no whitespace, ASCII, no NaN or infinity (``repr`` of each float).
+
+    Parameters
+    ----------
+    d : dict
+        An artefact.
+
+    Returns
+    -------
+    str
+        The hex digest.
+    """
+    body = {k: v for k, v in d.items() if k != HASH_KEY}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def check_artefact(d, source="<artefact>"):
+    """Check an artefact's format version, toolbox version and content hash.
+
+    Parameters
+    ----------
+    d : object
+        What the file parsed to.
+    source : str
+        Where it was read from, for messages.
+
+    Raises
+    ------
+    ArtefactError
+        Naming ``source`` and the field: not an object, another format, no or a malformed
+        ``toolbox_version``, a missing or mismatching ``content_sha256``.
+    """
+    if not isinstance(d, dict):
+        raise ArtefactError(f"{source}: not a controller artefact (expected a JSON object)")
+    if d.get("format") != FORMAT:
+        raise ArtefactError(f"{source}: not a controller artefact of this version: field 'format' is"
+                            f" {d.get('format')!r}, this toolbox reads {FORMAT!r} (re-run piezodesign design)")
+    v = d.get("toolbox_version")
+    if not isinstance(v, str) or not v:
+        raise ArtefactError(f"{source}: field 'toolbox_version' must be a version string, got {v!r}")
+    h = d.get(HASH_KEY)
+    if not isinstance(h, str):
+        raise ArtefactError(f"{source}: field {HASH_KEY!r} is missing or not a string")
+    if h != content_hash(d):
+        raise ArtefactError(f"{source}: field {HASH_KEY!r} does not match the content: the file was"
+                            " changed after it was written")
 #: The fields of SMCGains written as plain values (the networks are written apart, the notes not at all).
 _SMC_FIELDS = tuple(f.name for f in dataclasses.fields(SMCGains) if f.name not in ("nets", "notes"))
 
@@ -51,27 +113,31 @@ def controller_to_dict(controller):
     Returns
     -------
     dict
-        Strict-JSON friendly (infinite values as ``None``).
+        Strict-JSON friendly (infinite values as ``None``), with its content hash.
 
     Raises
     ------
     ConfigError
         For any other kind of controller.
     """
-    base = {"format": FORMAT, "name": controller.name, "dt_s": controller.dt_s,
+    base = {"format": FORMAT, "toolbox_version": __version__, "name": controller.name, "dt_s": controller.dt_s,
             "models": [m.to_dict() for m in controller.models]}
     if isinstance(controller, SlidingModeController):
-        return {**base, "kind": "smc", "v_range_V": list(controller.v_range_V),
+        d = {**base, "kind": "smc", "v_range_V": list(controller.v_range_V),
                 "gains": [_smc_gains_to_dict(g) for g in controller.gains],
                 "initial_weights": controller.initial_weights.tolist(),
                 "reference_weights": controller.reference_weights.tolist(),
                 "lyapunov_mass_s2": list(controller.lyapunov_mass_s2)}
-    if isinstance(controller, PID):
-        return {**base, "kind": "pid", "gains": [g.to_dict() for g in controller.gains],
+    elif isinstance(controller, PID):
+        d = {**base, "kind": "pid", "gains": [g.to_dict() for g in controller.gains],
                 "v_min_V": controller.v_min_V, "v_max_V": controller.v_max_V,
                 "slew_V_per_s": None if not np.isfinite(controller.slew_V_per_s) else controller.slew_V_per_s,
                 "anti_windup": controller.anti_windup}
-    raise ConfigError(f"cannot describe a {type(controller).__name__} as an artefact")
+    else:
+        raise ConfigError(f"cannot describe a {type(controller).__name__} as an artefact")
+    d = json.loads(dumps_json(d))   # plain values, as a reader sees them
+    d[HASH_KEY] = content_hash(d)
+    return d
 
 
 def _keys(d, allowed, where):
@@ -105,15 +171,16 @@ def controller_from_dict(d, source="<artefact>"):
         Naming ``source`` and the key at fault, for a wrong format or kind, an unknown or
         missing key, or values the controller rejects.
     """
-    common = ("format", "kind", "name", "dt_s", "models")
+    common = ("format", "toolbox_version", HASH_KEY, "kind", "name", "dt_s", "models")
     if not isinstance(d, dict) or d.get("format") != FORMAT:
-        raise ConfigError(f"{source}: not a controller artefact (format must be {FORMAT!r})")
+        check_artefact(d, source)
     kind = d.get("kind")
     own = {"smc": ("v_range_V", "gains", "initial_weights", "reference_weights", "lyapunov_mass_s2"),
            "pid": ("gains", "v_min_V", "v_max_V", "slew_V_per_s", "anti_windup")}
     if kind not in own:
         raise ConfigError(f"{source}: kind must be 'smc' or 'pid', got {kind!r}")
     _keys(d, common + own[kind], source)
+    check_artefact(d, source)
     try:
         models = tuple(PrandtlIshlinskii.from_dict(m, f"{source}: models[{i}]")
                        for i, m in enumerate(d["models"]))
@@ -170,5 +237,14 @@ def load_controller(path):
     -------
     SlidingModeController or PID
         Built by :func:`controller_from_dict`, whose errors name the file and the key.
+
+    Raises
+    ------
+    DataError
+        For a file that is not strict JSON (truncated, NaN, duplicate keys).
+    ArtefactError
+        For a wrong format version or content hash (see :func:`check_artefact`).
+    ConfigError
+        For a missing, unknown or bad key.
     """
     return controller_from_dict(load_json(path), source=str(path))

@@ -35,6 +35,10 @@ PD/PI own part
     ``[v_min, v_max, anti_windup, dv_max, axis x, axis y]``, an axis ``[kp, ki T, a, b]``;
     its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``, an axis
     ``[I, D, e_prev, v_prev]``.
+guard (the runtime's safety layer, :mod:`piezodesign.kernels.guard`)
+    parameters ``[the scalars of GUARD_SCALARS, controller parameters...]``; state
+    ``[the slots of GUARD_STATE, scratch x (m_x), scratch y (m_y), controller state...]``,
+    the controller's state starting at ``p[GUARD_STATE_OFFSET]``.
 """
 
 from __future__ import annotations
@@ -225,7 +229,8 @@ SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y fol
 SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
 SMC_S_VELOCITY = 1    # velocity estimate (um/s)
 SMC_S_STARTED = 2     # 0 before the first sample, then 1
-SMC_S_WEIGHTS = 3     # network weights (4 (L + 1)), sub-network after sub-network
+SMC_S_HOLD = 3        # 1: adaptation held this sample (set by the guard, kernels/guard.py)
+SMC_S_WEIGHTS = 4     # network weights (4 (L + 1)), sub-network after sub-network
 
 
 # ---- the PD/PI controller's own part (relative to its start)
@@ -496,7 +501,8 @@ def smc_layouts(L):
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
-            ("started", SMC_S_STARTED, None), ("weights", SMC_S_WEIGHTS, 4 * (L + 1))]))
+            ("started", SMC_S_STARTED, None), ("adaptation_hold", SMC_S_HOLD, None),
+            ("weights", SMC_S_WEIGHTS, 4 * (L + 1))]))
 
 
 def pid_layouts(state_sizes):
@@ -526,7 +532,100 @@ def pid_layouts(state_sizes):
             ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None)]))
 
 
+# ---- the guard around a controller step (kernels/guard.py): its parameters, then the controller's
+GUARD_KIND = 0            # which controller kernel: GUARD_KIND_* below
+GUARD_V_MIN = 1           # output range (V)
+GUARD_V_MAX = 2
+GUARD_DV_MAX = 3          # largest output change per sample (V)
+GUARD_Y_MIN = 4           # a measurement outside [Y_MIN, Y_MAX] (um) is invalid
+GUARD_Y_MAX = 5
+GUARD_REF_MIN = 6         # a reference position outside [REF_MIN, REF_MAX] (um) is refused
+GUARD_REF_MAX = 7
+GUARD_BURST_MAX = 8       # more consecutive invalid samples than this latch the fault
+GUARD_V_SAFE = 9          # voltage the output ramps to once the fault latches (V)
+GUARD_RAMP = 10           # ramp step towards GUARD_V_SAFE per sample (V)
+GUARD_FROZEN_SAMPLES = 11  # a sensor repeating its value this many samples ... (0: no check)
+GUARD_FROZEN_TOL = 12     # ... within this band (um) ...
+GUARD_FROZEN_DV = 13      # ... while the output moved this much (V, summed |dv|) is frozen
+GUARD_FREEZE_ON_SAT = 14  # 1: hold the adaptation the sample after the output saturated
+GUARD_STATE_OFFSET = 15   # where the controller's state starts in the guarded state
+GUARD_SIZE = 16           # the controller's parameters start here
+GUARD_KIND_FEEDFORWARD = 0
+GUARD_KIND_SMC = 1
+GUARD_KIND_PID = 2
+#: The guard's parameters, by name, at their offsets.
+GUARD_SCALARS = {
+    "kind": GUARD_KIND, "v_min_V": GUARD_V_MIN, "v_max_V": GUARD_V_MAX, "dv_max_V": GUARD_DV_MAX,
+    "y_min_um": GUARD_Y_MIN, "y_max_um": GUARD_Y_MAX, "ref_min_um": GUARD_REF_MIN,
+    "ref_max_um": GUARD_REF_MAX, "burst_max_samples": GUARD_BURST_MAX, "v_safe_V": GUARD_V_SAFE,
+    "ramp_V": GUARD_RAMP, "frozen_samples": GUARD_FROZEN_SAMPLES, "frozen_tol_um": GUARD_FROZEN_TOL,
+    "frozen_dv_V": GUARD_FROZEN_DV, "freeze_on_saturation": GUARD_FREEZE_ON_SAT,
+    "state_offset": GUARD_STATE_OFFSET,
+}
+# its state
+GS_V_X = 0                # the last output (V), x and y
+GS_V_Y = 1
+GS_MEAS_FAULT = 2         # 1: this sample's measurement was invalid
+GS_REF_FAULT = 3          # 1: this sample's reference was refused
+GS_LATCHED = 4            # 1: fault latched, output ramping to the safe voltage
+GS_FROZEN = 5             # 1: a frozen sensor was detected (latches the fault)
+GS_SATURATED = 6          # 1: the last output was clamped or slew-limited
+GS_CTRL_FAULT = 7         # 1: the controller returned a non-finite voltage (latches the fault)
+GS_USER_HOLD = 8          # 1: adaptation frozen by the user
+GS_BAD_RUN = 9            # consecutive invalid measurements
+GS_GAP = 10               # samples since the controller last stepped
+GS_STEPS = 11             # samples stepped in all
+GS_FAULTS = 12            # invalid measurements in all
+GS_SAT_COUNT = 13         # saturated samples in all
+GS_FZ_RUN_X = 14          # frozen-sensor check: samples the value has repeated, x and y
+GS_FZ_RUN_Y = 15
+GS_FZ_Y_X = 16            # the value repeated (um)
+GS_FZ_Y_Y = 17
+GS_FZ_MOVE_X = 18         # summed |dv| of the output meanwhile (V)
+GS_FZ_MOVE_Y = 19
+GS_SCRATCH = 20           # copies of the two hysteresis states (m_x + m_y), then the controller's state
+#: The guard's state slots, by name, at their offsets.
+GUARD_STATE = {
+    "v_x_V": GS_V_X, "v_y_V": GS_V_Y, "measurement_fault": GS_MEAS_FAULT,
+    "reference_fault": GS_REF_FAULT, "latched": GS_LATCHED, "frozen_sensor": GS_FROZEN,
+    "saturated": GS_SATURATED, "controller_fault": GS_CTRL_FAULT, "adaptation_frozen": GS_USER_HOLD,
+    "bad_run": GS_BAD_RUN, "gap": GS_GAP, "steps": GS_STEPS, "faults": GS_FAULTS,
+    "saturated_steps": GS_SAT_COUNT, "frozen_run_x": GS_FZ_RUN_X, "frozen_run_y": GS_FZ_RUN_Y,
+    "frozen_value_x_um": GS_FZ_Y_X, "frozen_value_y_um": GS_FZ_Y_Y,
+    "frozen_move_x_V": GS_FZ_MOVE_X, "frozen_move_y_V": GS_FZ_MOVE_Y,
+}
+GUARD_LOG = 4             # the guard's log: measurement fault, reference fault, latched, saturated
+
+
+def guard_layouts(state_sizes, controller_sizes):
+    """The layouts of a guarded controller's parameter and state arrays.
+
+    Parameters
+    ----------
+    state_sizes : (int, int)
+        Lengths of the two hysteresis states (the scratch copies).
+    controller_sizes : (int, int)
+        Lengths of the controller's parameter and state arrays.
+
+    Returns
+    -------
+    ControllerLayouts
+        ``params``: the guard's scalars, then ``controller``; ``state``: the guard's slots,
+        the scratch copies, then ``controller``.
+    """
+    scalars = sorted(GUARD_SCALARS.items(), key=lambda kv: kv[1])
+    slots = sorted(GUARD_STATE.items(), key=lambda kv: kv[1])
+    scratch = GS_SCRATCH + state_sizes[0] + state_sizes[1]
+    return ControllerLayouts(
+        Layout("guard parameters", [(f, k, None) for f, k in scalars]
+               + [("controller", GUARD_SIZE, controller_sizes[0])]),
+        Layout("guard state", [(f, k, None) for f, k in slots] + [
+            ("scratch_x", GS_SCRATCH, state_sizes[0]),
+            ("scratch_y", GS_SCRATCH + state_sizes[0], state_sizes[1]),
+            ("controller", scratch, controller_sizes[1])]))
+
+
 __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
-           "controller_blocks", "controller_state_blocks", "smc_axis_blocks"]
+           "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "guard_layouts"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

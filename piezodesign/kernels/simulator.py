@@ -17,7 +17,7 @@ __all__ = ["simulation_loop", "voltage_only_step"]
 # not cached: numba cannot always pickle the index of a function that takes another
 # compiled function as an argument ("underlying object has vanished")
 @njit(cache=False)
-def simulation_loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, hs1,
+def simulation_loop(step, cp, cs, ref, v_override, noise, y_override, y_mask, pert, hp0, hp1, hs0, hs1,
                     Ad, Bd, X0, u0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
                     out_x, out_y, out_vc, out_va, out_log):
     """Run the closed loop over every period of ``ref``, writing the ``out_*`` arrays.
@@ -34,6 +34,9 @@ def simulation_loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, h
         Voltages that replace the controller's (NaN where the controller acts).
     noise, pert : ndarray, shape (N, 2)
         Sensor noise and perturbation (um).
+    y_override, y_mask : ndarray, shape (N, 2)
+        Sensor faults: where ``y_mask`` is non-zero the controller is given ``y_override``
+        (any value, NaN included) in place of the measurement.
     hp0, hp1 : ndarray
         The stage's packed hysteresis models.
     hs0, hs1 : ndarray
@@ -86,6 +89,9 @@ def simulation_loop(step, cp, cs, ref, v_override, noise, pert, hp0, hp1, hs0, h
         t = k * dt
         y_meas[0] = X[PLANT_X] + noise[k, 0]
         y_meas[1] = X[PLANT_Y] + noise[k, 1]
+        for i in range(2):
+            if y_mask[k, i] != 0.0:
+                y_meas[i] = y_override[k, i]
         step(cp, cs, t, y_meas, ref[k], v_cmd, log)
         for i in range(2):
             if not np.isnan(v_override[k, i]):

@@ -11,7 +11,7 @@ from piezodesign.kernels.hysteresis import hyst_inverse_step
 from piezodesign.kernels.layout import (
     CTRL_DT, CTRL_OWN, SMC_A_C, SMC_A_K, SMC_A_M, SMC_AXES, SMC_BOUNDARY_LAYER, SMC_C1, SMC_C2,
     SMC_CENTRES, SMC_ETA1, SMC_ETA2, SMC_FREEZE, SMC_GAMMA_BIAS, SMC_K, SMC_LAMBDA, SMC_N_CENTRES,
-    SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY, SMC_S_WEIGHTS,
+    SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY, SMC_S_WEIGHTS,
     SMC_SIGMA_MOD, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
     SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_WIDTHS, smc_axis_blocks,
 )
@@ -75,7 +75,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     wnorm = 0.0
     w_max = p[SMC_W_MAX]
     if use_rbf:
-        frozen = p[SMC_FREEZE] != 0.0 and (v < p[SMC_V_MIN] or v > p[SMC_V_MAX])
+        frozen = s[SMC_S_HOLD] != 0.0 or (p[SMC_FREEZE] != 0.0 and (v < p[SMC_V_MIN] or v > p[SMC_V_MAX]))
         for k in range(4):
             W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
             for j in range(nb):

@@ -385,7 +385,16 @@ def tracking_metrics(result, settle_s=0.0):
     return out
 
 
-def simulate(stage, controller, reference, duration_s, *, seed=0, start="reference"):
+def _per_period(name, a, n):
+    """``a`` as a float array of shape (n, 2), or a ConfigError naming it."""
+    a = np.asarray(a, dtype=float)
+    if a.shape != (n, 2):
+        raise ConfigError(f"{name} must have shape ({n}, 2), one row per period, got {a.shape}")
+    return np.ascontiguousarray(a)
+
+
+def simulate(stage, controller, reference, duration_s, *, seed=0, start="reference",
+             sensor_faults=None, disturbance_um=None, sensor_bias_um=(0.0, 0.0)):
     """Run ``controller`` on ``stage`` following ``reference`` for ``duration_s``.
 
     Parameters
@@ -403,6 +412,14 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
         ``"reference"``: the stage starts settled at the reference's first position
         (reached on a slow ramp from 0 V after a full cycle, creep settled), as an
         experiment starts after moving to its first point; ``"rest"``: settled at 0 V.
+    sensor_faults : (mask, values), optional
+        Sensor faults: two arrays of shape (N, 2), ``N`` the number of periods; where
+        ``mask`` is true the controller is given ``values`` (any float, NaN included) in
+        place of the measurement.
+    disturbance_um : ndarray, shape (N, 2), optional
+        A disturbance added to the stage's input (displacement-equivalent um), e.g. a step.
+    sensor_bias_um : (float, float)
+        A constant offset of the measurement (um).
 
     Returns
     -------
@@ -412,7 +429,8 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     ------
     ConfigError
         For a non-positive duration, a controller at another control period, a
-        voltage-only run without a voltage override, or an unknown ``start``.
+        voltage-only run without a voltage override, an unknown ``start``, or fault and
+        disturbance arrays that are not (N, 2).
     SimulationError
         When the state becomes non-finite; ``err.partial`` holds the samples so far.
     """
@@ -431,6 +449,12 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     noise = rng.standard_normal((n, 2)) * stage.noise_rms_um
     pert = np.stack([a * np.sin(2 * np.pi * f * t)
                      for a, f in zip(stage.perturbation_um, stage.perturbation_freq_Hz)], axis=1)
+    noise += np.asarray(sensor_bias_um, float).reshape(1, 2)
+    y_mask, y_override = np.zeros((n, 2)), np.zeros((n, 2))
+    if sensor_faults is not None:
+        y_mask, y_override = (_per_period(f"sensor_faults[{i}]", a, n) for i, a in enumerate(sensor_faults))
+    if disturbance_um is not None:
+        pert = pert + _per_period("disturbance_um", disturbance_um, n)
     if start not in ("reference", "rest"):
         raise ConfigError(f"start must be 'reference' or 'rest', got {start!r}")
     hp = [ax.hysteresis.pack() for ax in stage.axes]
@@ -459,7 +483,8 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     cp, cs = controller.setup(y0_um=tuple(y0))  # its inverse starts as the stage did
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
-    done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, pert, hp[0], hp[1], hs[0], hs[1],
+    done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, y_override, y_mask, pert,
+                           hp[0], hp[1], hs[0], hs[1],
                            Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
                            stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
     controlled = tuple(bool(np.all(np.isnan(v_override[:, i]))) for i in range(2))

@@ -1,0 +1,423 @@
+"""The runtime controller: a tuned controller for a real-time loop, fault-safe by default.
+
+::
+
+    from piezodesign import runtime
+    ctrl = runtime.load("my_design/smc_rbf.json")     # checked: format, version, content hash
+    ctrl.start(read_sensor())                          # bumpless, from where the stage is
+    while running:                                     # every 100 us (10 kHz)
+        volts = ctrl.step(read_sensor(), ref[k])       # ref[k]: (2, 3) position, velocity, acceleration
+        write_amplifier(volts)
+
+The step is :func:`piezodesign.kernels.guard.guarded_step`: the compiled step of the artefact's
+controller (the one the simulator runs) behind the guard (output clamp and slew limit,
+measurement and reference checks, fault latch and safe ramp, frozen-sensor detection,
+adaptation hold while saturating; settings in
+:class:`~piezodesign.controllers.guard.GuardConfig`).  ``piezodesign export ARTEFACT --c``
+writes the same step as C99.
+
+Imports: this module imports numpy, numba and the package's kernels, controllers and artefact
+reader, never python-control, casadi or matplotlib, and no part of scipy; numba itself imports
+the top-level ``scipy`` package (its version check), which loads no scipy subpackage.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from piezodesign.checks import number
+from piezodesign.controllers.guard import GuardConfig, GuardedController
+from piezodesign.controllers.smc import SlidingModeController
+from piezodesign.errors import ArtefactError, ConfigError
+from piezodesign.io.artefacts import content_hash, controller_from_dict
+from piezodesign.io.files import dumps_json, load_json, write_atomic
+from piezodesign.kernels.layout import GUARD_SCALARS, GUARD_STATE, smc_layouts
+
+__all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positions", "GuardConfig",
+           "STATE_FORMAT"]
+
+#: The format of the files :meth:`RuntimeController.save_state` writes.
+STATE_FORMAT = "piezodesign.runtime-state/1"
+
+
+@dataclass(frozen=True)
+class RuntimeStatus:
+    """A snapshot of a runtime controller's condition.
+
+    Parameters
+    ----------
+    measurement_fault, reference_fault : bool
+        The last sample's measurement was invalid / its reference refused (output held).
+    fault_latched : bool
+        A fault latched (long burst, frozen sensor, non-finite controller output): the output
+        ramps to the safe voltage until :meth:`RuntimeController.clear_fault` or ``reset``.
+    frozen_sensor, controller_fault : bool
+        What latched it, when it was one of these.
+    saturated : bool
+        The last output was clamped or slew-limited.
+    adaptation_frozen : bool
+        Frozen by :meth:`RuntimeController.freeze_adaptation`.
+    weight_norms : tuple of float
+        Norm of the network weights per axis (sliding-mode controller; empty otherwise).
+    steps, faults, saturated_steps, overruns : int
+        Samples stepped, invalid measurements, saturated samples, and steps whose compute
+        time exceeded the control period, since the last reset.
+    """
+
+    measurement_fault: bool
+    reference_fault: bool
+    fault_latched: bool
+    frozen_sensor: bool
+    controller_fault: bool
+    saturated: bool
+    adaptation_frozen: bool
+    weight_norms: tuple
+    steps: int
+    faults: int
+    saturated_steps: int
+    overruns: int
+
+
+def reference_from_positions(positions_um, dt_s):
+    """References (position, velocity, acceleration) from a position-only trajectory.
+
+    Velocity and acceleration are central differences (one-sided at the ends).
+
+    Parameters
+    ----------
+    positions_um : array_like, shape (N, 2)
+        Positions of axes x and y per sample, ``N >= 3``.
+    dt_s : float
+        Sample time (s).
+
+    Returns
+    -------
+    ndarray, shape (N, 2, 3)
+        ``ref[k]`` is what :meth:`RuntimeController.step` takes at sample ``k``.
+
+    Raises
+    ------
+    ConfigError
+        For a bad shape, a non-finite position or a bad time step.
+    """
+    dt = number("dt_s", dt_s, positive=True)
+    x = np.asarray(positions_um, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 2 or x.shape[0] < 3:
+        raise ConfigError(f"positions_um must have shape (N >= 3, 2), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ConfigError(f"positions_um: row {int(np.argwhere(~np.isfinite(x))[0, 0])} is not finite")
+    v = np.gradient(x, dt, axis=0)
+    a = np.gradient(v, dt, axis=0)
+    return np.ascontiguousarray(np.stack([x, v, a], axis=2))
+
+
+class RuntimeController:
+    """A guarded controller with its arrays, stepped one sample at a time.
+
+    Parameters
+    ----------
+    controller : SlidingModeController or PID
+        The tuned controller.
+    config : GuardConfig, optional
+        The guard's settings.
+    source : str
+        Where it came from (for messages and saved states).
+    artefact_hash : str
+        The artefact's content hash (a saved state is tied to it).
+
+    Raises
+    ------
+    ConfigError
+        For a bad control period or guard settings.
+    """
+
+    def __init__(self, controller, config=None, source="<controller>", artefact_hash=""):
+        number("dt_s", controller.dt_s, positive=True)
+        self.guarded = GuardedController(controller, config)
+        self.controller = controller
+        self.dt_s = float(controller.dt_s)
+        self.source = str(source)
+        self.artefact_hash = str(artefact_hash)
+        self.limits = dict(self.guarded.limits)
+        self._kernel = self.guarded.kernel
+        self._p, s = self.guarded.setup()
+        self._s0 = s.copy()
+        self._s = s
+        self._y = np.zeros(2)
+        self._ref = np.zeros((2, 3))
+        self._v = np.zeros(2)
+        self._log = np.zeros(len(self.guarded.log_names))
+        self._overruns = 0
+        self._dt_ns = int(self.dt_s * 1e9)
+        self._ctrl_state = slice(int(self._p[GUARD_SCALARS["state_offset"]]), None)
+
+    # ---------------------------------------------------------------- arrays
+    @property
+    def params(self):
+        """A copy of the guarded parameter array (what the generated C holds as constants).
+
+        Returns
+        -------
+        ndarray
+        """
+        return self._p.copy()
+
+    @property
+    def state(self):
+        """A copy of the guarded state array.
+
+        Returns
+        -------
+        ndarray
+        """
+        return self._s.copy()
+
+    # ---------------------------------------------------------------- control
+    def reset(self):
+        """Back to the state as loaded: faults cleared, counters zero, weights as loaded.
+
+        Call :meth:`start` before stepping again.
+        """
+        self._s[:] = self._s0
+        self._overruns = 0
+
+    def start(self, measured_um, volts=None):
+        """Start (or restart) bumplessly from where the stage is; adapted weights are kept.
+
+        Parameters
+        ----------
+        measured_um : array_like, shape (2,)
+            The stage's position now (um).
+        volts : array_like, shape (2,), optional
+            The voltage applied now.  Given, the inverse models start at it and the output
+            continues from it; otherwise from the voltage the inverse models settle at for
+            ``measured_um``.
+
+        Raises
+        ------
+        ConfigError
+            For a non-finite or out-of-range position or voltage.
+        """
+        y = np.asarray(measured_um, dtype=float).reshape(2)
+        lo, hi = self.limits["measurement_range_um"]
+        for i in range(2):
+            if not (np.isfinite(y[i]) and lo <= y[i] <= hi):
+                raise ConfigError(f"start: measured_um[{i}] = {y[i]!r} is outside the valid range [{lo}, {hi}]")
+        if volts is not None:
+            v = np.asarray(volts, dtype=float).reshape(2)
+            vlo, vhi = self.limits["v_range_V"]
+            for i in range(2):
+                if not (np.isfinite(v[i]) and vlo <= v[i] <= vhi):
+                    raise ConfigError(f"start: volts[{i}] = {v[i]!r} is outside the output range [{vlo}, {vhi}]")
+            volts = tuple(v)
+        weights = self.weights()
+        frozen = self._s[GUARD_STATE["adaptation_frozen"]]
+        counters = {k: self._s[GUARD_STATE[k]] for k in ("steps", "faults", "saturated_steps")}
+        _, s = self.guarded.setup(tuple(y), volts)
+        self._s[:] = s
+        if weights is not None:
+            self._set_weights(weights)
+        self._s[GUARD_STATE["adaptation_frozen"]] = frozen
+        for k, v in counters.items():
+            self._s[GUARD_STATE[k]] = v
+
+    def clear_fault(self, measured_um):
+        """Clear a latched fault and restart bumplessly from the present output.
+
+        Parameters
+        ----------
+        measured_um : array_like, shape (2,)
+            The stage's position now (um), valid.
+
+        Raises
+        ------
+        ConfigError
+            For a non-finite or out-of-range position.
+        """
+        self.start(measured_um, volts=self._s[GUARD_STATE["v_x_V"]:GUARD_STATE["v_y_V"] + 1].copy())
+
+    def step(self, measured_um, reference):
+        """One control period: the voltages to apply now.
+
+        Parameters
+        ----------
+        measured_um : array_like, shape (2,)
+            Measured positions (um); a non-finite or out-of-range value holds the output.
+        reference : array_like, shape (2, 3)
+            Rows x and y; columns position (um), velocity (um/s), acceleration (um/s^2).  A
+            non-finite one, or a position outside the reachable range, is refused (output
+            held, ``status.reference_fault``).
+
+        Returns
+        -------
+        ndarray, shape (2,)
+            Finite, within the output range and the slew limit.
+        """
+        t0 = time.perf_counter_ns()
+        self._y[:] = measured_um
+        self._ref[:] = reference
+        s = self._s
+        self._kernel(self._p, s, s[GUARD_STATE["steps"]] * self.dt_s, self._y, self._ref, self._v, self._log)
+        if time.perf_counter_ns() - t0 > self._dt_ns:
+            self._overruns += 1
+        return self._v.copy()
+
+    def freeze_adaptation(self):
+        """Hold the network weights (sliding-mode controller) until :meth:`resume_adaptation`."""
+        self._s[GUARD_STATE["adaptation_frozen"]] = 1.0
+
+    def resume_adaptation(self):
+        """Let the network weights adapt again."""
+        self._s[GUARD_STATE["adaptation_frozen"]] = 0.0
+
+    # ---------------------------------------------------------------- weights and status
+    def _weight_slices(self):
+        c = self.controller
+        if not isinstance(c, SlidingModeController):
+            return None
+        L = c.gains[0].n_centres
+        own = smc_layouts(L)
+        cs = self._s[self._ctrl_state]
+        own_start = cs.size - own.state.size
+        out = []
+        for a in "xy":
+            blk = own.state.slot(f"axis_{a}")
+            w = own.axis_state.slot("weights")
+            start = self._ctrl_state.start + own_start + blk.start + w.start
+            out.append(slice(start, start + w.stop - w.start))
+        return out, (4, L + 1)
+
+    def weights(self):
+        """The network weights now (sliding-mode controller), else ``None``.
+
+        Returns
+        -------
+        ndarray, shape (2, 4, L + 1), or None
+        """
+        ws = self._weight_slices()
+        if ws is None:
+            return None
+        sl, shape = ws
+        return np.stack([self._s[x].reshape(shape) for x in sl])
+
+    def _set_weights(self, w):
+        sl, shape = self._weight_slices()
+        for i, x in enumerate(sl):
+            self._s[x] = np.asarray(w[i], float).ravel()
+
+    @property
+    def status(self):
+        """The present condition (read-only snapshot).
+
+        Returns
+        -------
+        RuntimeStatus
+        """
+        s = self._s
+        g = {k: s[v] for k, v in GUARD_STATE.items()}
+        w = self.weights()
+        norms = () if w is None else tuple(float(np.linalg.norm(w[i])) for i in range(2))
+        return RuntimeStatus(
+            measurement_fault=bool(g["measurement_fault"]), reference_fault=bool(g["reference_fault"]),
+            fault_latched=bool(g["latched"]), frozen_sensor=bool(g["frozen_sensor"]),
+            controller_fault=bool(g["controller_fault"]), saturated=bool(g["saturated"]),
+            adaptation_frozen=bool(g["adaptation_frozen"]), weight_norms=norms, steps=int(g["steps"]),
+            faults=int(g["faults"]), saturated_steps=int(g["saturated_steps"]), overruns=self._overruns)
+
+    # ---------------------------------------------------------------- warm start
+    def save_state(self, path):
+        """Write the adapted weights (warm start across sessions) as strict JSON.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The file to write.
+
+        Raises
+        ------
+        ConfigError
+            For a controller without adapted weights.
+        """
+        w = self.weights()
+        if w is None:
+            raise ConfigError(f"{self.source}: a {type(self.controller).__name__} has no adapted weights to save")
+        d = {"format": STATE_FORMAT, "artefact_sha256": self.artefact_hash, "weights": w.tolist()}
+        d["content_sha256"] = content_hash(d)
+        write_atomic(path, dumps_json(d) + "\n")
+
+    def load_state(self, path):
+        """Load weights saved by :meth:`save_state` into this controller (and its reset state).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            A file written by :meth:`save_state` for the same artefact.
+
+        Raises
+        ------
+        ArtefactError
+            Naming the file and the field: another format, another artefact, a hash mismatch,
+            weights of the wrong shape or outside the weight bound.
+        """
+        src = str(path)
+        d = load_json(path)
+        if not isinstance(d, dict) or d.get("format") != STATE_FORMAT:
+            raise ArtefactError(f"{src}: field 'format' must be {STATE_FORMAT!r}")
+        if sorted(d) != ["artefact_sha256", "content_sha256", "format", "weights"]:
+            raise ArtefactError(f"{src}: expected the fields artefact_sha256, content_sha256, format, weights")
+        if d["content_sha256"] != content_hash(d):
+            raise ArtefactError(f"{src}: field 'content_sha256' does not match the content")
+        if d["artefact_sha256"] != self.artefact_hash:
+            raise ArtefactError(f"{src}: field 'artefact_sha256': saved for another controller artefact")
+        cur = self.weights()
+        if cur is None:
+            raise ArtefactError(f"{src}: field 'weights': {self.source} has no network weights")
+        try:
+            w = np.asarray(d["weights"], dtype=float)
+        except (TypeError, ValueError):
+            raise ArtefactError(f"{src}: field 'weights' is not an array of numbers") from None
+        if w.shape != cur.shape:
+            raise ArtefactError(f"{src}: field 'weights' has shape {w.shape}, expected {cur.shape}")
+        bound = min(g.w_max_um for g in self.controller.gains)
+        if not np.all(np.abs(w) <= bound):
+            raise ArtefactError(f"{src}: field 'weights' leaves the weight bound {bound}")
+        self._set_weights(w)
+        s, self._s = self._s, self._s0
+        self._set_weights(w)
+        self._s = s
+
+
+def load(path, config=None, state=None):
+    """Load a controller artefact (``piezodesign design -o DIR`` writes them) for the runtime.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        ``smc_rbf.json``, ``pd.json``, ``pi.json``, or any artefact of the same format.
+    config : GuardConfig, optional
+        The guard's settings (default: on, limits from the artefact).
+    state : str or pathlib.Path, optional
+        Weights saved by :meth:`RuntimeController.save_state` to start from.
+
+    Returns
+    -------
+    RuntimeController
+
+    Raises
+    ------
+    DataError
+        For a file that is not strict JSON (truncated, NaN or infinite values, duplicate keys).
+    ArtefactError
+        For another format version or a content hash that does not match (tampered).
+    ConfigError
+        For a missing, unknown or bad field, naming the file and the field.
+    """
+    d = load_json(path)
+    controller = controller_from_dict(d, str(path))
+    rt = RuntimeController(controller, config, source=str(path), artefact_hash=d["content_sha256"])
+    if state is not None:
+        rt.load_state(state)
+    return rt
