@@ -163,3 +163,12 @@ def built(tmp_path_factory):
         result = report.build_report(out=out / "paper_report.pdf", quiet=True)
     _, err = proc.communicate(timeout=900)
     return BuiltReport(result, captured["data"], twin, proc.returncode, err)
+
+
+@pytest.fixture(scope="session")
+def design_artefacts(tmp_path_factory):
+    """The artefacts ``piezodesign design -o DIR`` writes for the default stage (one run per session)."""
+    from piezodesign.cli import main
+    out = tmp_path_factory.mktemp("design_artefacts")
+    assert main(["design", "-o", str(out)]) == 0
+    return out

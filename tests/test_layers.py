@@ -7,7 +7,7 @@ Layers, bottom to top (imports within one layer are fine)::
     2 piezodesign.hysteresis
     3 piezodesign.stage
     4 piezodesign.controllers
-    5 piezodesign.io
+    5 piezodesign.io, piezodesign.runtime, piezodesign.export
     6 piezodesign.plotting
     7 piezodesign.study
     8 piezodesign.testing
@@ -33,7 +33,7 @@ LAYERS = (
     ("piezodesign.hysteresis",),
     ("piezodesign.stage",),
     ("piezodesign.controllers",),
-    ("piezodesign.io",),
+    ("piezodesign.io", "piezodesign.runtime", "piezodesign.export"),
     ("piezodesign.plotting",),
     ("piezodesign.study",),
     ("piezodesign.testing",),

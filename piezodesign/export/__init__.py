@@ -1,0 +1,1 @@
+"""Code generated from a controller artefact: :mod:`piezodesign.export.c` (C99)."""
