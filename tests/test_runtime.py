@@ -1,0 +1,132 @@
+"""piezodesign.runtime: the simulator's step, light import, trusted artefacts, warm start, safety."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from piezodesign import runtime
+from piezodesign.controllers.guard import GuardConfig, GuardedController
+from piezodesign.errors import ArtefactError, ConfigError, DataError
+from piezodesign.io.artefacts import load_controller
+from piezodesign.stage.plant import p615_like
+from piezodesign.stage.simulate import circle, simulate
+
+
+def test_import_is_light_and_fast():
+    code = ("import sys, time; t = time.perf_counter(); import piezodesign.runtime; "
+            "print(time.perf_counter() - t); print(sorted(sys.modules))")
+    subprocess.run([sys.executable, "-c", "import piezodesign.runtime"], check=True)  # warm the cache
+    runs = [subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.split("\n")
+            for _ in range(3)]   # the fastest of three: the machine is shared
+    out = min(runs, key=lambda r: float(r[0]))
+    mods = set(eval(out[1]))
+    bare = set(eval(subprocess.run([sys.executable, "-c", "import sys, scipy; print(sorted(sys.modules))"],
+                                   check=True, capture_output=True, text=True).stdout))
+    for heavy in ("control", "casadi", "matplotlib"):
+        assert not any(m == heavy or m.startswith(heavy + ".") for m in mods), heavy
+    scipy_parts = {m for m in mods if m.startswith("scipy.")}
+    assert scipy_parts <= bare, scipy_parts - bare   # only what numba's bare `import scipy` loads
+    assert float(out[0]) < 0.5
+
+
+@pytest.mark.parametrize("name", ["smc_rbf", "pi"])
+def test_step_is_the_simulators_step(design_artefacts, name):
+    art = design_artefacts / f"{name}.json"
+    stage = p615_like()
+    # the guard with limits that do not bind: the plain controller's numbers, sample for sample
+    cfg = GuardConfig(slew_V_per_s=1e12, v_range_V=(-1e6, 1e6))
+    sim = simulate(stage, load_controller(art), circle(), 2.0)
+    rt = runtime.load(art, config=cfg)
+    rt._s[:] = GuardedController(rt.controller, cfg).setup(tuple(sim.ref_um[0, :, 0]))[1]
+    v = np.array([rt.step(sim.y_meas_um[k], sim.ref_um[k]) for k in range(sim.t_s.size)])
+    np.testing.assert_allclose(v, sim.v_cmd_V, rtol=0, atol=1e-12)
+    # the default guard in the simulator and in the runtime: the same numbers too
+    g = GuardedController(load_controller(art))
+    sim = simulate(stage, g, circle(), 2.0)
+    rt = runtime.load(art)
+    rt._s[:] = g.setup(tuple(sim.ref_um[0, :, 0]))[1]
+    v = np.array([rt.step(sim.y_meas_um[k], sim.ref_um[k]) for k in range(sim.t_s.size)])
+    np.testing.assert_allclose(v, sim.v_cmd_V, rtol=0, atol=1e-12)
+
+
+def test_load_refuses_untrusted_files(design_artefacts, tmp_path):
+    good = json.loads((design_artefacts / "pi.json").read_text())
+    cases = {
+        "truncated": ((design_artefacts / "pi.json").read_text()[:500], DataError, "invalid JSON"),
+        "tampered": (json.dumps({**good, "name": "PJ"}), ArtefactError, "content_sha256"),
+        "version": (json.dumps({**good, "format": "piezodesign.controller/1"}), ArtefactError, "format"),
+        "nan": ((design_artefacts / "pi.json").read_text().replace('"dt_s": 0.0001', '"dt_s": NaN'), DataError, ""),
+        "extra": (json.dumps({**good, "extra": 1}), ConfigError, "extra"),
+    }
+    for what, (text, err, field) in cases.items():
+        f = tmp_path / f"{what}.json"
+        f.write_text(text)
+        with pytest.raises(err, match=field) as info:
+            runtime.load(f)
+        assert str(f) in str(info.value), what
+    bad_dt = dict(good, dt_s=0.0)
+    from piezodesign.io.artefacts import content_hash
+    bad_dt["content_sha256"] = content_hash(bad_dt)
+    (tmp_path / "dt.json").write_text(json.dumps(bad_dt))
+    with pytest.raises(ConfigError, match="dt_s"):
+        runtime.load(tmp_path / "dt.json")
+
+
+def test_save_state_warm_starts_and_faults_hold(design_artefacts, tmp_path):
+    art = design_artefacts / "smc_rbf.json"
+    rt = runtime.load(art)
+    w0 = rt.weights()
+    rt.start([40.0, 70.0])
+    ref = runtime.reference_from_positions(np.column_stack([40 + np.arange(200) * 1e-3, np.full(200, 70.0)]), rt.dt_s)
+    for k in range(200):
+        rt.step([40.0 + k * 1e-3 + 0.05, 70.0], ref[k])
+    w1 = rt.weights()
+    assert np.abs(w1 - w0).max() > 0
+    rt.save_state(tmp_path / "w.json")
+    rt2 = runtime.load(art, state=tmp_path / "w.json")
+    np.testing.assert_array_equal(rt2.weights(), w1)
+    # a NaN sample: output held, weights untouched, flag set within the sample
+    v = rt.step([41.0, 70.0], ref[-1])
+    w = rt.weights()
+    assert np.array_equal(rt.step([np.nan, 70.0], ref[-1]), v)
+    assert rt.status.measurement_fault and np.array_equal(rt.weights(), w)
+    rt.freeze_adaptation()
+    rt.step([41.0, 70.0], ref[-1])
+    assert np.array_equal(rt.weights(), w) and rt.status.adaptation_frozen
+    rt.resume_adaptation()
+    rt.step([41.0, 70.0], ref[-1])
+    assert not np.array_equal(rt.weights(), w)
+    d = json.loads((tmp_path / "w.json").read_text())
+    d["weights"][0][0][0] += 1.0
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ArtefactError, match="content_sha256"):
+        rt.load_state(tmp_path / "bad.json")
+
+
+_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                    st.floats(-50.0, 150.0))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(_values, _values, _values, _values, _values), min_size=1, max_size=80))
+def test_voltage_is_finite_in_range_and_slew_limited(_rt, seq):
+    rt = _rt
+    rt.reset()
+    rt.start([40.0, 70.0])
+    lo, hi = rt.limits["v_range_V"]
+    dv = rt.limits["dv_max_V"]
+    prev = rt.state[:2].copy()
+    for yx, yy, rx, ry, rv in seq:
+        v = rt.step([yx, yy], [[rx, rv, 0.0], [ry, 0.0, 0.0]])
+        assert np.all(np.isfinite(v)) and np.all(v >= lo) and np.all(v <= hi)
+        assert np.all(np.abs(v - prev) <= dv * (1 + 1e-12))
+        prev = v
+
+
+@pytest.fixture(scope="module")
+def _rt(design_artefacts):
+    return runtime.load(design_artefacts / "smc_rbf.json")
