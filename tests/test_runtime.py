@@ -59,7 +59,7 @@ def test_load_refuses_untrusted_files(design_artefacts, tmp_path):
         "truncated": ((design_artefacts / "pi.json").read_text()[:500], DataError, "invalid JSON"),
         "tampered": (json.dumps({**good, "name": "PJ"}), ArtefactError, "content_sha256"),
         "version": (json.dumps({**good, "format": "piezodesign.controller/1"}), ArtefactError, "format"),
-        "nan": ((design_artefacts / "pi.json").read_text().replace('"dt_s": 0.0001', '"dt_s": NaN'), DataError, ""),
+        "nan": ((design_artefacts / "pi.json").read_text().replace('"dt_s": 0.0001', '"dt_s": NaN'), DataError, "NaN"),
         "extra": (json.dumps({**good, "extra": 1}), ConfigError, "extra"),
     }
     for what, (text, err, field) in cases.items():

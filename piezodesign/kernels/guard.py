@@ -41,7 +41,7 @@ from piezodesign.kernels.hysteresis import hyst_step
 from piezodesign.kernels.layout import (
     CTRL_DT, CTRL_OWN, GS_BAD_RUN, GS_CTRL_FAULT, GS_FAULTS, GS_FROZEN, GS_FZ_MOVE_X, GS_FZ_RUN_X, GS_FZ_Y_X,
     GS_GAP, GS_LATCHED, GS_MEAS_FAULT, GS_REF_FAULT, GS_SAT_COUNT, GS_SATURATED, GS_SCRATCH, GS_STEPS,
-    GS_USER_HOLD, GS_V_X, GUARD_BURST_MAX, GUARD_DV_MAX, GUARD_FREEZE_ON_SAT, GUARD_FROZEN_DV,
+    GS_USER_HOLD, GS_V_X, GS_V_Y, GUARD_BURST_MAX, GUARD_DV_MAX, GUARD_FREEZE_ON_SAT, GUARD_FROZEN_DV,
     GUARD_FROZEN_SAMPLES, GUARD_FROZEN_TOL, GUARD_KIND, GUARD_KIND_PID, GUARD_KIND_SMC, GUARD_LOG,
     GUARD_RAMP, GUARD_REF_MAX, GUARD_REF_MIN, GUARD_SIZE, GUARD_STATE_OFFSET, GUARD_V_MAX,
     GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_ERROR,
@@ -139,7 +139,7 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
         s[GS_GAP] += 1.0
     elif not (meas_ok and ref_ok):
         v_out[0] = s[GS_V_X]
-        v_out[1] = s[GS_V_X + 1]
+        v_out[1] = s[GS_V_Y]
         s[GS_GAP] += 1.0
     else:
         # 4. the controller's step
@@ -195,7 +195,7 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
     if saturated:
         s[GS_SAT_COUNT] += 1.0
     s[GS_V_X] = v_out[0]
-    s[GS_V_X + 1] = v_out[1]
+    s[GS_V_Y] = v_out[1]
     log[0] = s[GS_MEAS_FAULT]
     log[1] = s[GS_REF_FAULT]
     log[2] = s[GS_LATCHED]
