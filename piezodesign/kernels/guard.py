@@ -78,7 +78,7 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
 
     Parameters
     ----------
-    p, s, t, y_meas, ref, v_out, log
+    p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels`; ``p`` and ``s`` as
         :func:`~piezodesign.kernels.layout.guard_layouts` lays them out.  ``log`` receives the
         measurement fault, reference fault, latched and saturated flags, then the controller's
