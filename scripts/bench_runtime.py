@@ -1,0 +1,184 @@
+"""Latency of the runtime controller's two-axis step: from Python, in plain Python/numpy, and in C.
+
+    python scripts/bench_runtime.py [ARTEFACT.json] [--steps N]
+
+Without an artefact, the default stage's SMC+RBF is designed first (``piezodesign design``,
+about a minute).  Three timings of the same guarded step over a paper task (the circle, with
+a measurement that follows it):
+
+* ``runtime.step()`` called from Python, one call per sample (the compiled kernel behind the
+  Python method): median and 99.9th percentile of ``time.perf_counter_ns`` around each call
+  (targets: median <= 10 us, stretch 3 us; p99.9 <= 50 us);
+* the same step as plain Python on numpy arrays: the kernels' own source run with numba's
+  compiler switched off (``NUMBA_DISABLE_JIT=1``, in a subprocess), checked to give the same
+  voltages as the compiled step to 1e-12;
+* the generated C (``piezodesign export --c``) compiled with the system C compiler at ``-O2``,
+  stepped in a C loop by its ``pz_bench`` (target <= 2 us, stretch 0.5 us): the time per step of
+  the whole loop, best of five rounds.
+
+The machine's load shows in the numbers: say so when you report them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGETS = {"python median": (10.0, 3.0), "python p99.9": (50.0, None), "c": (2.0, 0.5)}
+
+_PLAIN = r"""
+import json, sys, time
+import numpy as np
+from piezodesign import runtime
+rt = runtime.load(sys.argv[1])
+d = np.load(sys.argv[2])
+y, ref, n = d["y"], d["ref"], int(sys.argv[3])
+rt.start(y[0])
+v = np.zeros((n, 2))
+lat = np.zeros(n)
+for k in range(n):
+    t0 = time.perf_counter_ns()
+    v[k] = rt.step(y[k], ref[k])
+    lat[k] = time.perf_counter_ns() - t0
+np.save(sys.argv[4], v)
+print(json.dumps({"median_us": float(np.median(lat)) / 1e3, "p999_us": float(np.percentile(lat, 99.9)) / 1e3}))
+"""
+
+
+def _inputs(dt_s, n):
+    from piezodesign.stage.simulate import circle
+    t = np.arange(n) * dt_s
+    ref, _ = circle().sample(t)
+    rng = np.random.default_rng(0)
+    y = ref[:, :, 0] + 0.05 * np.sin(40 * t)[:, None] + 0.002 * rng.standard_normal((n, 2))
+    return np.ascontiguousarray(y), np.ascontiguousarray(ref)
+
+
+def bench_python(rt, y, ref):
+    """Per-call latency of ``rt.step`` (us): median, p99.9, and the voltages."""
+    rt.reset()
+    rt.start(y[0])
+    for k in range(min(2000, y.shape[0])):   # warm up (compilation, caches)
+        rt.step(y[k], ref[k])
+    rt.reset()
+    rt.start(y[0])
+    n = y.shape[0]
+    lat = np.zeros(n)
+    v = np.zeros((n, 2))
+    clock = time.perf_counter_ns
+    step = rt.step
+    for k in range(n):
+        t0 = clock()
+        v[k] = step(y[k], ref[k])
+        lat[k] = clock() - t0
+    return float(np.median(lat)) / 1e3, float(np.percentile(lat, 99.9)) / 1e3, v
+
+
+def bench_plain(art, y, ref, n, v_compiled, tmp):
+    """The same step as plain Python/numpy (numba's JIT off, a subprocess); checked to 1e-12."""
+    np.savez(tmp / "inputs.npz", y=y, ref=ref)
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    out = subprocess.run([sys.executable, "-c", _PLAIN, str(art), str(tmp / "inputs.npz"), str(n),
+                          str(tmp / "v_plain.npy")], env=env, check=True, capture_output=True, text=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    v = np.load(tmp / "v_plain.npy")
+    res["max_diff_V"] = float(np.max(np.abs(v - v_compiled[:n])))
+    return res
+
+
+def bench_c(rt, art, y, ref, tmp, rounds=5):
+    """Time per step of the generated C's own loop (``pz_bench``), best of ``rounds``, in us."""
+    from piezodesign.cli import main
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    assert main(["export", str(art), "--c", "-o", str(tmp / "c")]) == 0
+    lib = tmp / "c" / "libpz.so"
+    subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(lib),
+                    str(tmp / "c" / "pz_step.c"), "-lm"], check=True)
+    dll = ctypes.CDLL(str(lib))
+    dp = ctypes.POINTER(ctypes.c_double)
+    dll.pz_bench.argtypes = [dp, dp, ctypes.c_int, ctypes.c_int]
+    dll.pz_bench.restype = ctypes.c_double
+    dll.pz_state.restype = dp
+    dll.pz_state_size.restype = ctypes.c_int
+    rt.reset()
+    rt.start(y[0])
+    state = np.ctypeslib.as_array(dll.pz_state(), shape=(dll.pz_state_size(),))
+    n = y.shape[0]
+    best = np.inf
+    for _ in range(rounds):
+        state[:] = rt.state
+        t0 = time.perf_counter_ns()
+        dll.pz_bench(y.ctypes.data_as(dp), ref.ctypes.data_as(dp), n, 1)
+        best = min(best, (time.perf_counter_ns() - t0) / n / 1e3)
+    return best
+
+
+def _mark(value, key):
+    target, stretch = TARGETS[key]
+    if stretch is not None and value <= stretch:
+        return f"(target {target:g} us: met; stretch {stretch:g} us: met)"
+    ok = "met" if value <= target else "MISSED"
+    return f"(target {target:g} us: {ok}" + (f"; stretch {stretch:g} us: missed)" if stretch else ")")
+
+
+def main(argv=None):
+    """Print the three timings.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0.
+    """
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("artefact", nargs="?", help="a controller artefact (default: design the default stage's)")
+    ap.add_argument("--steps", type=int, default=100_000, help="samples timed from Python and in C")
+    ap.add_argument("--plain-steps", type=int, default=2_000, help="samples of the plain Python/numpy step")
+    args = ap.parse_args(argv)
+    from piezodesign import runtime
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        art = args.artefact
+        if art is None:
+            from piezodesign.cli import main as cli
+            assert cli(["design", "-o", str(tmp / "design")]) == 0
+            art = tmp / "design" / "smc_rbf.json"
+        rt = runtime.load(art)
+        y, ref = _inputs(rt.dt_s, args.steps)
+        print(f"{Path(art).name}: {rt.controller.name}, guarded, two axes, {args.steps} samples of the circle"
+              f" at {1 / rt.dt_s:g} Hz; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+        med, p999, v = bench_python(rt, y, ref)
+        print(f"runtime.step() from Python: median {med:6.2f} us {_mark(med, 'python median')}")
+        print(f"                            p99.9  {p999:6.2f} us {_mark(p999, 'python p99.9')}")
+        plain = bench_plain(art, y, ref, min(args.plain_steps, args.steps), v, tmp)
+        print(f"plain Python/numpy step:    median {plain['median_us']:6.1f} us, p99.9 {plain['p999_us']:6.1f} us"
+              f" ({min(args.plain_steps, args.steps)} samples; max |dv| vs compiled {plain['max_diff_V']:.1e} V)")
+        if plain["max_diff_V"] > 1e-12:
+            print("  the plain step does NOT match the compiled one")
+            return 1
+        c = bench_c(rt, art, y, ref, tmp)
+        if c is None:
+            print("C step: no C compiler (cc, gcc) found")
+        else:
+            print(f"C step in a C loop (pz_bench, -O2): {c:6.3f} us per step {_mark(c, 'c')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
