@@ -16,9 +16,12 @@ adaptation hold while saturating; settings in
 :class:`~piezodesign.controllers.guard.GuardConfig`).  ``piezodesign export ARTEFACT --c``
 writes the same step as C99.
 
-Imports: this module imports numpy, numba and the package's kernels, controllers and artefact
-reader, never python-control, casadi or matplotlib, and no part of scipy; numba itself imports
-the top-level ``scipy`` package (its version check), which loads no scipy subpackage.
+Imports: this module imports numpy, numba and the package's kernels and controllers (the
+artefact reader and the JSON helpers when :func:`load` first runs), never python-control, casadi
+or matplotlib, and no scipy submodule; numba itself imports the top-level ``scipy`` package (its
+version check), which loads no scipy subpackage.  With warm caches (numba's kernel cache and
+Python's bytecode) the import takes about 0.3 s on an idle desktop, of which numba is about
+0.2 s and numpy 0.06 s; the kernels load from the cache on first use.
 """
 
 from __future__ import annotations
@@ -32,8 +35,6 @@ from piezodesign.checks import number
 from piezodesign.controllers.guard import GuardConfig, GuardedController
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.errors import ArtefactError, ConfigError
-from piezodesign.io.artefacts import content_hash, controller_from_dict
-from piezodesign.io.files import dumps_json, load_json, write_atomic
 from piezodesign.kernels.layout import GUARD_SCALARS, GUARD_STATE, smc_layouts
 
 __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positions", "GuardConfig",
@@ -266,11 +267,15 @@ class RuntimeController:
         return self._v.copy()
 
     def freeze_adaptation(self):
-        """Hold the network weights (sliding-mode controller) until :meth:`resume_adaptation`."""
+        """Hold what adapts until :meth:`resume_adaptation`.
+
+        A sliding-mode controller keeps its network weights; a PD/PI keeps its integrators
+        (the output carries the held integral; a PD has none, so nothing changes).
+        """
         self._s[GUARD_STATE["adaptation_frozen"]] = 1.0
 
     def resume_adaptation(self):
-        """Let the network weights adapt again."""
+        """Let the network weights (sliding mode) or the integrators (PD/PI) adapt again."""
         self._s[GUARD_STATE["adaptation_frozen"]] = 0.0
 
     # ---------------------------------------------------------------- weights and status
@@ -341,6 +346,8 @@ class RuntimeController:
         ConfigError
             For a controller without adapted weights.
         """
+        from piezodesign.io.artefacts import content_hash
+        from piezodesign.io.files import dumps_json, write_atomic
         w = self.weights()
         if w is None:
             raise ConfigError(f"{self.source}: a {type(self.controller).__name__} has no adapted weights to save")
@@ -362,6 +369,8 @@ class RuntimeController:
             Naming the file and the field: another format, another artefact, a hash mismatch,
             weights of the wrong shape or outside the weight bound.
         """
+        from piezodesign.io.artefacts import content_hash
+        from piezodesign.io.files import load_json
         src = str(path)
         d = load_json(path)
         if not isinstance(d, dict) or d.get("format") != STATE_FORMAT:
@@ -415,6 +424,8 @@ def load(path, config=None, state=None):
     ConfigError
         For a missing, unknown or bad field, naming the file and the field.
     """
+    from piezodesign.io.artefacts import controller_from_dict
+    from piezodesign.io.files import load_json
     d = load_json(path)
     controller = controller_from_dict(d, str(path))
     rt = RuntimeController(controller, config, source=str(path), artefact_hash=d["content_sha256"])

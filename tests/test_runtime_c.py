@@ -64,6 +64,9 @@ def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, name):
     vc_ptr = v_c.ctypes.data_as(dp)
     out_py, out_c, flags = np.zeros((N, 2)), np.zeros((N, 2)), np.zeros(N, int)
     for k in range(N):
+        if k in (1000, 2000):   # adaptation (weights, integrators) held over samples 1000-1999
+            rt.freeze_adaptation() if k == 1000 else rt.resume_adaptation()
+            dll.pz_freeze_adaptation(int(k == 1000))
         out_py[k] = rt.step(y[k], ref[k])
         yk, rk = y[k].copy(), ref[k].copy()
         flags[k] = dll.pz_step(yk.ctypes.data_as(dp), rk.ctypes.data_as(dp), vc_ptr)

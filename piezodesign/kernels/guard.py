@@ -21,7 +21,10 @@ and scratch followed by the controller's state (layout:
    (the sliding-mode velocity estimate, the PD derivative) are rescaled to one sample, so a
    gap does not show as a velocity spike.  Adaptation is held (the sliding-mode kernel reads
    the hold slot) while the user froze it, and in the sample after a saturated one when
-   ``freeze_on_saturation`` is set.
+   ``freeze_on_saturation`` is set.  For a PD/PI, the user's hold holds the integrators: the
+   step runs from ``I - ki T e`` and ``I`` is put back after it, so the output carries the
+   held integral ``I`` and the state keeps it (a PD has ``ki = 0``: nothing to hold); on
+   saturation a PD/PI relies on its own anti-windup (clamping).
 5. The controller's voltage is clamped to ``[v_min, v_max]`` and to ``dv_max`` around the last
    output.  When that changes it, the inverse models are moved with the voltage really
    applied (as the PD/PI kernel does for its own range), and the sample counts as saturated.
@@ -44,8 +47,8 @@ from piezodesign.kernels.layout import (
     GS_USER_HOLD, GS_V_X, GS_V_Y, GUARD_BURST_MAX, GUARD_DV_MAX, GUARD_FREEZE_ON_SAT, GUARD_FROZEN_DV,
     GUARD_FROZEN_SAMPLES, GUARD_FROZEN_TOL, GUARD_KIND, GUARD_KIND_PID, GUARD_KIND_SMC, GUARD_LOG,
     GUARD_RAMP, GUARD_REF_MAX, GUARD_REF_MIN, GUARD_SIZE, GUARD_STATE_OFFSET, GUARD_V_MAX,
-    GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_ERROR,
-    PID_S_VOLTAGE, SMC_N_CENTRES, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, smc_axis_blocks,
+    GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_AXES, PID_AXIS_SIZE, PID_KIT, PID_S_AXES,
+    PID_S_AXIS_SIZE, PID_S_ERROR, PID_S_INTEGRAL, PID_S_VOLTAGE, SMC_N_CENTRES, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, smc_axis_blocks,
 )
 from piezodesign.kernels.pid import pid_step
 from piezodesign.kernels.smc import smc_step
@@ -165,7 +168,23 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
             s[GS_SCRATCH + j] = hs0[j]
         for j in range(m1):
             s[GS_SCRATCH + m0 + j] = hs1[j]
+        pid_hold = kind == GUARD_KIND_PID and s[GS_USER_HOLD] != 0.0
+        i_held0 = 0.0
+        i_held1 = 0.0
+        if pid_hold:
+            # integrators held: the step adds ki T e to I, so it starts from I - ki T e
+            for i in range(2):
+                a = so + PID_S_AXES + i * PID_S_AXIS_SIZE + PID_S_INTEGRAL
+                kiT = cp[po + CTRL_OWN + PID_AXES + i * PID_AXIS_SIZE + PID_KIT]
+                if i == 0:
+                    i_held0 = cs[a]
+                else:
+                    i_held1 = cs[a]
+                cs[a] -= kiT * (ref[i, 0] - y_meas[i])
         _controller_step(kind, cp, cs, t, y_meas, ref, v_out, clog)
+        if pid_hold:
+            cs[so + PID_S_AXES + PID_S_INTEGRAL] = i_held0
+            cs[so + PID_S_AXES + PID_S_AXIS_SIZE + PID_S_INTEGRAL] = i_held1
         # 5. the limits
         for i in range(2):
             vc = v_out[i]
