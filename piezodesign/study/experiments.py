@@ -383,7 +383,7 @@ def controllers_of(design, names=None):
     return registry.build(design, names)
 
 
-def run_task(stage, controller, task, seed=0):
+def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None):
     """Run one task on ``stage``.
 
     Parameters
@@ -393,6 +393,8 @@ def run_task(stage, controller, task, seed=0):
     task : str
         An id of :data:`TASKS`.
     seed : int
+    duration_s, settle_s : float, optional
+        Run length and unmeasured start (default the task's own).
 
     Returns
     -------
@@ -408,8 +410,8 @@ def run_task(stage, controller, task, seed=0):
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
     t = TASKS[task]
-    res = simulate(stage, controller, t.reference(), t.duration_s, seed=seed)
-    return res, res.metrics(t.settle_s)
+    res = simulate(stage, controller, t.reference(), t.duration_s if duration_s is None else duration_s, seed=seed)
+    return res, res.metrics(t.settle_s if settle_s is None else settle_s)
 
 
 @dataclass(frozen=True)
