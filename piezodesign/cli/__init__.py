@@ -11,14 +11,14 @@ from __future__ import annotations
 import argparse
 import sys
 
-from piezodesign.cli import design, identify, report, simulate, validate
+from piezodesign.cli import design, identify, report, robustness, simulate, validate
 from piezodesign.cli.common import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
 from piezodesign.errors import PiezoDesignError
 
 __all__ = ["main", "EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT"]
 
 #: the subcommands, in ``--help`` order
-SUBCOMMANDS = (identify, validate, design, simulate, report)
+SUBCOMMANDS = (identify, validate, design, simulate, report, robustness)
 
 
 def main(argv=None) -> int:

@@ -18,7 +18,7 @@ member's sensor-noise seed from ``SeedSequence([seed, member])``, so the same se
 same cases and, run anywhere and in any batches, the same rows.
 
 A failed case is a row too: ``status`` is ``"ok"``, ``"unstable"`` (the run finished but its
-error exceeded the stage's travel), ``"diverged"`` (the state became non-finite:
+largest error exceeded the stability threshold, :data:`DEFAULT_UNSTABLE_UM` by default), ``"diverged"`` (the state became non-finite:
 :class:`~piezodesign.errors.SimulationError`), ``"bad_sample"`` (the member is no valid stage:
 :class:`~piezodesign.errors.NotInvertibleError`, :class:`~piezodesign.errors.ConfigError`,
 :class:`~piezodesign.errors.ModelError`), ``"design_failed"`` (with ``redesign``) or
@@ -42,7 +42,7 @@ from piezodesign.study import registry
 
 __all__ = ["GAIN_NAMES", "SMC_LABELS", "PERTURBATION_COLUMNS", "METRIC_COLUMNS", "STATUSES", "Case",
            "StudyPlan", "plan_study", "case_row", "parse_gain_grid", "StudyContext", "run_cases", "bound_holds",
-           "Summary", "summarize", "DEFAULT_TRACK_RMS_UM"]
+           "Summary", "summarize", "DEFAULT_TRACK_RMS_UM", "DEFAULT_UNSTABLE_UM"]
 
 #: The SMC gains a gain sweep may scale (factors of the designed value).
 GAIN_NAMES = ("lambda_per_s", "eta1_s", "eta2_um", "boundary_layer_um_per_s")
@@ -58,6 +58,9 @@ METRIC_COLUMNS = ("rms_um", "max_um", "chatter_v_per_s", "rms_x_um", "rms_y_um",
 STATUSES = ("ok", "unstable", "diverged", "bad_sample", "design_failed", "error", "lost")
 #: The default tracking threshold: a case tracks when its worst axis' RMS error is below it (um).
 DEFAULT_TRACK_RMS_UM = 1.0
+#: The default stability threshold: a run whose largest error exceeds it is ``"unstable"``
+#: (um; the paper's references swing 60 um peak to peak).
+DEFAULT_UNSTABLE_UM = 50.0
 
 
 def _noise_seed(seed, sample):
@@ -115,6 +118,8 @@ class StudyPlan:
         Design the controllers on each member instead of once on the nominal stage.
     track_rms_um : float
         The tracking threshold of the summary.
+    unstable_um : float
+        A run whose largest error exceeds this is ``"unstable"`` (um).
     """
 
     cases: tuple
@@ -127,6 +132,7 @@ class StudyPlan:
     duration_s: float | None = None
     redesign: bool = False
     track_rms_um: float = DEFAULT_TRACK_RMS_UM
+    unstable_um: float = DEFAULT_UNSTABLE_UM
 
     def manifest(self):
         """What identifies the study, as plain JSON values (compared on resume).
@@ -139,7 +145,8 @@ class StudyPlan:
                 "controllers": list(self.controllers), "tasks": list(self.tasks),
                 "uncertainty": self.uncertainty.to_dict(),
                 "gain_grid": {k: list(v) for k, v in self.gain_grid}, "duration_s": self.duration_s,
-                "redesign": self.redesign, "track_rms_um": self.track_rms_um}
+                "redesign": self.redesign, "track_rms_um": self.track_rms_um,
+                "unstable_um": self.unstable_um}
 
     @property
     def gain_names(self):
@@ -187,7 +194,7 @@ def parse_gain_grid(items):
 
 def plan_study(stage, uncertainty=None, *, n_samples=200, seed=0, controllers=("SMC+RBF", "PI"),
                tasks=("circle",), gain_grid=(), duration_s=None, redesign=False,
-               track_rms_um=DEFAULT_TRACK_RMS_UM, samples=None):
+               track_rms_um=DEFAULT_TRACK_RMS_UM, unstable_um=DEFAULT_UNSTABLE_UM, samples=None):
     """List the cases of a study: members x gain points x controllers x tasks, member-major.
 
     With a gain grid, each grid point applies to the controllers of :data:`SMC_LABELS`; the
@@ -216,6 +223,8 @@ def plan_study(stage, uncertainty=None, *, n_samples=200, seed=0, controllers=("
         Design on each member.
     track_rms_um : float
         Tracking threshold of the summary (um).
+    unstable_um : float
+        Stability threshold on the largest error (um).
     samples : sequence of Perturbation, optional
         The members themselves instead of draws (``n_samples`` is then ignored).
 
@@ -245,6 +254,7 @@ def plan_study(stage, uncertainty=None, *, n_samples=200, seed=0, controllers=("
         raise ConfigError(f"a gain grid scales SMC gains: add one of {', '.join(SMC_LABELS)} to the controllers")
     duration_s = None if duration_s is None else number("duration_s", duration_s, positive=True)
     track_rms_um = number("track_rms_um", track_rms_um, positive=True)
+    unstable_um = number("unstable_um", unstable_um, positive=True)
     seed = int(seed)
     explicit = samples is not None
     if not explicit:
@@ -266,7 +276,7 @@ def plan_study(stage, uncertainty=None, *, n_samples=200, seed=0, controllers=("
                     cases.append(Case(len(cases), k, pert, s, c, t, point))
     n = len(samples) if explicit or n_samples else 0
     return StudyPlan(tuple(cases), seed, n, controllers, tasks,
-                     uncertainty, gain_grid, duration_s, bool(redesign), track_rms_um)
+                     uncertainty, gain_grid, duration_s, bool(redesign), track_rms_um, unstable_um)
 
 
 def _with_gains(design, factors):
@@ -298,6 +308,8 @@ class StudyContext:
     duration_s : float or None
         Run length (None: each task's own).
     redesign : bool
+    unstable_um : float
+        A run whose largest error exceeds this is ``"unstable"`` (um).
     """
 
     stage: object
@@ -305,7 +317,28 @@ class StudyContext:
     spec: DesignSpec = field(default_factory=DesignSpec)
     duration_s: float | None = None
     redesign: bool = False
+    unstable_um: float = DEFAULT_UNSTABLE_UM
     _controllers: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def of(cls, plan, stage, design, spec=None):
+        """The context of a plan: its run length, redesign and stability threshold.
+
+        Parameters
+        ----------
+        plan : StudyPlan
+        stage : Stage
+            The nominal stage.
+        design : StudyDesign or None
+            Its design (None with ``plan.redesign``).
+        spec : DesignSpec, optional
+
+        Returns
+        -------
+        StudyContext
+        """
+        return cls(stage, design, DesignSpec() if spec is None else spec, plan.duration_s, plan.redesign,
+                   plan.unstable_um)
 
     def __getstate__(self):
         d = dict(self.__dict__)
@@ -482,9 +515,9 @@ def run_cases(context, cases, gain_names=()):
         row["rms_um"] = max(m["rms_um"] for m in metrics.values())
         row["max_um"] = max(m["max_um"] for m in metrics.values())
         row["chatter_v_per_s"] = max(m["chatter_v_per_s"] for m in metrics.values())
-        if row["max_um"] > context.stage.travel_um:
+        if row["max_um"] > context.unstable_um:
             row.update(status="unstable",
-                       reason=f"max error {row['max_um']:.4g} um exceeds the travel {context.stage.travel_um:g} um")
+                       reason=f"max error {row['max_um']:.4g} um exceeds {context.unstable_um:g} um")
     return rows
 
 
