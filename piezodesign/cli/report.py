@@ -59,6 +59,9 @@ def add_parser(subparsers):
     p.add_argument("--task", action="append", choices=list(TASKS), metavar="TASK",
                    help=f"run only this task (repeatable; default all: {', '.join(TASKS)})")
     p.add_argument("--no-ablation", action="store_true", help="leave out the rate-dependence ablation")
+    p.add_argument("--robustness", metavar="DIR/cases.parquet",
+                   help="add the robustness page from a study table of 'piezodesign robustness' "
+                        "(no study runs without it)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true",
                    help="print the paths, page count and summary as one JSON object")
@@ -73,7 +76,7 @@ def run(args) -> int:
     ----------
     args : argparse.Namespace
         The parsed arguments (``config``, ``out``, ``data``, ``task``, ``no_ablation``,
-        ``quiet``, ``json``).
+        ``robustness``, ``quiet``, ``json``).
 
     Returns
     -------
@@ -90,7 +93,7 @@ def run(args) -> int:
     if args.data is not None and not Path(args.data).is_dir():
         raise DataError(f"--data {args.data}: not a folder")
     r = build_report(args.config, args.out, tasks=args.task, dbo_dir=args.data,
-                     ablation=not args.no_ablation, quiet=args.quiet)
+                     ablation=not args.no_ablation, quiet=args.quiet, robustness=args.robustness)
     S = r.metrics["summary"]
     if args.json:
         print(fileio.dumps_json({"command": "report", "config": args.config, "pdf": str(r.pdf_path),

@@ -109,7 +109,7 @@ def run(args) -> int:
     from piezodesign.stage.uncertainty import UncertaintySet
     from piezodesign.study.experiments import design_study
     from piezodesign.study.robustness import StudyContext, parse_gain_grid, plan_study
-    from piezodesign.study.robustness_engine import StudyProgress, run_study
+    from piezodesign.study.robustness_engine import StudyProgress, connect, run_study
     from piezodesign.study.robustness_pdf import write_pdf
 
     stage, spec, source = stage_and_spec(args.config)
@@ -120,11 +120,17 @@ def run(args) -> int:
                       track_rms_um=args.track_um, unstable_um=args.unstable_um)
     out = Path(args.out)
     say = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))  # noqa: E731
-    design = None
-    if not plan.redesign:
-        say("piezodesign robustness: designing the controllers on the nominal stage ...")
-        design = design_study(stage, spec)
-    context = StudyContext.of(plan, stage, design, spec)
+    if args.scheduler is not None:   # before the design: a scheduler that does not answer fails at once
+        with connect(scheduler=args.scheduler):
+            pass
+
+    def context():
+        design = None
+        if not plan.redesign:
+            say("piezodesign robustness: designing the controllers on the nominal stage ...")
+            design = design_study(stage, spec)
+        return StudyContext.of(plan, stage, design, spec)
+
     progress = StudyProgress(len(plan.cases), enabled=False if args.quiet else None)
     try:
         r = run_study(plan, context, out, workers=args.workers, scheduler=args.scheduler, serial=args.serial,

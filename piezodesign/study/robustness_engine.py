@@ -31,6 +31,7 @@ import os
 import sys
 import time
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -128,7 +129,8 @@ class StudyRun:
     n_run : int
         Cases run by this call (the remainder, on resume).
     elapsed_s : float
-        Wall time of the runs (s), from the first submission to the last row.
+        Wall time of the runs (s): from the first submission (after the cluster started and
+        its workers loaded the context and the kernels) to the last row written.
     n_workers : int
         Worker threads the cases ran on (0: in-process).
     """
@@ -235,8 +237,12 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     n = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ConfigError(f"workers must be a positive integer, got {workers!r}")
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with warnings.catch_warnings():
+        # the scheduler's HTTP routes (health, metrics) move to a free loopback port when 8787 is taken
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.ERROR)
+    with cluster, Client(cluster) as client:
         yield client
 
 
@@ -303,8 +309,9 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
     ----------
     plan : StudyPlan
         The cases (:func:`~piezodesign.study.robustness.plan_study`).
-    context : StudyContext
-        The nominal stage and its design.
+    context : StudyContext or callable
+        The nominal stage and its design, or a function returning them, called only when
+        cases remain to run (so a refused folder or a finished study designs nothing).
     out_dir : path-like
         The study folder (created).
     workers : int, optional
@@ -351,6 +358,8 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
         fileio.write_atomic(out_dir / MANIFEST, fileio.dumps_json(manifest) + "\n")
         done = set()
     remaining = [c for c in plan.cases if c.case_id not in done]
+    if remaining and callable(context):
+        context = context()
     if progress is None:
         progress = StudyProgress(len(plan.cases), len(done))
     update = progress.update if isinstance(progress, StudyProgress) else progress
@@ -359,20 +368,20 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
         _write_table(out_dir / PARTS / f"part-{batch[0].case_id:06d}.parquet", rows, schema)
         update(rows)
 
-    t0 = time.perf_counter()
-    n_workers = 0
+    n_workers, elapsed = 0, 0.0
     try:
         if serial:
+            t0 = time.perf_counter()
             bs = batch_size or _default_batch(len(remaining), 1)
             for i in range(0, len(remaining), bs):
                 batch = remaining[i:i + bs]
                 finish(batch, run_cases(context, batch, plan.gain_names))
+            elapsed = time.perf_counter() - t0
         elif remaining:
             with connect(workers, scheduler) as client:
                 n_workers = max(sum(client.nthreads().values()), 1)
-                _run_on(client, plan, context, remaining, batch_size or _default_batch(len(remaining), n_workers),
-                        finish)
-        elapsed = time.perf_counter() - t0
+                elapsed = _run_on(client, plan, context, remaining,
+                                  batch_size or _default_batch(len(remaining), n_workers), finish)
     finally:
         if isinstance(progress, StudyProgress):
             progress.close()
@@ -385,6 +394,7 @@ def _run_on(client, plan, context, remaining, batch_size, finish):
     name = f"piezodesign-robustness-{uuid.uuid4().hex[:12]}"
     client.register_plugin(_ContextPlugin(name, context), name=name)
     try:
+        t0 = time.perf_counter()
         batches = [remaining[i:i + batch_size] for i in range(0, len(remaining), batch_size)]
         futures = {client.submit(_worker_batch, name, b, plan.gain_names, pure=False,
                                  key=f"{name}-{b[0].case_id}"): b for b in batches}
@@ -396,6 +406,7 @@ def _run_on(client, plan, context, remaining, batch_size, finish):
                 rows = [dict(case_row(c, plan.gain_names), status="lost",
                              reason=f"batch lost: {type(exc).__name__}: {exc}") for c in batch]
             finish(batch, rows)
+        return time.perf_counter() - t0
     finally:
         with contextlib.suppress(Exception):
             client.unregister_worker_plugin(name)

@@ -48,7 +48,7 @@ __all__ = ["build_report", "compute_report", "render_report", "resolve_outputs",
 
 
 def build_report(config=None, out=None, *, out_dir=None, tasks=None, dbo_dir=None, ablation=True,
-                 quiet=False, progress=None):
+                 quiet=False, progress=None, robustness=None):
     """Run the paper's study and write the report PDF and its metrics JSON.
 
     Parameters
@@ -61,7 +61,7 @@ def build_report(config=None, out=None, *, out_dir=None, tasks=None, dbo_dir=Non
         (:func:`resolve_outputs`), before any work.
     out_dir : str or path-like, optional
         The output folder (``out`` is then a name inside it).
-    tasks, dbo_dir, ablation :
+    tasks, dbo_dir, ablation, robustness :
         See :func:`compute_report`.
     quiet : bool
         No progress lines (they go to stderr, and only when it is a terminal).
@@ -84,7 +84,8 @@ def build_report(config=None, out=None, *, out_dir=None, tasks=None, dbo_dir=Non
     if progress is None:
         progress = Progress(False if quiet else None)
     # looked up in this package's namespace, so that a test can stand in for a step
-    data = compute_report(config, tasks=tasks, dbo_dir=dbo_dir, ablation=ablation, progress=progress)
+    data = compute_report(config, tasks=tasks, dbo_dir=dbo_dir, ablation=ablation, progress=progress,
+                          robustness=robustness)
     result = render_report(data, pdf, metrics, progress=progress)
     progress.done(f"{result.n_pages} pages written to {pdf}")
     return result

@@ -599,7 +599,42 @@ def rate_independent_ablation(stage, controllers, tasks, seed):
     return out, results
 
 
-def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, progress=None):
+def robustness_table(path):
+    """The robustness page's numbers, from a study table written by ``piezodesign robustness``.
+
+    The tracking threshold and what identifies the study are read from the ``study.json``
+    beside the table when it is there.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``cases.parquet``.
+
+    Returns
+    -------
+    metrics : dict
+        ``table``, ``study`` (the manifest, or None), ``n_cases`` and ``summary``
+        (:meth:`~piezodesign.study.robustness.Summary.to_dict`).
+    rows : list of dict
+        The table's rows.
+
+    Raises
+    ------
+    DataError
+        When the file is not a readable study table.
+    """
+    from pathlib import Path
+    from piezodesign.study.robustness import DEFAULT_TRACK_RMS_UM, summarize
+    from piezodesign.study.robustness_engine import MANIFEST, read_rows
+    path = Path(path)
+    rows = read_rows(path)
+    manifest = fileio.load_json(path.parent / MANIFEST) if (path.parent / MANIFEST).exists() else None
+    track = (manifest or {}).get("track_rms_um", DEFAULT_TRACK_RMS_UM)
+    return {"table": str(path), "study": manifest, "n_cases": len(rows),
+            "summary": summarize(rows, track).to_dict()}, rows
+
+
+def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, progress=None, robustness=None):
     """Run the paper's study once and collect every number of the report.
 
     Parameters
@@ -616,6 +651,10 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     ablation : bool
         Run the rate-independent ablation.
     progress : Progress, optional
+    robustness : path-like, optional
+        A robustness study table (``DIR/cases.parquet`` of ``piezodesign robustness``): the
+        report gains its robustness page.  No study is run here (one of any size takes
+        minutes, past the report's budget).
 
     Returns
     -------
@@ -629,7 +668,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     from piezodesign.study import experiments
     progress = Progress(False) if progress is None else progress
     tasks = _ordered_tasks(tasks)
-    progress.total = 9 + len(tasks) + (1 if ablation else 0)
+    progress.total = 9 + len(tasks) + (1 if ablation else 0) + (robustness is not None)
     stage, spec, source = experiments.stage_and_spec(config)
     metrics = {"schema": SCHEMA, "report": _report_header(config, source, tasks, spec),
                "stage": _stage_dict(stage, source)}
@@ -670,6 +709,9 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
             results.update(ablation_results)
     else:
         metrics["ablation"] = {"run": False, "skipped": "not requested"}
+    if robustness is not None:
+        with progress.step("robustness study table"):
+            metrics["robustness"], extra["robustness_rows"] = robustness_table(robustness)
 
     # plain JSON values from here on (numpy scalars become Python numbers; NaN fails with its key)
     metrics = fileio.loads_json(fileio.dumps_json(metrics), source="report metrics")

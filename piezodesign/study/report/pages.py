@@ -510,6 +510,37 @@ def _ablation_page(ctx, page):
            "share of the windows in a burst (page of Fig. 18).", size=8.0)
 
 
+# ---------------------------------------------------------------- 13. robustness
+def _robustness_page(ctx, page):
+    from piezodesign.study.robustness_pdf import fig_distributions
+    num, rob = ctx.numbers, ctx.metrics["robustness"]
+    summary = rob["summary"]
+    fig_distributions(ctx.data.extra["robustness_rows"], summary["track_rms_um"], target=page.plot)
+    study = rob["study"] or {}
+    how = ("redesigned on each member" if study.get("redesign") else "designed once on the nominal stage")
+    page.text(f"{rob['n_cases']} closed-loop runs from the study table {rob['table']}: members of the stage's "
+              f"uncertainty set (seed {study.get('seed', '-')}), the controllers {how}. Stable: the run finished "
+              f"with its largest error below {study.get('unstable_um', '-')} um; tracks: stable with an RMS error "
+              f"below {num('robustness', 'summary', 'track_rms_um', fmt='g')} um on the worst axis; bound holds: "
+              "the stability conditions hold on the member (sliding-mode controllers only).")
+    rows = []
+    for i, g in enumerate(summary["groups"]):
+        def pct(key):
+            return "-" if g[key] is None else num("robustness", "summary", "groups", i, key, fmt=".0%")
+
+        def um(key):
+            return "-" if g[key] is None else num("robustness", "summary", "groups", i, key, fmt=".3g")
+        rows.append([g["controller"], g["task"], num("robustness", "summary", "groups", i, "n", fmt="d"),
+                     pct("stable"), pct("tracks"), pct("bound_holds"), um("rms_median_um"), um("rms_p95_um"),
+                     um("max_p95_um")])
+    page.table(["controller", "task", "cases", "stable", "tracks", "bound holds", "median RMS (um)",
+                "95 % RMS (um)", "95 % max (um)"], rows, fontsize=7.5,
+               align=["left", "left"] + ["right"] * 7)
+    fails = ", ".join(f"{k}: {v}" for k, v in sorted(summary["failures"].items())) or "none"
+    page.text(f"Cases not ok, by status: {fails}. The study's own PDF (robustness.pdf beside the table) has "
+              "the sensitivity to each figure of the stage and the worst cases with their parameters.", size=8.0)
+
+
 # ---------------------------------------------------------------- the registry
 @dataclass(frozen=True)
 class PageSpec:
@@ -591,6 +622,8 @@ PAGES = (
     PageSpec("11. Every controller on every task", _comparison_page, 0.38),
     PageSpec("12. Ablation: the stage's hysteresis made rate-independent", _ablation_page, 0.45,
              shown=lambda ctx: bool(ctx.metrics["ablation"].get("run"))),
+    PageSpec("13. Robustness: the controllers on members of the stage's uncertainty set", _robustness_page, 0.45,
+             shown=lambda ctx: "robustness" in ctx.metrics),
 )
 
 
