@@ -192,3 +192,34 @@ def test_cli_runs_a_study_on_a_local_cluster(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
     assert main(args + ["--resume"]) == 0
     assert "0 run now" in capsys.readouterr().out
+
+
+def test_the_report_page_of_a_study_table(nominal, tmp_path, capsys):
+    import matplotlib.text
+    from piezodesign.study.report.compute import ReportData, robustness_table
+    from piezodesign.study.report.layout import Page
+    from piezodesign.study.report.numbers import Numbers
+    from piezodesign.study.report.pages import PAGES, PageContext
+    stage, design = nominal
+    plan = plan_study(stage, n_samples=2, seed=5, controllers=("SMC+RBF", "PI"), duration_s=DURATION_S)
+    r = run_study(plan, StudyContext.of(plan, stage, design), tmp_path / "s", serial=True, progress=lambda rows: None)
+    metrics, rows = robustness_table(r.table_path)
+    assert metrics["n_cases"] == 4 and metrics["study"]["seed"] == 5
+    assert metrics["summary"] == summarize(r.rows).to_dict()
+    metrics = {"robustness": metrics}
+    spec = next(p for p in PAGES if p.title.startswith("13. Robustness"))
+    numbers = Numbers(metrics)
+    ctx = PageContext(ReportData(metrics, None, {}, {"robustness_rows": rows}), metrics, numbers)
+    assert spec.shown(ctx) and not spec.shown(PageContext(None, {}, numbers))
+    page = Page(spec.title, spec.plot_frac)
+    spec.draw(ctx, page)
+    assert not page.overflow
+    text = " ".join(t.get_text() for t in page.fig.findobj(matplotlib.text.Text))
+    assert "SMC+RBF" in text and "PI" in text and "4 closed-loop runs" in text
+    stable = [p for p in numbers.printed if p[1][-1] == "stable"]
+    assert [p[1][3] for p in stable] == [0, 1]
+    # the report refuses a file that is not a study table before it runs anything
+    bad = tmp_path / "not.parquet"
+    bad.write_text("x")
+    assert main(["report", "--robustness", str(bad), "-q", "-o", str(tmp_path / "r.pdf")]) == 2
+    assert "not.parquet" in capsys.readouterr().err

@@ -673,6 +673,9 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     metrics = {"schema": SCHEMA, "report": _report_header(config, source, tasks, spec),
                "stage": _stage_dict(stage, source)}
     extra = {"stage": stage, "spec": spec}
+    if robustness is not None:   # first: a bad table fails before the study runs
+        with progress.step("robustness study table"):
+            metrics["robustness"], extra["robustness_rows"] = robustness_table(robustness)
 
     with progress.step("design study: identification, dynamics, coupling, SMC+RBF gains"):
         study = experiments.design_study(stage, spec)
@@ -709,9 +712,6 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
             results.update(ablation_results)
     else:
         metrics["ablation"] = {"run": False, "skipped": "not requested"}
-    if robustness is not None:
-        with progress.step("robustness study table"):
-            metrics["robustness"], extra["robustness_rows"] = robustness_table(robustness)
 
     # plain JSON values from here on (numpy scalars become Python numbers; NaN fails with its key)
     metrics = fileio.loads_json(fileio.dumps_json(metrics), source="report metrics")
