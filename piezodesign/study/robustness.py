@@ -318,7 +318,7 @@ class StudyContext:
     duration_s: float | None = None
     redesign: bool = False
     unstable_um: float = DEFAULT_UNSTABLE_UM
-    _controllers: dict = field(default_factory=dict, repr=False, compare=False)
+    _controllers: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def of(cls, plan, stage, design, spec=None):

@@ -61,8 +61,14 @@ def build_report(config=None, out=None, *, out_dir=None, tasks=None, dbo_dir=Non
         (:func:`resolve_outputs`), before any work.
     out_dir : str or path-like, optional
         The output folder (``out`` is then a name inside it).
-    tasks, dbo_dir, ablation, robustness :
+    tasks : sequence of str, optional
         See :func:`compute_report`.
+    dbo_dir : path-like or False, optional
+        See :func:`compute_report`.
+    ablation : bool
+        See :func:`compute_report`.
+    robustness : path-like, optional
+        A robustness study table: the report gains its robustness page (see :func:`compute_report`).
     quiet : bool
         No progress lines (they go to stderr, and only when it is a terminal).
     progress : Progress, optional
