@@ -223,3 +223,16 @@ def test_the_report_page_of_a_study_table(nominal, tmp_path, capsys):
     bad.write_text("x")
     assert main(["report", "--robustness", str(bad), "-q", "-o", str(tmp_path / "r.pdf")]) == 2
     assert "not.parquet" in capsys.readouterr().err
+
+
+def test_progress_line_counts_done_failed_rate_and_time_left():
+    import io
+    from piezodesign.study.robustness_engine import StudyProgress
+    out = io.StringIO()
+    p = StudyProgress(10, done=2, enabled=True, stream=out)
+    assert "?" in p.line()                                   # no rate yet: time left unknown
+    p.update([{"status": "ok"}, {"status": "diverged"}])
+    p.close()
+    line = out.getvalue().strip().split("\r")[-1]
+    assert line.startswith("robustness: 4/10 cases, 1 failed, ") and "cases/s" in line and line.endswith("s left")
+    assert "?" not in line
