@@ -346,7 +346,8 @@ def test_cli_parser_and_command(monkeypatch, capsys, tmp_path):
     out = capsys.readouterr().out
     assert "(2 pages)" in out and "1 agree with the paper" in out and "claim B" in out
     assert seen == {"config": None, "out": str(report.DEFAULT_OUT), "tasks": None, "dbo_dir": None,
-                    "ablation": True, "quiet": False}
+                    "ablation": True, "quiet": False, "robustness": None}
+    assert parser.parse_args(["report", "--robustness", "s/cases.parquet"]).robustness == "s/cases.parquet"
     assert report_cli.run(parser.parse_args(["report", "--json"])) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["pages"] == 2 and doc["summary"] == statements
