@@ -245,7 +245,7 @@ def plan_study(stage, uncertainty=None, *, n_samples=200, seed=0, controllers=("
     if not controllers or not tasks:
         raise ConfigError("a study needs at least one controller and one task")
     for c in controllers:
-        registry.entry_by_label(c)
+        registry.entry(c)
     for t in tasks:
         if t not in TASKS:
             raise ConfigError(f"unknown task {t!r}; tasks are {', '.join(TASKS)}")
@@ -360,9 +360,9 @@ class StudyContext:
         """
         key = (label, tuple(gain_factors))
         if design is not self.design:
-            return registry.entry_by_label(label).factory(_with_gains(design, gain_factors))
+            return registry.entry(label).factory(_with_gains(design, gain_factors))
         if key not in self._controllers:
-            self._controllers[key] = registry.entry_by_label(label).factory(_with_gains(design, gain_factors))
+            self._controllers[key] = registry.entry(label).factory(_with_gains(design, gain_factors))
         return self._controllers[key]
 
     def warm(self, labels=None):
