@@ -38,11 +38,15 @@ def assert_bound_holds(design):
     Raises
     ------
     AssertionError
-        Listing each failing condition, its value, limit and shortfall.
+        Listing each failing condition, its value, limit and shortfall; or saying that
+        there was no condition to judge.
     TypeError
         If ``design`` is none of the types above.
     """
-    failed = [c for r in _reports(design) for c in r.checks if not c.ok]
+    reports = _reports(design)
+    if not any(r.checks for r in reports):
+        raise AssertionError("no stability condition to judge: an empty check is not a pass")
+    failed = [c for r in reports for c in r.checks if not c.ok]
     if failed:
         lines = [f"  {c.name}: {c.value:.6g} {c.sense} {c.limit:.6g} fails by {-c.margin:.6g}"
                  + (f" ({c.detail})" if c.detail else "") for c in failed]
@@ -73,10 +77,16 @@ def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, boundary_um_per_
     Raises
     ------
     AssertionError
-        Saying on how many samples V increased, when first and by how much.
+        Saying on how many samples V increased, when first and by how much; or that no
+        sample lay outside the boundary (nothing judged, which is not a pass).
     """
     from piezodesign.controllers.stability import lyapunov_check
     c = lyapunov_check(result, axis, boundary_um_per_s=boundary_um_per_s, gains=gains, w_rad_s=w_rad_s)
+    if c.ok is None:
+        raise AssertionError(
+            f"nothing judged: no sample had |S| > {c.boundary_um_per_s:.4g} um/s after t = "
+            f"{c.settle_s:.4g} s, so the Lyapunov check is empty (not a pass); run a scenario "
+            "that leaves the boundary (an initial offset, a disturbance step)")
     if not c.ok:
         raise AssertionError(
             f"V increased on {c.n_increasing} of {c.n_outside} samples with |S| > "

@@ -31,12 +31,40 @@ def test_design_section_reads_into_a_spec(tmp_path):
     assert stage.noise_rms_um == 0.001 and spec.seed == 3
 
 
+@pytest.fixture(scope="module")
+def default_study(monkeypatch_module):
+    """The default config's study, designed once: ``validate`` runs reuse it."""
+    from piezodesign.study import experiments
+    real = experiments.design_study
+    cache = {}
+
+    def design_once(stage, spec=None):
+        key = (repr(stage), repr(spec))
+        if key not in cache:
+            cache[key] = real(stage, spec)
+        return cache[key]
+    monkeypatch_module.setattr(experiments, "design_study", design_once)
+    return design_once
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    mp = pytest.MonkeyPatch()
+    yield mp
+    mp.undo()
+
+
 @pytest.mark.slow
-def test_validate_default_config_holds_and_prints_the_table(capsys):
-    assert main(["validate", str(DEFAULT)]) == 0
+def test_validate_default_config_prints_the_table_and_exits_1_when_not_judged(default_study, capsys):
+    assert main(["validate", str(DEFAULT)]) == 1          # the Lyapunov check judges nothing there
     out = capsys.readouterr().out
     assert "x: eta2 > |P| + delta_eps (um)" in out and "y: sampling" in out
-    assert "all conditions hold" in out
+    assert "not judged: x: Lyapunov function (26)" in out and "all conditions hold" not in out
+    assert main(["validate", str(DEFAULT), "--allow-not-judged"]) == 0
+    capsys.readouterr()
+    assert main(["validate", str(DEFAULT), "--json", "--allow-not-judged"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] is None and doc["lyapunov"]["x"]["ok"] is None and doc["lyapunov"]["x"]["n_outside"] == 0
 
 
 @pytest.mark.slow

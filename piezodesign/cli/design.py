@@ -70,6 +70,7 @@ def run(args):
     from piezodesign.io.artefacts import save_controller
     from piezodesign.study.experiments import controllers_of, design_study
     from piezodesign.study.registry import REGISTRY
+    from piezodesign.controllers.stability import combine_ok
     stage, spec, _ = stage_and_spec(args.config)
     study = design_study(stage, spec)
     ctrls = controllers_of(study)
@@ -78,7 +79,7 @@ def run(args):
     for name, c in files.items():
         save_controller(c, fileio.safe_output_path(out, name))
     summary = {"command": "design", "config": args.config, "out": str(out),
-               "artefacts": sorted(files), "ok": all(a.bound.ok for a in study.axes), "axes": {}}
+               "artefacts": sorted(files), "ok": combine_ok(a.bound.ok for a in study.axes), "axes": {}}
     for name, a in zip("xy", study.axes):
         summary["axes"][name] = {
             "natural_freq_Hz": a.dynamics.natural_freq_Hz, "damping_ratio": a.dynamics.damping_ratio,

@@ -21,7 +21,12 @@ every condition of its stability argument with its margin:
   Lyapunov function (26) does not increase outside the boundary layer, along a
   simulated run of --task
 
-Exit 0 when every condition holds, 1 when one fails, 2 on bad input.
+A check with nothing to judge (e.g. the Lyapunov check when |S| never leaves the
+boundary layer) is "not judged": it never counts as holding.  The JSON's "ok" is true,
+false, or null when nothing failed but something was not judged.
+
+Exit 0 when every condition holds, 1 when one fails or one was not judged (unless
+--allow-not-judged), 2 on bad input.
 """
 
 EXAMPLE = """\
@@ -51,6 +56,8 @@ def add_parser(subparsers):
                    help="stage and design file (schema: piezodesign.io.config; reports/p615_default.toml)")
     p.add_argument("--task", default="circle", choices=sorted(TASKS),
                    help="experiment simulated for the Lyapunov check (default: %(default)s)")
+    p.add_argument("--allow-not-judged", action="store_true",
+                   help="exit 0 when nothing fails but a check had nothing to judge")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler=run)
     return p
@@ -67,7 +74,8 @@ def run(args):
     Returns
     -------
     int
-        0 when every check holds, 1 when one fails.
+        0 when every check holds (or none fails and ``--allow-not-judged``), 1 when one
+        fails or was not judged.
 
     Raises
     ------
@@ -82,7 +90,10 @@ def run(args):
         print(fileio.dumps_json({"command": "validate", "config": args.config, **v.to_dict()}))
     else:
         print(_validate_table(args.config, v))
-    return EXIT_OK if v.ok else EXIT_CHECK_FAILED
+    ok = v.ok
+    if ok is None and getattr(args, "allow_not_judged", False):
+        return EXIT_OK
+    return EXIT_OK if ok else EXIT_CHECK_FAILED
 
 
 def _validate_table(config, v):
@@ -106,6 +117,11 @@ def _validate_table(config, v):
             judged = (f"|S| stayed inside {c.boundary_um_per_s:.4g} um/s (the boundary layer) on every"
                       " sample: nothing outside to judge")
         where = f", first at t = {c.first_failure_s:.4g} s" if c.first_failure_s is not None else ""
-        rows.append(f"  {name}: {'ok' if c.ok else 'FAILS'}: {judged}{where}")
-    rows += ["", "all conditions hold" if v.ok else "a condition FAILS (exit 1)"]
+        verdict = "not judged" if c.ok is None else ("ok" if c.ok else "FAILS")
+        rows.append(f"  {name}: {verdict}: {judged}{where}")
+    if v.ok is None:
+        rows += ["", "no condition fails, but not judged: " + "; ".join(v.not_judged())
+                 + " (exit 1 unless --allow-not-judged)"]
+    else:
+        rows += ["", "all conditions hold" if v.ok else "a condition FAILS (exit 1)"]
     return "\n".join(rows)

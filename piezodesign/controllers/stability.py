@@ -10,7 +10,9 @@
   condition (the linearised discrete loop's poles inside the unit circle), each with
   its margin.
 * :func:`lyapunov_check`: Eq. (26) along a simulated trajectory: outside a boundary of
-  the order of one control period's reach, ``V`` must not increase.
+  the order of one control period's reach, ``V`` must not increase.  With no sample
+  outside the boundary the check is "not judged" (``ok`` is None), never a pass.
+* :func:`combine_ok`: how True / False / None verdicts add up (False wins, then None).
 """
 
 from __future__ import annotations
@@ -24,7 +26,29 @@ from piezodesign.errors import ConfigError, StabilityConditionError
 from piezodesign.controllers.rbf import SUBNETS, fit_offline
 
 __all__ = ["PerturbationBound", "estimate_perturbation", "NetworkFit", "estimate_delta_eps",
-           "identified_G", "Check", "BoundReport", "check_design", "LyapunovCheck", "lyapunov_check"]
+           "identified_G", "Check", "BoundReport", "check_design", "LyapunovCheck", "lyapunov_check",
+           "combine_ok"]
+
+
+def combine_ok(verdicts):
+    """Add up verdicts: False if any fails, else None if any was not judged (or there
+    are none), else True.
+
+    Parameters
+    ----------
+    verdicts : iterable of bool or None
+        True (holds), False (fails), None (not judged).
+
+    Returns
+    -------
+    bool or None
+    """
+    verdicts = list(verdicts)
+    if any(v is False for v in verdicts):
+        return False
+    if not verdicts or any(v is None for v in verdicts):
+        return None
+    return True
 
 
 @dataclass(frozen=True)
@@ -233,7 +257,9 @@ class BoundReport:
 
     @property
     def ok(self):
-        """Whether every condition holds."""
+        """Whether every condition holds: None ("not judged") when there is no condition."""
+        if not self.checks:
+            return None
         return all(c.ok for c in self.checks)
 
     def failed(self):
@@ -371,8 +397,9 @@ class LyapunovCheck:
         Largest increase of ``V`` on one of them.
     first_failure_s : float or None
         Time of the first, or None.
-    ok : bool
-        No increase outside the boundary.
+    ok : bool or None
+        No increase outside the boundary; None ("not judged") when no sample was outside
+        it, so that an empty check never counts as holding.
     """
 
     boundary_um_per_s: float
@@ -381,7 +408,12 @@ class LyapunovCheck:
     n_increasing: int
     max_increase: float
     first_failure_s: float | None
-    ok: bool
+    ok: bool | None
+
+    @property
+    def judged(self):
+        """Whether any sample was judged (``n_outside > 0``)."""
+        return self.n_outside > 0
 
     def to_dict(self):
         """The check as a JSON-ready dict.
@@ -425,7 +457,8 @@ def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=N
     Returns
     -------
     LyapunovCheck
-        Samples judged, samples where ``V`` increased, the first and the largest.
+        Samples judged, samples where ``V`` increased, the first and the largest; its
+        ``ok`` is None ("not judged") when no sample lay outside the boundary.
 
     Raises
     ------
@@ -449,4 +482,5 @@ def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=N
     inc = outside & (dV > rtol * np.maximum(np.abs(V[:-1]), 1e-300))
     first = float(t[np.argmax(inc)]) if inc.any() else None
     return LyapunovCheck(float(boundary_um_per_s), float(settle_s), int(outside.sum()), int(inc.sum()),
-                         float(dV[inc].max()) if inc.any() else 0.0, first, not inc.any())
+                         float(dV[inc].max()) if inc.any() else 0.0, first,
+                         (not inc.any()) if outside.any() else None)

@@ -409,8 +409,20 @@ class Validation:
 
     @property
     def ok(self):
-        """Every stability condition and every Lyapunov check holds."""
-        return all(a.bound.ok for a in self.study.axes) and all(c.ok for _, c in self.lyapunov)
+        """True when every condition and check holds, False when one fails, None when none
+        fails but one was not judged (a check with nothing to judge never counts as holding)."""
+        from piezodesign.controllers.stability import combine_ok
+        return combine_ok([a.bound.ok for a in self.study.axes] + [c.ok for _, c in self.lyapunov])
+
+    def not_judged(self):
+        """Names of the checks that had nothing to judge.
+
+        Returns
+        -------
+        list of str
+        """
+        return ([f"{n}: stability conditions" for n, a in zip("xy", self.study.axes) if a.bound.ok is None]
+                + [f"{n}: Lyapunov function (26)" for n, c in self.lyapunov if c.ok is None])
 
     def to_dict(self):
         """The validation as plain JSON values.

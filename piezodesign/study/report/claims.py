@@ -576,7 +576,8 @@ def pi_bursts(judge):
 
 def stability(judge):
     """Section 3.3: every stability condition of the designed gains holds, and the Lyapunov function does
-    not increase outside the boundary layer (``metrics["stability"]["ok"]``).
+    not increase outside the boundary layer (``metrics["stability"]["ok"]``); "not judged" (None)
+    when a check had nothing to judge, with the number of samples each judged.
 
     Parameters
     ----------
@@ -590,19 +591,27 @@ def stability(judge):
         did not run what the claim needs.
     """
     num, checked = judge.num, judge.metrics["stability"]
-    lyapunov_ok = all(v["ok"] for v in checked["lyapunov"].values())
+    lyap = checked["lyapunov"]
     n_checks = sum(len(checked["axes"][a]["checks"]) for a in "xy")
     n_ok = sum(c["ok"] for a in "xy" for c in checked["axes"][a]["checks"])
+    judged = {a: v["n_outside"] for a, v in lyap.items()}
+    text = (f"{judge.derived('conditions_holding', n_ok, 'd')} of {judge.derived('conditions', n_checks, 'd')} "
+            f"conditions of the designed gains hold (on X, eta2 = {num('stability', 'axes', 'x', 'eta2_um')} um against "
+            f"|P| + delta_eps = {num('stability', 'axes', 'x', 'bound_um')} um); along the {checked['task']} task the "
+            "Lyapunov check judged "
+            + ", ".join(f"{num('stability', 'lyapunov', a, 'n_outside', fmt='d')} samples on {a.upper()}" for a in lyap)
+            + " (samples with |S| outside the boundary layer)")
+    if checked["ok"] is None:
+        text += ("; not judged: |S| never left the boundary layer, so the claim that V decreases outside it "
+                 "was not put to the test.")
+    else:
+        text += (f"; the Lyapunov function {'does not increase' if all(v['ok'] is not False for v in lyap.values()) else 'increases'}"
+                 " outside the boundary layer on the samples judged."
+                 + (" Unjudged axes: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
+                    if any(n == 0 for n in judged.values()) else ""))
     return _statement(
         "stability", "Section 3.3: with eta2 > |P| + delta_eps the Lyapunov function decreases (Eq. 29).",
-        bool(checked["ok"]),
-        f"{judge.derived('conditions_holding', n_ok, 'd')} of {judge.derived('conditions', n_checks, 'd')} "
-        f"conditions of the designed gains hold (on X, eta2 = {num('stability', 'axes', 'x', 'eta2_um')} um against "
-        f"|P| + delta_eps = {num('stability', 'axes', 'x', 'bound_um')} um); the Lyapunov function "
-        f"{'does not increase' if lyapunov_ok else 'increases'} outside the boundary layer along the "
-        f"{checked['task']} task"
-        + ("; the check is empty there, since |S| never left the boundary layer."
-           if all(v["n_outside"] == 0 for v in checked["lyapunov"].values()) else "."))
+        checked["ok"], text)
 
 
 #: The summary: every claim, in the order the summary page lists them.

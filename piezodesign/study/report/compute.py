@@ -473,7 +473,7 @@ def stability_checks(study, stage, tasks):
     task = "circle" if "circle" in tasks else tasks[0]
     validation = experiments.validate_study(study, task)
     as_dict = validation.to_dict()
-    out = {"ok": bool(validation.ok), "task": task, "axes": {}, "lyapunov": as_dict["lyapunov"],
+    out = {"ok": validation.ok, "task": task, "axes": {}, "lyapunov": as_dict["lyapunov"],
            "lyapunov_metrics": as_dict["metrics"]}
     for i, name in enumerate("xy"):
         axis = study.axes[i]

@@ -376,11 +376,12 @@ def _stability_page(ctx, page):
                      num("stability", "lyapunov", a, "n_outside", fmt="d"),
                      num("stability", "lyapunov", a, "n_increasing", fmt="d"),
                      num("stability", "lyapunov", a, "max_increase", fmt=".3g"),
-                     "yes" if c["ok"] else "NO"])
-    page.table(["axis", "boundary |S| (um/s)", "samples outside", "of them V increasing", "largest increase", "ok"],
-            rows, highlight=[not c["ok"] for c in stability["lyapunov"].values()])
+                     "not judged" if c["ok"] is None else ("yes" if c["ok"] else "NO")])
+    page.table(["axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase", "ok"],
+            rows, highlight=[c["ok"] is not True for c in stability["lyapunov"].values()])
     page.text("V must not increase while |S| is outside the boundary layer (one control period's reach for sgn). "
-           "When |S| never leaves the layer there is nothing outside to judge.", size=8.3)
+           "When |S| never leaves the layer there is nothing outside to judge: the check is \"not judged\", "
+           "which never counts as holding.", size=8.3)
 
 # ---------------------------------------------------------------- 7. Fig. 3
 def _coupling_page(ctx, page):

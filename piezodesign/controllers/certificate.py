@@ -1,0 +1,361 @@
+"""A certificate for the sampled SMC+RBF law as it runs: conditions and guaranteed ultimate bounds.
+
+The law in use (see :mod:`piezodesign.controllers.smc`) is sampled at ``dt``, its command
+is held back ``delay`` periods, the velocity is a first-order filtered difference, the
+switching term is ``eta2 sat(S / phi)`` and the networks are fed by the reference.  While
+``|S| < phi`` that law is linear in ``S``: ``u = G_hat - eta S`` with
+``eta = eta1 + eta2 / phi``, and the networks act on ``S`` like an integrator of gain
+``K_I = 4 gamma_bias + sqrt(pi) sum K`` (their weights move by ``-dt Gamma sigma S``).
+The error dynamics are then the linear sampled loop of
+:func:`~piezodesign.controllers.smc_design.smc_loop` driven by the *residual input*
+``w(t)``: what the plant needs to follow the reference (``G`` along the reference,
+divided by the compensated gain) minus what the networks have learnt, plus ``P`` (the
+hysteresis model's error, creep, perturbation).  Because the networks integrate,
+``e = R(z) (w_k - w_{k-1})`` with ``R = T / (1 - z^-1)``, ``T`` the map from the plant
+input to the position, so, with ``||.||_1`` the sum of the absolute impulse response
+(the exact worst-case peak gain of a stable sampled system):
+
+    |e| <= ||R||_1 max|w_k - w_{k-1}| + ||T_n||_1 n_max
+    |S| <= ||(V + lambda) R||_1 max|w_k - w_{k-1}| + ||(V + lambda) T_n||_1 n_max
+
+``T_n`` is the map from the sensor noise to the position, ``n_max`` five times its RMS.
+The residual's rate is bounded by the rate of the input the reference needs (the
+networks are given no credit for what they learn) plus the estimated rate of ``P``.
+This is the quasi-sliding band of the sampled law: ``|S|`` ultimately stays inside
+``s_bound`` (of order ``dt`` times the residual's rate, through the loop), and the
+position error inside ``error_bound`` (also ``<= s_bound / lambda`` through the
+first-order surface).
+
+Conditions (each a :class:`~piezodesign.controllers.stability.Check`):
+
+* the sampled loop's poles inside the unit circle, and its gain and phase margins at
+  least the design's specification (recomputed for whatever gains are certified);
+* ``eta2 > |P| + delta_eps``: outside the layer ``S`` is driven back into it;
+* ``s_bound < phi``: the law stays in its linear layer, so the linear analysis applies;
+* the bias weights' projection bound leaves room for the input the reference needs;
+* ``error_bound`` within the error specification (default 1 % of the travel).
+
+:func:`layer_from_error_spec` chooses ``phi`` from an error specification where the
+sampled loop allows it, and says why not where it does not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from piezodesign.checks import number
+from piezodesign.controllers.stability import Check, combine_ok
+
+__all__ = ["NOISE_PEAK_SIGMAS", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
+           "certify_axis", "layer_from_error_spec"]
+
+#: The sensor noise's peak, in RMS: 5 sigma (exceeded on a Gaussian sample with probability 6e-7).
+NOISE_PEAK_SIGMAS = 5.0
+
+
+@dataclass(frozen=True)
+class LoopNorms:
+    """Peak gains (l1 norms of the impulse responses) of the sampled loop of one axis.
+
+    Parameters
+    ----------
+    e_per_dw : float
+        ``||R||_1``: um of error per um of residual-input change per period.
+    s_per_dw : float
+        ``||(V + lambda) R||_1`` (um/s per um).
+    e_per_noise : float
+        ``||T_n||_1``: um of error per um of sensor noise.
+    s_per_noise : float
+        ``||(V + lambda) T_n||_1`` (1/s).
+    max_pole_radius : float
+        Largest closed-loop pole radius (stable below 1).
+    gain_margin_dB, phase_margin_deg : float
+        Margins of the loop.
+    eta_s, K_I_per_s : float
+        The linear reaching gain ``eta1 + eta2 / phi`` and the networks' integral gain.
+    """
+
+    e_per_dw: float
+    s_per_dw: float
+    e_per_noise: float
+    s_per_noise: float
+    max_pole_radius: float
+    gain_margin_dB: float
+    phase_margin_deg: float
+    eta_s: float
+    K_I_per_s: float
+
+
+def _l1(sys, dt_s, n):
+    import control
+    u = np.zeros(n)
+    u[0] = 1.0
+    resp = control.forced_response(sys, T=np.arange(n) * dt_s, U=u)
+    return float(np.sum(np.abs(np.asarray(resp.outputs).ravel())))
+
+
+def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
+    """The sampled loop of ``gains`` on the identified axis, and its peak gains.
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The gains certified (designed, overridden or loaded): ``eta`` and ``K_I`` are
+        recomputed from them.
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    gain : float, optional
+        Compensated-plant static gain.
+
+    Returns
+    -------
+    LoopNorms
+        With infinite norms when the loop is unstable.
+    """
+    import control
+    from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
+    phi = gains.boundary_layer_um_per_s
+    eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
+    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
+                 gains.velocity_filter_s, gain)
+    rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
+    if rho >= 1.0:
+        inf = float("inf")
+        return LoopNorms(inf, inf, inf, inf, rho, -inf, -inf, eta, K_I)
+    gm, pm, _, _, _, _ = control.stability_margins(L)
+    gm_dB = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
+    z = control.tf([1, 0], [1], dt_s)
+    plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+    a = dt_s / (gains.velocity_filter_s + dt_s)
+    V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
+    sens = 1 / (1 + L)
+    R = control.minreal(plant * sens / (1 - z ** -1), verbose=False)
+    Tn = control.minreal(L * sens, verbose=False)
+    n = int(min(400000, max(20000, 30.0 / max(1.0 - rho, 1e-9))))
+    return LoopNorms(_l1(R, dt_s, n), _l1(control.minreal((V + gains.lambda_per_s) * R, verbose=False), dt_s, n),
+                     _l1(Tn, dt_s, n), _l1(control.minreal((V + gains.lambda_per_s) * Tn, verbose=False), dt_s, n),
+                     rho, gm_dB, float(pm), float(eta), float(K_I))
+
+
+def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, coupling_um, gain=1.0):
+    """Largest rate of the input the reference needs, ``G`` along the reference over the gain (um/s).
+
+    ``G_d = (1/w^2) xdd_d + (2 zeta / w) xdot_d + x_d - C(x_j)`` (Eq. 14 per unit
+    stiffness, on the sliding surface), ``u_req = G_d / gain``.
+
+    Parameters
+    ----------
+    x_d, xd_dot, xd_ddot : ndarray
+        Reference position, velocity, acceleration of this axis (um, um/s, um/s^2),
+        sampled every ``dt_s``.
+    x_other : ndarray
+        The other axis' position along the task (um).
+    dt_s : float
+        Their sample time (s).
+    w_rad_s, zeta : float
+        Identified natural frequency and damping ratio.
+    coupling_um : callable
+        The identified coupling ``C(x_j)`` (um).
+    gain : float, optional
+        Compensated-plant static gain.
+
+    Returns
+    -------
+    float
+        ``max |d u_req / dt|`` (um/s).
+    """
+    G = xd_ddot / w_rad_s ** 2 + 2 * zeta / w_rad_s * xd_dot + x_d - coupling_um(np.asarray(x_other))
+    return float(np.max(np.abs(np.diff(G))) / dt_s / gain)
+
+
+@dataclass(frozen=True)
+class AxisCertificate:
+    """The certificate of one axis on one task: conditions and guaranteed ultimate bounds.
+
+    Parameters
+    ----------
+    axis : str
+        ``"x"`` or ``"y"``.
+    task : str
+        The task the residual's rate was taken from.
+    conditions : tuple of Check
+        The conditions, each with its margin.
+    s_bound_um_per_s : float
+        Ultimate bound on ``|S|`` (the quasi-sliding band), um/s.
+    error_bound_um : float
+        Ultimate bound on ``|e|`` (um): the smaller of the direct bound and ``s_bound / lambda``.
+    rate_um_per_s : float
+        Bound on the residual input's rate used (um/s): reference part plus ``P`` part.
+    parts : dict
+        What the bounds are made of (norms, rates, noise peak), JSON-ready.
+    p_estimated_um, delta_eps_estimated_um : float
+        The design's ``|P|`` and ``delta_eps`` (um).
+    """
+
+    axis: str
+    task: str
+    conditions: tuple
+    s_bound_um_per_s: float
+    error_bound_um: float
+    rate_um_per_s: float
+    parts: dict = field(default_factory=dict)
+    p_estimated_um: float = 0.0
+    delta_eps_estimated_um: float = 0.0
+
+    @property
+    def ok(self):
+        """Whether every condition holds (None when there is none)."""
+        return combine_ok(c.ok for c in self.conditions)
+
+    def failed(self):
+        """The conditions that fail.
+
+        Returns
+        -------
+        list of Check
+        """
+        return [c for c in self.conditions if not c.ok]
+
+    def to_dict(self):
+        """The certificate as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+        """
+        return {"axis": self.axis, "task": self.task, "ok": self.ok,
+                "conditions": [c.to_dict() for c in self.conditions],
+                "s_bound_um_per_s": self.s_bound_um_per_s, "error_bound_um": self.error_bound_um,
+                "rate_um_per_s": self.rate_um_per_s, "parts": dict(self.parts),
+                "p_estimated_um": self.p_estimated_um, "delta_eps_estimated_um": self.delta_eps_estimated_um}
+
+
+def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_rate_um_per_s, noise_rms_um,
+                 p_um, delta_eps_um, required_input_max_um, error_spec_um, gm_min_dB, pm_min_deg):
+    """State the conditions and the guaranteed ultimate bounds of one axis on one task.
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The gains certified.
+    norms : LoopNorms
+        Their sampled loop (:func:`loop_norms`).
+    axis, task : str
+        Names for the conditions.
+    dt_s : float
+        Control period (s).
+    reference_rate_um_per_s : float
+        Largest rate of the input the reference needs (:func:`required_input_rate`).
+    p_rate_um_per_s : float
+        Estimated largest rate of ``P`` along the task (um/s).
+    noise_rms_um : float
+        Estimated sensor noise RMS (um).
+    p_um, delta_eps_um : float
+        Estimated ``|P|`` and ``delta_eps`` (um).
+    required_input_max_um : float
+        Largest input the reference needs plus ``|P|`` (um): the biases must be allowed to reach it.
+    error_spec_um : float
+        The error the design must guarantee (um).
+    gm_min_dB, pm_min_deg : float
+        The design's margin specification.
+
+    Returns
+    -------
+    AxisCertificate
+    """
+    for name, x in (("reference_rate_um_per_s", reference_rate_um_per_s), ("p_rate_um_per_s", p_rate_um_per_s),
+                    ("noise_rms_um", noise_rms_um), ("error_spec_um", error_spec_um)):
+        number(name, x, nonneg=True)
+    dt_rate = reference_rate_um_per_s + p_rate_um_per_s
+    n_max = NOISE_PEAK_SIGMAS * noise_rms_um
+    dt_s = number("dt_s", dt_s, positive=True)
+    parts = {"reference_rate_um_per_s": reference_rate_um_per_s, "p_rate_um_per_s": p_rate_um_per_s,
+             "noise_peak_um": n_max, "e_per_dw": norms.e_per_dw, "s_per_dw": norms.s_per_dw,
+             "e_per_noise": norms.e_per_noise, "s_per_noise": norms.s_per_noise,
+             "eta_s": norms.eta_s, "K_I_per_s": norms.K_I_per_s, "max_pole_radius": norms.max_pole_radius,
+             "gain_margin_dB": norms.gain_margin_dB, "phase_margin_deg": norms.phase_margin_deg}
+    lam = gains.lambda_per_s
+    phi = gains.boundary_layer_um_per_s
+    dw = dt_rate * dt_s          # the residual input's largest change in one period (um)
+    parts["dw_per_period_um"] = dw
+    s_bound = norms.s_per_dw * dw + norms.s_per_noise * n_max
+    e_direct = norms.e_per_dw * dw + norms.e_per_noise * n_max
+    e_surface = s_bound / lam if lam > 0 else float("inf")
+    parts.update({"error_bound_direct_um": e_direct, "error_bound_surface_um": e_surface})
+    e_bound = min(e_direct, e_surface)
+    checks = [
+        Check(f"{axis}: sampled loop poles, max |z|", norms.max_pole_radius, 1.0, norms.max_pole_radius < 1.0,
+              f"eta = {norms.eta_s:.4g} s, K_I = {norms.K_I_per_s:.4g} 1/s, the gains certified", sense="<"),
+        Check(f"{axis}: gain margin (dB)", norms.gain_margin_dB, gm_min_dB, norms.gain_margin_dB >= gm_min_dB,
+              "the design's specification"),
+        Check(f"{axis}: phase margin (deg)", norms.phase_margin_deg, pm_min_deg, norms.phase_margin_deg >= pm_min_deg,
+              "the design's specification"),
+        Check(f"{axis}: reaching: eta2 > |P| + delta_eps (um)", gains.eta2_um, p_um + delta_eps_um,
+              gains.eta2_um > p_um + delta_eps_um, f"|P| = {p_um:.4g}, delta_eps = {delta_eps_um:.4g}"),
+    ]
+    if phi > 0:
+        checks.append(Check(f"{axis}: band inside the layer: s_bound < phi (um/s)", s_bound, phi, s_bound < phi,
+                            "the law stays linear, so the bound applies", sense="<"))
+    else:
+        checks.append(Check(f"{axis}: band inside the layer: s_bound < phi (um/s)", s_bound, 0.0, False,
+                            "sgn(S): no layer, the linear bound does not apply", sense="<"))
+    room = 4 * min(gains.w_max_um, 1e300)
+    checks.append(Check(f"{axis}: projection leaves room: needed input < 4 w_max (um)", required_input_max_um,
+                        room, required_input_max_um < room, "the four biases carry the input", sense="<"))
+    checks.append(Check(f"{axis}: error bound within the specification (um)", e_bound, error_spec_um,
+                        e_bound <= error_spec_um, f"task {task}", sense="<"))
+    return AxisCertificate(axis, task, tuple(checks), float(s_bound), float(e_bound), float(dt_rate), parts,
+                           float(p_um), float(delta_eps_um))
+
+
+def layer_from_error_spec(error_spec_um, *, lambda_per_s, eta_s, eta2_min_um, eta1_s):
+    """The boundary layer an error specification asks for, if the sampled loop allows it.
+
+    On the sliding surface ``|e| = |S| / lambda``, so the switching term engages at the
+    specified error when ``phi = lambda error_spec_um``.  Inside the layer it adds
+    ``eta2 / phi`` to the linear reaching gain; the loop tolerates a reaching gain of at
+    most ``eta_s`` (the design's), and the reaching condition needs
+    ``eta2 >= eta2_min_um``.  So the layer is allowed when
+    ``eta1 + eta2_min / phi <= eta_s``.
+
+    Parameters
+    ----------
+    error_spec_um : float
+        The position error specified (um).
+    lambda_per_s : float
+        Sliding-surface slope (1/s).
+    eta_s : float
+        The largest linear reaching gain the sampled loop was designed for (s).
+    eta2_min_um : float
+        The least switching gain the reaching condition allows (um).
+    eta1_s : float
+        Linear reaching gain (s).
+
+    Returns
+    -------
+    phi_um_per_s : float or None
+        The layer, or None when the loop does not allow it.
+    eta2_um : float or None
+        The switching gain that keeps ``eta1 + eta2 / phi = eta_s``.
+    reason : str
+        Why, with the numbers.
+    """
+    error_spec_um = number("error_spec_um", error_spec_um, positive=True)
+    phi = lambda_per_s * error_spec_um
+    room = eta_s - eta1_s
+    need = eta2_min_um / phi
+    if room > 0 and need <= room:
+        return phi, room * phi, (f"phi = lambda e_spec = {phi:.4g} um/s: eta2 / phi = {need:.4g} s fits in the"
+                                 f" {room:.4g} s the sampled loop leaves")
+    smallest = eta2_min_um / room / lambda_per_s if room > 0 else float("inf")
+    return None, None, (f"not allowed: phi = lambda e_spec = {phi:.4g} um/s needs eta2 / phi >= {need:.4g} s"
+                        f" (eta2 >= |P| + delta_eps = {eta2_min_um:.4g} um), but the sampled loop leaves only"
+                        f" {room:.4g} s of reaching gain; the smallest error specification it allows is"
+                        f" {smallest:.4g} um")
