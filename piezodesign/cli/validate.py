@@ -19,7 +19,15 @@ every condition of its stability argument with its margin:
   the RBF centres cover the inputs the references visit
   sampling: the linearised discrete loop's poles inside the unit circle
   Lyapunov function (26) does not increase outside the boundary layer, along a
-  simulated run of --task
+  simulated run of --task (default circle)
+  the certificate of the sampled law (piezodesign.controllers.certificate), on every
+  task (or --task): its conditions, the guaranteed ultimate bounds on |S| and |e|
+  beside the largest measured, and |P|, delta_eps estimated from the records the
+  design ran beside what the simulation observes; it fails where a bound is exceeded
+  or an observation exceeds its estimate
+
+--controller-file F validates the gains of an SMC+RBF artefact written by
+`piezodesign design` (its margins and conditions recomputed), not the designed ones.
 
 A check with nothing to judge (e.g. the Lyapunov check when |S| never leaves the
 boundary layer) is "not judged": it never counts as holding.  The JSON's "ok" is true,
@@ -33,6 +41,7 @@ EXAMPLE = """\
 example:
   piezodesign validate reports/p615_default.toml
   piezodesign validate my_stage.toml --task sine_y_driven --json > checks.json
+  piezodesign validate my_stage.toml --controller-file out/smc_rbf.json --allow-not-judged
 """
 
 
@@ -54,8 +63,11 @@ def add_parser(subparsers):
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", metavar="CONFIG.toml",
                    help="stage and design file (schema: piezodesign.io.config; reports/p615_default.toml)")
-    p.add_argument("--task", default="circle", choices=sorted(TASKS),
-                   help="experiment simulated for the Lyapunov check (default: %(default)s)")
+    p.add_argument("--task", default=None, choices=sorted(TASKS),
+                   help="the one experiment simulated for the Lyapunov check and the certificate"
+                        " (default: the certificate on every task, the Lyapunov check on circle)")
+    p.add_argument("--controller-file", default=None, metavar="F",
+                   help="validate the SMC+RBF gains of this artefact (from `piezodesign design`)")
     p.add_argument("--allow-not-judged", action="store_true",
                    help="exit 0 when nothing fails but a check had nothing to judge")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -85,7 +97,11 @@ def run(args):
     from piezodesign.io.config import load_config
     from piezodesign.study.experiments import design_study, validate_study
     stage, spec = load_config(args.config)
-    v = validate_study(design_study(stage, spec), args.task)
+    study = design_study(stage, spec)
+    if getattr(args, "controller_file", None):
+        study = _with_artefact(study, args.controller_file)
+    task = args.task or "circle"
+    v = validate_study(study, task, [args.task] if args.task else list(TASKS))
     if args.json:
         print(fileio.dumps_json({"command": "validate", "config": args.config, **v.to_dict()}))
     else:
@@ -94,6 +110,43 @@ def run(args):
     if ok is None and getattr(args, "allow_not_judged", False):
         return EXIT_OK
     return EXIT_OK if ok else EXIT_CHECK_FAILED
+
+
+def _with_artefact(study, path):
+    from piezodesign.controllers.smc import SlidingModeController
+    from piezodesign.errors import ConfigError
+    from piezodesign.io.artefacts import load_controller
+    from piezodesign.study.certify import with_gains
+    c = load_controller(path)
+    if not isinstance(c, SlidingModeController):
+        raise ConfigError(f"{path}: not a sliding-mode controller artefact (kind {type(c).__name__})")
+    if abs(c.dt_s - study.stage.control_period_s) > 1e-12:
+        raise ConfigError(f"{path}: dt_s = {c.dt_s} but the stage runs at {study.stage.control_period_s} s")
+    return with_gains(study, c.gains)
+
+
+def _certificate_rows(v):
+    rows = ["certificate of the sampled law (bound guaranteed ultimately, beside the largest measured"
+            " after the settle time):",
+            f"  {'task':14s} {'axis':4s} {'|e| bound':>10s} {'measured':>9s} {'ratio':>6s} {'|S| band':>9s}"
+            f" {'|S| meas':>9s} {'judged':>7s} {'|P| est':>8s} {'|P| obs':>8s} {'d_eps est':>9s}"
+            f" {'d_eps obs':>9s}  ok"]
+    for t, per in v.certificate.items():
+        for n, e in per.items():
+            ok = "not judged" if e["ok"] is None else ("yes" if e["ok"] else "NO")
+            rows.append(f"  {t:14s} {n:4s} {e['error_bound_um']:10.4g} {e['measured_max_error_um']:9.4g}"
+                        f" {e['bound_over_measured']:6.2f} {e['s_bound_um_per_s']:9.4g}"
+                        f" {e['measured_max_s_um_per_s']:9.4g} {e['n_judged']:7d} {e['p_estimated_um']:8.4g}"
+                        f" {e['p_observed_um']:8.4g} {e['delta_eps_estimated_um']:9.4g}"
+                        f" {e['delta_eps_observed_um']:9.4g}  {ok}")
+            for name in e["failed"]:
+                rows.append(f"      FAILS: {name}")
+    for n, a in zip("xy", v.study.axes):
+        layer = a.measured.get("layer") if a.measured else None
+        if layer:
+            rows.append(f"  {n}: boundary layer from the error specification {layer['error_spec_um']:.4g} um: "
+                        f"{layer['reason']}")
+    return rows
 
 
 def _validate_table(config, v):
@@ -109,6 +162,8 @@ def _validate_table(config, v):
     for a in v.study.axes:
         rows.append(a.bound.table())
         rows.append("")
+    rows += _certificate_rows(v)
+    rows.append("")
     rows.append(f"Lyapunov function (26) along the '{v.task}' task:")
     for name, c in v.lyapunov:
         judged = (f"{c.n_increasing} of {c.n_outside} samples outside |S| <= "

@@ -339,10 +339,17 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     _, lam, eta, K_I, rho, gm, pm = best
     # the chosen design, checked once more with python-control on the same loop
     import control
-    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, tau, gain)
-    rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
-    gm, pm, _, _, _, _ = control.stability_margins(L)
-    gm = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
+    for _ in range(60):
+        L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, tau, gain)
+        rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
+        gm, pm, _, _, _, _ = control.stability_margins(L)
+        gm = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
+        if rho < 1.0 and gm >= gm_min_dB and pm >= pm_min_deg:
+            break
+        K_I *= 0.98      # the search's grid estimate missed the specification: back off
+    else:
+        raise DesignError(f"the designed loop misses its own margin specification (GM {gm:.3g} dB >="
+                          f" {gm_min_dB}, PM {pm:.3g} deg >= {pm_min_deg}) however far K_I is lowered")
     eta2 = eta2_factor * eta2_bound_um
     phi = 2.0 * eta2 / eta
     ratios = np.asarray(PAPER_TABLE1["K"])

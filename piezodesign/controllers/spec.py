@@ -30,6 +30,10 @@ class DesignSpec:
         Replace the designed values (to check a gain of one's own).
     seed : int
         Seed of the random parts of the design (noise of the identification runs).
+    error_spec_um : float, optional
+        The position error the certificate must guarantee (um); default 1 % of the travel.
+        The boundary layer is chosen from it where the sampled loop allows
+        (:func:`~piezodesign.controllers.certificate.layer_from_error_spec`).
     """
 
     gain_margin_dB: float = 6.0
@@ -43,3 +47,4 @@ class DesignSpec:
     lambda_per_s: float | None = None
     eta1_s: float | None = None
     seed: int = 0
+    error_spec_um: float | None = None

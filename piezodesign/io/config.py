@@ -44,6 +44,7 @@ eta2_um                   number                  > 0            override the de
 lambda_per_s              number                  > 0            override the designed lambda (1/s)
 eta1_s                    number                  > 0            override the designed eta1 (s)
 seed                      integer                 >= 0           seed of identification and noise
+error_spec_um             number                  > 0            error the certificate must guarantee (um)
 ========================  ======================  =============  ==========================================
 
 Notes on the keys:
@@ -164,6 +165,7 @@ DESIGN_KEYS = {
     "lambda_per_s": Key("number", "positive", doc="override the designed lambda (1/s)"),
     "eta1_s": Key("number", "positive", doc="override the designed eta1 (s)"),
     "seed": Key("integer", "nonneg", doc="seed of the identification and simulation noise"),
+    "error_spec_um": Key("number", "positive", doc="error the certificate must guarantee (um; default 1 % of travel)"),
 }
 
 UNCERTAINTY_KEYS = {

@@ -198,6 +198,11 @@ class Stage:
         number("slew_V_per_s", self.slew_V_per_s, positive=True)
 
     # ---- effects
+    def _true(self):
+        """The stage with its true parameters: the simulator's door (a stage that hides its
+        parameters from the design returns the one it wraps)."""
+        return self
+
     def without(self, *effects):
         """A copy with the named effects switched off (see :data:`EFFECTS`).
 

@@ -416,6 +416,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     SimulationError
         When the state becomes non-finite; ``err.partial`` holds the samples so far.
     """
+    stage = stage._true()     # the simulator reads the true parameters, whatever the design may see
     dt = stage.control_period_s
     duration_s = number("duration_s", duration_s, positive=True)
     if controller is None:

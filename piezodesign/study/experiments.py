@@ -249,6 +249,12 @@ class AxisDesign:
         The stability conditions (:func:`~piezodesign.controllers.stability.check_design`).
     visited : tuple of ndarray
         The network inputs over every task.
+    coupling_model : callable, optional
+        The identified coupling ``C(x_j)`` (um).
+    measured : dict, optional
+        What the records run on the stage showed: ``hold``
+        (:class:`~piezodesign.study.certify.HoldEstimates`) and ``kappa``
+        (:func:`~piezodesign.study.certify.model_error_rate`).
     """
 
     identification: object
@@ -260,6 +266,8 @@ class AxisDesign:
     network_fit: object
     bound: object
     visited: tuple
+    coupling_model: object = None
+    measured: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -283,8 +291,9 @@ class StudyDesign:
         return tuple(a.identification.model for a in self.axes)
 
 
-def _visited(stage):
-    """Network inputs over every task: (x_d, xd_dot, xd_ddot, x_other) per axis."""
+def _visited(stage, models):
+    """Network inputs over every task: (x_d, xd_dot, xd_ddot, x_other) per axis; a
+    voltage-driven other axis' position through its identified model."""
     t = np.arange(0.0, 2 * np.pi, 1e-3)
     out = [[], []]
     for task in TASKS.values():
@@ -294,19 +303,31 @@ def _visited(stage):
             j = 1 - i
             other = r[:, j, 0].copy()
             if not np.all(np.isnan(vo[:, j])):   # voltage-driven: its position via the stage's gain
-                h = stage.axes[j].hysteresis
+                h = models[j]
                 other = h.evaluate(np.nan_to_num(vo[:, j]), dt=1e-3)
             out[i].append((r[:, i, 0], r[:, i, 1], r[:, i, 2], other))
     return out
+
+
+def _layer_from_spec(d, spec, stage, eta2_min_um):
+    """phi from the error specification (default 1 % of travel) where the sampled loop allows it."""
+    from piezodesign.controllers.certificate import layer_from_error_spec
+    g = d.gains
+    e_spec = spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um
+    eta = g.eta1_s + g.eta2_um / g.boundary_layer_um_per_s
+    phi, eta2, why = layer_from_error_spec(e_spec, lambda_per_s=g.lambda_per_s, eta_s=eta,
+                                           eta2_min_um=eta2_min_um, eta1_s=g.eta1_s)
+    return {"error_spec_um": e_spec, "phi_um_per_s": phi, "eta2_um": eta2, "reason": why}
 
 
 def design_study(stage, spec=None):
     """Identify and design both axes of ``stage`` (the paper's pipeline, steps 1-3).
 
     Every model the design uses is identified on the stage: hysteresis, linear dynamics,
-    small-signal gain through the inverse, and the coupling; the stage's own parameters
-    are never read, except its control period, delay and amplifier range, which a user
-    knows.
+    small-signal gain through the inverse, and the coupling; the sensor noise, creep and
+    perturbation come from a hold record (:func:`~piezodesign.study.certify.hold_record_estimates`).
+    The stage's own parameters are never read, except its control period, delay, travel
+    and amplifier range, which a user knows.
 
     Parameters
     ----------
@@ -320,17 +341,20 @@ def design_study(stage, spec=None):
     spec = DesignSpec() if spec is None else spec
     axes = []
     dt = stage.control_period_s
-    vis_all = _visited(stage)
+    from piezodesign.study.certify import hold_record_estimates, model_error_rate
+    idents = [identify_hysteresis_on_stage(stage, i, n_operators=spec.n_operators, seed=spec.seed + 1 + i)
+              for i in range(2)]
+    vis_all = _visited(stage, [d.model for d in idents])
     for i in range(2):
-        ident = identify_hysteresis_on_stage(stage, i, n_operators=spec.n_operators,
-                                             seed=spec.seed + 1 + i)
+        ident = idents[i]
+        hold = hold_record_estimates(stage, i, seed=spec.seed + 40 + i)
         fits = identify_dynamics_on_stage(stage, ident.model, i, seed=spec.seed + 3 + 10 * i)
         dyn = fits[len(fits) // 2]
         gain = max([1.0] + [f.gain for f in fits])   # the largest small-signal gain through the inverse
         coup, coup_rms = identify_coupling_on_stage(stage, i, seed=spec.seed + 30 + i)
         w = 2 * np.pi * dyn.natural_freq_Hz
         zeta = dyn.damping_ratio
-        sigma_v = stage.noise_rms_um * np.sqrt(2.0) / dt * np.sqrt(0.5)
+        sigma_v = hold.noise_rms_um * np.sqrt(2.0) / dt * np.sqrt(0.5)
         op = OperatingSet.from_references(vis_all[i], lam=0.1 * w, velocity_noise_um_per_s=sigma_v)
         nets = op.networks(spec.n_centres)
         L = stage.travel_um
@@ -338,21 +362,30 @@ def design_study(stage, spec=None):
         fit = estimate_delta_eps(nets, identified_G(w, zeta, coupling))
         loop = np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)]
         out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
-        creep_um = stage.creep_pct_per_decade / 100.0 * out_range
-        P = estimate_perturbation(ident.holdout_max_pct, out_range, max(stage.perturbation_um), creep_um)
+        creep_um = hold.creep_per_decade * out_range
+        P = estimate_perturbation(ident.holdout_max_pct, out_range, hold.perturbation_um, creep_um)
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
                        n_centres=spec.n_centres, bias_share=spec.bias_share,
                        eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
                        pm_min_deg=spec.phase_margin_deg, sigma_mod_per_s=spec.sigma_mod_per_s,
                        v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
+        layer = _layer_from_spec(d, spec, stage, P.total_um + fit.delta_eps_um)
+        if layer["phi_um_per_s"] is not None:
+            d = dataclasses.replace(d, gains=d.gains.with_options(boundary_layer_um_per_s=layer["phi_um_per_s"],
+                                                                  eta2_um=layer["eta2_um"]))
         overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
                      if getattr(spec, k) is not None}
-        if overrides:
-            d = dataclasses.replace(d, gains=d.gains.with_options(**overrides))
+        if overrides:   # the margins of the gains in use, not of those they replace
+            from piezodesign.controllers.certificate import loop_norms
+            g = d.gains.with_options(**overrides)
+            n = loop_norms(g, w_rad_s=w, zeta=zeta, dt_s=dt, delay_samples=stage.delay_samples, gain=gain)
+            d = dataclasses.replace(d, gains=g, gain_margin_dB=n.gain_margin_dB, phase_margin_deg=n.phase_margin_deg,
+                                    max_pole_radius=n.max_pole_radius)
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                              delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
-        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited))
+        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, coupling,
+                               {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
     return StudyDesign(stage, tuple(axes), spec)
 
 
@@ -400,19 +433,43 @@ class Validation:
     task : str
     lyapunov : tuple of (axis name, LyapunovCheck)
     metrics : dict
+    certificate : dict, optional
+        ``task -> axis name -> entry`` (:func:`~piezodesign.study.certify.judge_entry`):
+        the certificate's bounds beside what each run measured and observed.
     """
 
     study: StudyDesign
     task: str
     lyapunov: tuple          # (axis name, LyapunovCheck) for each controlled axis
     metrics: dict
+    certificate: dict = field(default_factory=dict)
 
     @property
     def ok(self):
         """True when every condition and check holds, False when one fails, None when none
         fails but one was not judged (a check with nothing to judge never counts as holding)."""
         from piezodesign.controllers.stability import combine_ok
-        return combine_ok([a.bound.ok for a in self.study.axes] + [c.ok for _, c in self.lyapunov])
+        return combine_ok([a.bound.ok for a in self.study.axes] + [c.ok for _, c in self.lyapunov]
+                          + [e["ok"] for per in self.certificate.values() for e in per.values()])
+
+    def certificate_by_axis(self):
+        """Per axis: the entry of the task where the measured error comes closest to its bound,
+        with every task's entry under ``tasks`` and ``ok`` over all of them.
+
+        Returns
+        -------
+        dict
+        """
+        from piezodesign.controllers.stability import combine_ok
+        out = {}
+        for name in "xy":
+            per = {t: e[name] for t, e in self.certificate.items() if name in e}
+            if not per:
+                continue
+            worst = max(per.values(), key=lambda e: e["measured_max_error_um"] / max(e["error_bound_um"], 1e-300))
+            out[name] = {**{k: v for k, v in worst.items() if k not in ("conditions", "parts")},
+                         "ok": combine_ok(e["ok"] for e in per.values()), "tasks": per}
+        return out
 
     def not_judged(self):
         """Names of the checks that had nothing to judge.
@@ -422,7 +479,9 @@ class Validation:
         list of str
         """
         return ([f"{n}: stability conditions" for n, a in zip("xy", self.study.axes) if a.bound.ok is None]
-                + [f"{n}: Lyapunov function (26)" for n, c in self.lyapunov if c.ok is None])
+                + [f"{n}: Lyapunov function (26)" for n, c in self.lyapunov if c.ok is None]
+                + [f"{n}: certificate on {t}" for t, per in self.certificate.items() for n, e in per.items()
+                   if e["ok"] is None])
 
     def to_dict(self):
         """The validation as plain JSON values.
@@ -449,31 +508,44 @@ class Validation:
                 "bound": a.bound.to_dict(),
             }
         return {"ok": self.ok, "task": self.task, "axes": axes,
-                "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics}
+                "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics,
+                "certificate": self.certificate_by_axis()}
 
 
-def validate_study(study, task="circle"):
-    """Check the design's conditions, and the Lyapunov function along one simulated task.
+def validate_study(study, task="circle", certify_tasks=None):
+    """Check the design's conditions, the Lyapunov function along one simulated task, and
+    the certificate on every task of ``certify_tasks`` beside what each run shows.
 
     Parameters
     ----------
     study : StudyDesign
     task : str
+        The task of the Lyapunov check.
+    certify_tasks : sequence of str, optional
+        Tasks the certificate is judged on (default: ``task`` alone; empty: none).
 
     Returns
     -------
     Validation
     """
     from piezodesign.controllers.stability import lyapunov_check
+    from piezodesign.study.certify import certify_study, judge_entry, observe
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
-    res, metrics = run_task(study.stage, c, task, seed=study.spec.seed)
+    certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
+    certs = certify_study(study, certify_tasks)
+    certificate, runs = {}, {}
+    for t in certify_tasks:
+        runs[t] = run_task(study.stage, c, t, seed=study.spec.seed)
+        certificate[t] = {n: judge_entry(ce, observe(study, runs[t][0], "xy".index(n), TASKS[t].settle_s))
+                          for n, ce in certs[t].items()}
+    res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed)
     checks = []
     for i, name in enumerate("xy"):
         if res.controlled[i]:
             a = study.axes[i]
             checks.append((name, lyapunov_check(res, i, gains=a.smc.gains,
                                                 w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz)))
-    return Validation(study, task, tuple(checks), metrics)
+    return Validation(study, task, tuple(checks), metrics, certificate)
 
 
 @dataclass(frozen=True)
