@@ -11,7 +11,61 @@ how much, e.g.::
 
 from __future__ import annotations
 
-__all__ = ["assert_bound_holds", "assert_lyapunov_decreasing", "assert_tracks"]
+__all__ = ["assert_bound_holds", "assert_lyapunov_decreasing", "assert_tracks", "HiddenStage",
+           "HIDDEN_STAGE_FIELDS", "HIDDEN_AXIS_FIELDS"]
+
+#: The stage's fields a design must not read: it has to measure them.
+HIDDEN_STAGE_FIELDS = ("noise_rms_um", "perturbation_um", "perturbation_freq_Hz", "creep_pct_per_decade",
+                       "creep_time_constants_s", "creep_weights", "coupling", "coupling_um")
+#: An axis' fields a design must not read.
+HIDDEN_AXIS_FIELDS = ("hysteresis", "mass_kg", "damping_N_s_per_m", "stiffness_N_per_m")
+
+
+class _HiddenAxis:
+    def __init__(self, axis):
+        object.__setattr__(self, "_axis", axis)
+
+    def __getattr__(self, name):
+        if name in HIDDEN_AXIS_FIELDS:
+            raise AssertionError(f"the design read the hidden axis parameter {name!r}")
+        return getattr(object.__getattribute__(self, "_axis"), name)
+
+
+class HiddenStage:
+    """A stage whose true parameters raise when read: only the simulator may see them.
+
+    The control period, delay, travel and amplifier range (what a user knows) read
+    through; the noise, perturbation, creep, coupling and each axis' hysteresis and
+    dynamics raise ``AssertionError`` naming the field.  The simulator reads the wrapped
+    stage through ``_true()``.
+
+    Parameters
+    ----------
+    stage : Stage
+        The stage to hide.
+    """
+
+    def __init__(self, stage):
+        object.__setattr__(self, "_stage", stage)
+
+    def _true(self):
+        """The wrapped stage (the simulator's door).
+
+        Returns
+        -------
+        Stage
+        """
+        return object.__getattribute__(self, "_stage")
+
+    def __getattr__(self, name):
+        stage = object.__getattribute__(self, "_stage")
+        if name in HIDDEN_STAGE_FIELDS:
+            raise AssertionError(f"the design read the hidden stage parameter {name!r}")
+        if name == "axes":
+            return tuple(_HiddenAxis(a) for a in stage.axes)
+        if name == "without":
+            return lambda *effects: HiddenStage(stage.without(*effects))
+        return getattr(stage, name)
 
 
 def _reports(obj):

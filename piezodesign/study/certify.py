@@ -28,7 +28,7 @@ from piezodesign.controllers.certificate import certify_axis, loop_norms, requir
 from piezodesign.stage.simulate import Reference, simulate
 
 __all__ = ["HoldEstimates", "hold_record_estimates", "model_error_rate", "certify_study", "observe",
-           "AxisObservation", "judge_entry", "with_gains"]
+           "AxisObservation", "judge_entry", "diverged_entry", "with_gains"]
 
 
 @dataclass(frozen=True)
@@ -290,23 +290,25 @@ def judge_entry(cert, obs):
     -------
     dict
         JSON-ready: the bounds, the measurements, their ratio, the estimates and what was
-        observed, the failing conditions by name, and ``ok``.
+        observed, the failing conditions by name, ``ok`` (conditions and observations) and
+        ``bound_holds`` (the observations alone: the bound and the estimates held).
     """
     from piezodesign.controllers.stability import combine_ok
     judged = [c.ok for c in cert.conditions]
     failed = [c.name for c in cert.conditions if not c.ok]
+    seen = []
     if obs.n_judged == 0:
-        judged.append(None)
+        seen.append(None)
     else:
         for ok, what in ((obs.measured_max_error_um <= cert.error_bound_um, "measured error within the bound"),
                          (obs.measured_max_s_um_per_s <= cert.s_bound_um_per_s, "|S| within the band"),
                          (obs.p_observed_um <= cert.p_estimated_um, "observed |P| within the estimate"),
                          (obs.delta_eps_observed_um <= cert.delta_eps_estimated_um,
                           "observed delta_eps within the estimate")):
-            judged.append(bool(ok))
+            seen.append(bool(ok))
             if not ok:
                 failed.append(f"{cert.axis}: {what}")
-    return {"ok": combine_ok(judged), "task": cert.task, "error_bound_um": cert.error_bound_um,
+    return {"ok": combine_ok(judged + seen), "bound_holds": combine_ok(seen), "task": cert.task, "error_bound_um": cert.error_bound_um,
             "s_bound_um_per_s": cert.s_bound_um_per_s, "measured_max_error_um": obs.measured_max_error_um,
             "measured_max_s_um_per_s": obs.measured_max_s_um_per_s,
             "bound_over_measured": (cert.error_bound_um / obs.measured_max_error_um
@@ -315,6 +317,27 @@ def judge_entry(cert, obs):
             "delta_eps_estimated_um": cert.delta_eps_estimated_um,
             "delta_eps_observed_um": obs.delta_eps_observed_um, "failed": failed,
             "conditions": [c.to_dict() for c in cert.conditions], "parts": dict(cert.parts)}
+
+
+def diverged_entry(cert, message):
+    """The entry of an axis whose run diverged: it fails, with the certificate's numbers.
+
+    Parameters
+    ----------
+    cert : AxisCertificate
+    message : str
+        What the simulator said.
+
+    Returns
+    -------
+    dict
+        As :func:`judge_entry`, the measurements infinite, ``ok`` False.
+    """
+    inf = float("inf")
+    e = judge_entry(cert, AxisObservation(inf, inf, 1, inf, inf))
+    e["failed"] = e["failed"] + [f"{cert.axis}: the run diverged: {message}"]
+    e["ok"] = False
+    return e
 
 
 def with_gains(study, gains):

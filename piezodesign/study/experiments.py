@@ -25,7 +25,7 @@ import numpy as np
 from piezodesign.io.data import Measurement
 from piezodesign.controllers.spec import DesignSpec
 from piezodesign.stage.dynamics_fit import excite_stage, fit_dynamics
-from piezodesign.errors import ConfigError
+from piezodesign.errors import ConfigError, SimulationError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
@@ -529,13 +529,17 @@ def validate_study(study, task="circle", certify_tasks=None):
     Validation
     """
     from piezodesign.controllers.stability import lyapunov_check
-    from piezodesign.study.certify import certify_study, judge_entry, observe
+    from piezodesign.study.certify import certify_study, diverged_entry, judge_entry, observe
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
     certs = certify_study(study, certify_tasks)
     certificate, runs = {}, {}
     for t in certify_tasks:
-        runs[t] = run_task(study.stage, c, t, seed=study.spec.seed)
+        try:
+            runs[t] = run_task(study.stage, c, t, seed=study.spec.seed)
+        except SimulationError as err:     # divergence: the consequence of a failed condition
+            certificate[t] = {n: diverged_entry(ce, str(err)) for n, ce in certs[t].items()}
+            continue
         certificate[t] = {n: judge_entry(ce, observe(study, runs[t][0], "xy".index(n), TASKS[t].settle_s))
                           for n, ce in certs[t].items()}
     res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed)

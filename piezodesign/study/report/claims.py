@@ -601,7 +601,7 @@ def stability(judge):
             "Lyapunov check judged "
             + ", ".join(f"{num('stability', 'lyapunov', a, 'n_outside', fmt='d')} samples on {a.upper()}" for a in lyap)
             + " (samples with |S| outside the boundary layer)")
-    if checked["ok"] is None:
+    if all(v["ok"] is None for v in lyap.values()):
         text += ("; not judged: |S| never left the boundary layer, so the claim that V decreases outside it "
                  "was not put to the test.")
     else:
@@ -609,9 +609,23 @@ def stability(judge):
                  " outside the boundary layer on the samples judged."
                  + (" Unjudged axes: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
                     if any(n == 0 for n in judged.values()) else ""))
+    cert = [(t, a, e) for t, per in checked.get("certificate", {}).items() for a, e in per.items()]
+    verdict = checked["ok"]
+    if cert:
+        from piezodesign.controllers.stability import combine_ok
+        ratios = [e["bound_over_measured"] for _, _, e in cert]
+        held = sum(e["bound_holds"] is True for _, _, e in cert)
+        text += (f" The certificate of the sampled law bounds the error at "
+                 f"{judge.derived('certificate_ratio_min', min(ratios), '.2f')} to "
+                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')} times the largest measured; "
+                 f"bound and estimates held on {judge.derived('certificate_held', held, 'd')} of "
+                 f"{judge.derived('certificate_entries', len(cert), 'd')} task-axes.")
+        # the claim is about stability: the bound and the Lyapunov check, not the error specification
+        verdict = combine_ok([checked["axes"][a]["ok"] for a in "xy"] + [v["ok"] for v in lyap.values()]
+                             + [e["bound_holds"] for _, _, e in cert])
     return _statement(
         "stability", "Section 3.3: with eta2 > |P| + delta_eps the Lyapunov function decreases (Eq. 29).",
-        checked["ok"], text)
+        verdict, text)
 
 
 #: The summary: every claim, in the order the summary page lists them.

@@ -452,7 +452,8 @@ def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics
 
 
 def stability_checks(study, stage, tasks):
-    """Every stability condition of the designed and of the paper's gains, and the Lyapunov check.
+    """Every stability condition of the designed and of the paper's gains, the Lyapunov check, and the
+    certificate on every task (bound beside measured error, estimates beside observations).
 
     Parameters
     ----------
@@ -471,10 +472,14 @@ def stability_checks(study, stage, tasks):
     from piezodesign.controllers.stability import check_design
     from piezodesign.study import experiments
     task = "circle" if "circle" in tasks else tasks[0]
-    validation = experiments.validate_study(study, task)
+    validation = experiments.validate_study(study, task, list(tasks))
     as_dict = validation.to_dict()
     out = {"ok": validation.ok, "task": task, "axes": {}, "lyapunov": as_dict["lyapunov"],
-           "lyapunov_metrics": as_dict["metrics"]}
+           "lyapunov_metrics": as_dict["metrics"],
+           "certificate": {t: {n: {k: v for k, v in e.items() if k not in ("conditions", "parts")}
+                               for n, e in per.items()} for t, per in validation.certificate.items()},
+           "layer": {n: a.measured["layer"]["reason"] for n, a in zip("xy", study.axes)
+                     if a.measured and "layer" in a.measured}}
     for i, name in enumerate("xy"):
         axis = study.axes[i]
         bound = axis.bound.to_dict()

@@ -379,6 +379,26 @@ def _stability_page(ctx, page):
                      "not judged" if c["ok"] is None else ("yes" if c["ok"] else "NO")])
     page.table(["axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase", "ok"],
             rows, highlight=[c["ok"] is not True for c in stability["lyapunov"].values()])
+    if stability.get("certificate"):
+        page.heading("Certificate of the sampled law (controllers.certificate): guaranteed ultimate |e| beside the measured")
+        rows, bad = [], []
+        for t, per in stability["certificate"].items():
+            for a, e in per.items():
+                k = ("stability", "certificate", t, a)
+                rows.append([t, a.upper(), num(*k, "error_bound_um", fmt=".3g"), num(*k, "measured_max_error_um", fmt=".3g"),
+                             num(*k, "bound_over_measured", fmt=".2f"), num(*k, "n_judged", fmt="d"),
+                             f"{num(*k, 'p_estimated_um', fmt='.3g')} / {num(*k, 'p_observed_um', fmt='.3g')}",
+                             f"{num(*k, 'delta_eps_estimated_um', fmt='.3g')} / {num(*k, 'delta_eps_observed_um', fmt='.3g')}",
+                             "not judged" if e["ok"] is None else ("yes" if e["ok"] else "NO")])
+                bad.append(e["ok"] is not True)
+        page.table(["task", "axis", "|e| bound (um)", "measured (um)", "ratio", "samples judged",
+                    "|P| est. / obs. (um)", "delta_eps est. / obs. (um)", "holds"], rows, highlight=bad)
+        failed = sorted({f for per in stability["certificate"].values() for e in per.values() for f in e["failed"]})
+        page.text("The bound follows from the sampled loop's peak gains and the residual input's rate (reference and "
+                  "|P| estimated from the stage's records); |P| and delta_eps observed along each run from the true "
+                  "stage. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
+                  + " ".join(f"{a.upper()}: layer from the error specification {r}." for a, r in
+                             stability.get("layer", {}).items()), size=7.5)
     page.text("V must not increase while |S| is outside the boundary layer (one control period's reach for sgn). "
            "When |S| never leaves the layer there is nothing outside to judge: the check is \"not judged\", "
            "which never counts as holding.", size=8.3)

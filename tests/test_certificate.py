@@ -1,0 +1,152 @@
+"""The certificate of the sampled law: it holds and is informative on the default stage, each of its
+conditions can fail (and the simulation shows why), any gains are certified with their own margins,
+and the design reads the stage only through the records it runs on it."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from piezodesign.cli import main
+from piezodesign.controllers.certificate import layer_from_error_spec
+from piezodesign.controllers.stability import PerturbationBound
+from piezodesign.stage.plant import p615_like
+from piezodesign.study.certify import with_gains
+from piezodesign.study.experiments import TASKS, design_study, validate_study
+from piezodesign.testing import HiddenStage
+
+from pathlib import Path
+
+DEFAULT = Path(__file__).resolve().parents[1] / "reports" / "p615_default.toml"
+
+
+@pytest.fixture(scope="module")
+def study():
+    return design_study(p615_like())
+
+
+@pytest.fixture(scope="module")
+def validation(study):
+    return validate_study(study, "circle", list(TASKS))
+
+
+def _entries(v):
+    return [(t, n, e) for t, per in v.certificate.items() for n, e in per.items()]
+
+
+@pytest.mark.slow
+def test_certificate_holds_and_is_informative_on_every_default_task(validation, study):
+    travel = study.stage.travel_um
+    entries = _entries(validation)
+    assert {t for t, _, _ in entries} == set(TASKS) and len(entries) == 4        # circle has X and Y
+    for t, n, e in entries:
+        print(f"{t} {n}: bound {e['error_bound_um']:.4g} um, measured {e['measured_max_error_um']:.4g} um,"
+              f" ratio {e['bound_over_measured']:.2f}, |S| band {e['s_bound_um_per_s']:.4g} vs"
+              f" {e['measured_max_s_um_per_s']:.4g}, judged {e['n_judged']}")
+        assert e["n_judged"] > 100000
+        assert e["measured_max_error_um"] <= e["error_bound_um"] <= 10 * e["measured_max_error_um"], (t, n)
+        assert e["measured_max_s_um_per_s"] <= e["s_bound_um_per_s"]
+        assert e["p_observed_um"] <= e["p_estimated_um"] and e["delta_eps_observed_um"] <= e["delta_eps_estimated_um"]
+    # under 1 % of the travel where the residual is slow; the multisine's fast reference is not (see docs)
+    for t, n, e in entries:
+        if t != "multisine":
+            assert e["error_bound_um"] < 0.01 * travel, (t, n)
+
+
+@pytest.mark.slow
+def test_the_design_reads_only_what_it_measures_on_a_hidden_stage(study):
+    hidden = HiddenStage(p615_like())
+    with pytest.raises(AssertionError, match="hidden stage parameter 'noise_rms_um'"):
+        hidden.noise_rms_um
+    with pytest.raises(AssertionError, match="hidden axis parameter 'hysteresis'"):
+        hidden.axes[0].hysteresis
+    d = design_study(hidden)               # every hidden read raises: the design runs on records alone
+    for a, b in zip(d.axes, study.axes):
+        assert a.smc.gains.eta2_um == b.smc.gains.eta2_um and a.smc.gains.K == b.smc.gains.K
+        assert a.bound.perturbation == b.bound.perturbation
+
+
+def _violate(study, **kw):
+    return with_gains(study, [a.smc.gains.with_options(**kw) for a in study.axes])
+
+
+def _failed(v):
+    return sorted({f.split(": ", 1)[1] for _, _, e in _entries(v) for f in e["failed"]})
+
+
+@pytest.mark.slow
+def test_unstable_sampled_loop_fails_and_diverges(study):
+    v = validate_study(_violate(study, eta1_s=30 * study.axes[0].smc.gains.eta1_s), "circle", ["circle"])
+    assert v.ok is False
+    f = _failed(v)
+    assert "sampled loop poles, max |z|" in f and any(x.startswith("the run diverged") for x in f)
+
+
+@pytest.mark.slow
+def test_thin_layer_fails_the_band_condition_and_the_run_leaves_the_band(study):
+    g = study.axes[0].smc.gains
+    eta2 = g.eta1_s * 50.0                      # keeps eta = eta1 + eta2 / phi as designed
+    v = validate_study(_violate(study, boundary_layer_um_per_s=50.0, eta2_um=eta2), "circle", ["circle"])
+    assert v.ok is False
+    f = _failed(v)
+    assert "band inside the layer: s_bound < phi (um/s)" in f
+    assert "reaching: eta2 > |P| + delta_eps (um)" in f
+
+
+@pytest.mark.slow
+def test_projection_without_room_fails_and_the_error_exceeds_the_bound(study):
+    v = validate_study(_violate(study, w_max_um=1.0), "circle", ["circle"])
+    f = _failed(v)
+    assert "projection leaves room: needed input < 4 w_max (um)" in f
+    assert "measured error within the bound" in f
+
+
+@pytest.mark.slow
+def test_margins_are_recomputed_for_overridden_gains_and_fail_below_the_spec(study):
+    g = study.axes[0].smc.gains
+    hot = _violate(study, eta1_s=6 * g.eta1_s)
+    assert hot.axes[0].smc.phase_margin_deg != study.axes[0].smc.phase_margin_deg
+    v = validate_study(hot, "circle", ["circle"])
+    f = _failed(v)
+    assert "phase margin (deg)" in f or "gain margin (dB)" in f or "sampled loop poles, max |z|" in f
+
+
+@pytest.mark.slow
+def test_observed_perturbation_above_the_estimate_fails(study):
+    axes = tuple(dataclasses.replace(a, bound=dataclasses.replace(a.bound, perturbation=PerturbationBound(0.1, 0.0, 0.0)))
+                 for a in study.axes)
+    v = validate_study(dataclasses.replace(study, axes=axes), "circle", ["circle"])
+    assert v.ok is False and "observed |P| within the estimate" in _failed(v)
+
+
+@pytest.mark.slow
+def test_a_tight_error_spec_fails_and_the_measured_error_exceeds_it(study):
+    v = validate_study(dataclasses.replace(study, spec=dataclasses.replace(study.spec, error_spec_um=0.1)),
+                       "circle", ["circle"])
+    assert "error bound within the specification (um)" in _failed(v)
+    assert all(e["measured_max_error_um"] > 0.1 for _, _, e in _entries(v))
+
+
+def test_layer_from_error_spec_says_when_the_loop_does_not_allow_it():
+    phi, eta2, why = layer_from_error_spec(4.2, lambda_per_s=283.0, eta_s=1.77e-4, eta2_min_um=20.0, eta1_s=8.8e-5)
+    assert phi is None and eta2 is None and "not allowed" in why and "smallest error specification" in why
+    phi, eta2, why = layer_from_error_spec(2000.0, lambda_per_s=283.0, eta_s=1.77e-4, eta2_min_um=20.0, eta1_s=8.8e-5)
+    assert phi == pytest.approx(283.0 * 2000.0) and eta2 >= 20.0
+
+
+@pytest.mark.slow
+def test_validate_json_carries_the_certificate_and_a_controller_file(tmp_path, capsys):
+    out = tmp_path / "design"
+    assert main(["design", str(DEFAULT), "--out", str(out)]) == 0
+    art = next(p for p in out.iterdir() if p.name.startswith("smc") and p.suffix == ".json")
+    capsys.readouterr()
+    code = main(["validate", str(DEFAULT), "--controller-file", str(art), "--task", "circle", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == (0 if doc["ok"] is True else 1)
+    for axis in "xy":
+        c = doc["certificate"][axis]
+        for key in ("error_bound_um", "s_bound_um_per_s", "measured_max_error_um", "n_judged", "p_estimated_um",
+                    "p_observed_um", "delta_eps_estimated_um", "delta_eps_observed_um", "ok"):
+            assert key in c, key
+        assert c["measured_max_error_um"] <= c["error_bound_um"]
