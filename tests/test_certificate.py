@@ -76,11 +76,14 @@ def _failed(v):
 
 
 @pytest.mark.slow
-def test_unstable_sampled_loop_fails_and_diverges(study):
+def test_unstable_sampled_loop_fails_and_the_run_oscillates_at_the_amplifier_limits(study, validation):
     v = validate_study(_violate(study, eta1_s=30 * study.axes[0].smc.gains.eta1_s), "circle", ["circle"])
     assert v.ok is False
-    f = _failed(v)
-    assert "sampled loop poles, max |z|" in f and any(x.startswith("the run diverged") for x in f)
+    assert "sampled loop poles, max |z|" in _failed(v)
+    for n, e in v.certificate["circle"].items():
+        assert e["error_bound_um"] == float("inf")                 # no bound for an unstable loop
+        designed = validation.certificate["circle"][n]["error_bound_um"]
+        assert e["measured_max_error_um"] > 10 * designed            # the consequence: it oscillates
 
 
 @pytest.mark.slow

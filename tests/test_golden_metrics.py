@@ -45,6 +45,7 @@ TOLERANCES = (
     ("ablation.", 2e-4, 1e-9),
     ("coupling_effect.", 2e-4, 1e-9),
     ("stability.lyapunov", 2e-4, 1e-9),          # the Lyapunov check and its run's metrics
+    ("stability.certificate", 2e-4, 1e-9),       # the certificate beside its runs' measurements
     ("summary.derived.", 2e-4, 1e-9),
     ("identification.", 1e-7, 1e-12),
     ("linear_model.", 1e-7, 1e-12),

@@ -127,8 +127,13 @@ def test_metrics_file_schema(built):
         assert s["bound_um"] == pytest.approx(s["perturbation"]["total_um"] + s["delta_eps_um"])
         assert s["eta2_um"] == s["checks"][0]["value"]
         lyapunov = M["stability"]["lyapunov"][a]
-        assert lyapunov["ok"] is (lyapunov["n_increasing"] == 0)     # ok: V never increased outside the layer
+        # ok: V never increased outside the layer; None (not judged) when no sample was outside it
+        assert lyapunov["ok"] is (None if lyapunov["n_outside"] == 0 else lyapunov["n_increasing"] == 0)
         assert 0 <= lyapunov["n_increasing"] <= lyapunov["n_outside"]
+    for t, per in M["stability"]["certificate"].items():
+        for a, e in per.items():            # the certificate's bound beside the measured error, per task
+            assert e["n_judged"] > 0 and e["bound_over_measured"] == pytest.approx(
+                e["error_bound_um"] / e["measured_max_error_um"])
     dbo = M["identification"]["dbo"]
     assert isinstance(dbo["available"], bool)
     assert ("classical" in dbo and "asymmetric" in dbo) if dbo["available"] else isinstance(dbo["skipped"], str)

@@ -56,15 +56,21 @@ def monkeypatch_module():
 
 @pytest.mark.slow
 def test_validate_default_config_prints_the_table_and_exits_1_when_not_judged(default_study, capsys):
-    assert main(["validate", str(DEFAULT)]) == 1          # the Lyapunov check judges nothing there
+    assert main(["validate", str(DEFAULT)]) == 1
     out = capsys.readouterr().out
     assert "x: eta2 > |P| + delta_eps (um)" in out and "y: sampling" in out
+    assert "certificate of the sampled law" in out
+    # the multisine's guaranteed bound is above 1 % of travel: that condition fails, by name
+    assert "FAILS: x: error bound within the specification (um)" in out
+    assert main(["validate", str(DEFAULT), "--task", "circle"]) == 1   # the Lyapunov check judges nothing
+    out = capsys.readouterr().out
     assert "not judged: x: Lyapunov function (26)" in out and "all conditions hold" not in out
-    assert main(["validate", str(DEFAULT), "--allow-not-judged"]) == 0
+    assert main(["validate", str(DEFAULT), "--task", "circle", "--allow-not-judged"]) == 0
     capsys.readouterr()
-    assert main(["validate", str(DEFAULT), "--json", "--allow-not-judged"]) == 0
+    assert main(["validate", str(DEFAULT), "--task", "circle", "--json", "--allow-not-judged"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["ok"] is None and doc["lyapunov"]["x"]["ok"] is None and doc["lyapunov"]["x"]["n_outside"] == 0
+    assert doc["certificate"]["x"]["ok"] is True and doc["certificate"]["x"]["n_judged"] > 0
 
 
 @pytest.mark.slow
