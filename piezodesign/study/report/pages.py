@@ -112,7 +112,8 @@ def _title_page(ctx, page):
            "on a dSPACE DS1104. Here a simulated stage, whose 'true' hysteresis, creep, coupling, noise and "
            "delay differ from the models the controllers are designed with, stands in for it. Every model the "
            "design uses is identified on that stage; the stage's own parameters are never read by the design, "
-           "except its control period, delay and amplifier range.")
+           "except its control period, delay, travel and amplifier range: the noise, creep and perturbation come "
+           "from a hold record run on the stage.")
     page.heading("Contents")
     for k, t in enumerate(ctx.contents, start=1):
         page.text(f"{k:>3}   {t}", size=9)
