@@ -89,5 +89,6 @@ def test_section_3_3_claim_is_not_judged_with_the_numbers_when_the_check_is_empt
     s = claims.judge(claims.stability, _stability_metrics(None, 0))
     assert s["agrees"] is None
     assert "not judged" in s["finding"] and "judged 0 samples on X" in s["finding"]
+    assert "Lyapunov" in s["finding"]
     s = claims.judge(claims.stability, _stability_metrics(True, 1200))
     assert s["agrees"] is True and "judged 1200 samples on X" in s["finding"]

@@ -596,18 +596,15 @@ def stability(judge):
     n_ok = sum(c["ok"] for a in "xy" for c in checked["axes"][a]["checks"])
     judged = {a: v["n_outside"] for a, v in lyap.items()}
     text = (f"{judge.derived('conditions_holding', n_ok, 'd')} of {judge.derived('conditions', n_checks, 'd')} "
-            f"conditions of the designed gains hold (on X, eta2 = {num('stability', 'axes', 'x', 'eta2_um')} um against "
-            f"|P| + delta_eps = {num('stability', 'axes', 'x', 'bound_um')} um); along the {checked['task']} task the "
-            "Lyapunov check judged "
-            + ", ".join(f"{num('stability', 'lyapunov', a, 'n_outside', fmt='d')} samples on {a.upper()}" for a in lyap)
-            + " (samples with |S| outside the boundary layer)")
+            f"conditions hold (X: eta2 = {num('stability', 'axes', 'x', 'eta2_um')} um, |P| + delta_eps = "
+            f"{num('stability', 'axes', 'x', 'bound_um')} um); the Lyapunov check on {checked['task']} judged "
+            + ", ".join(f"{num('stability', 'lyapunov', a, 'n_outside', fmt='d')} samples on {a.upper()}" for a in lyap))
     if all(v["ok"] is None for v in lyap.values()):
-        text += ("; not judged: |S| never left the boundary layer, so the claim that V decreases outside it "
-                 "was not put to the test.")
+        text += ": not judged, |S| never left the boundary layer."
     else:
-        text += (f"; the Lyapunov function {'does not increase' if all(v['ok'] is not False for v in lyap.values()) else 'increases'}"
-                 " outside the boundary layer on the samples judged."
-                 + (" Unjudged axes: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
+        text += (f": V {'does not increase' if all(v['ok'] is not False for v in lyap.values()) else 'increases'}"
+                 " outside the layer."
+                 + (" Unjudged: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
                     if any(n == 0 for n in judged.values()) else ""))
     cert = [(t, a, e) for t, per in checked.get("certificate", {}).items() for a, e in per.items()]
     verdict = checked["ok"]
@@ -615,10 +612,9 @@ def stability(judge):
         from piezodesign.controllers.stability import combine_ok
         ratios = [e["bound_over_measured"] for _, _, e in cert]
         held = sum(e["bound_holds"] is True for _, _, e in cert)
-        text += (f" The certificate of the sampled law bounds the error at "
-                 f"{judge.derived('certificate_ratio_min', min(ratios), '.2f')} to "
-                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')} times the largest measured; "
-                 f"bound and estimates held on {judge.derived('certificate_held', held, 'd')} of "
+        text += (f" Certificate: error bound {judge.derived('certificate_ratio_min', min(ratios), '.2f')}-"
+                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')}x the measured, held on "
+                 f"{judge.derived('certificate_held', held, 'd')} of "
                  f"{judge.derived('certificate_entries', len(cert), 'd')} task-axes.")
         # the claim is about stability: the bound and the Lyapunov check, not the error specification
         verdict = combine_ok([checked["axes"][a]["ok"] for a in "xy"] + [v["ok"] for v in lyap.values()]
