@@ -4,8 +4,8 @@ and the design reads the stage only through the records it runs on it."""
 
 import dataclasses
 import json
+from pathlib import Path
 
-import numpy as np
 import pytest
 
 from piezodesign.cli import main
@@ -15,8 +15,6 @@ from piezodesign.stage.plant import p615_like
 from piezodesign.study.certify import with_gains
 from piezodesign.study.experiments import TASKS, design_study, validate_study
 from piezodesign.testing import HiddenStage
-
-from pathlib import Path
 
 DEFAULT = Path(__file__).resolve().parents[1] / "reports" / "p615_default.toml"
 

@@ -1,7 +1,6 @@
 """A check with nothing to judge is "not judged" (None), never a pass: in the checks,
 ``Validation.ok``, ``piezodesign validate``, the report's claim and the pytest helpers."""
 
-import json
 
 import numpy as np
 import pytest
