@@ -612,8 +612,8 @@ def stability(judge):
         from piezodesign.controllers.stability import combine_ok
         ratios = [e["bound_over_measured"] for _, _, e in cert]
         held = sum(e["bound_holds"] is True for _, _, e in cert)
-        text += (f" Certificate: error bound {judge.derived('certificate_ratio_min', min(ratios), '.2f')}-"
-                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')}x the measured, held on "
+        text += (f" Certificate: bound {judge.derived('certificate_ratio_min', min(ratios), '.2f')} to "
+                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')} times the measured, held on "
                  f"{judge.derived('certificate_held', held, 'd')} of "
                  f"{judge.derived('certificate_entries', len(cert), 'd')} task-axes.")
         # the claim is about stability: the bound and the Lyapunov check, not the error specification
