@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from piezodesign.cli.common import EXIT_CHECK_FAILED, EXIT_OK, stage_and_spec
+from piezodesign.cli.common import EXIT_CHECK_FAILED, EXIT_OK, corner_rows, stage_and_spec
 from piezodesign.io import files as fileio
 
 HELP = """\
@@ -14,7 +14,8 @@ Fig. 9 input with minor loops, linear dynamics and small-signal gain from chirps
 axes coupling), design the SMC+RBF controller from the plant's own scale, tune the PD
 and PI comparators with python-control, and write each as a JSON artefact
 (smc_rbf.json, pd.json, pi.json) plus design.json with the identified figures, the
-gains, their margins and the stability conditions.  Exit 1 when a condition fails.
+gains, their margins (the smallest over the corners of the [uncertainty] set too) and
+the stability conditions.  Exit 1 when a condition fails.
 """
 
 EXAMPLE = """\
@@ -93,6 +94,7 @@ def run(args):
                     "mapping": a.smc.mapping},
             "pd": ctrls["PD"].gains["xy".index(name)].to_dict(),
             "pi": ctrls["PI"].gains["xy".index(name)].to_dict(),
+            "corner_margins": a.corner_margins(),
             "bound": a.bound.to_dict(),
         }
     fileio.write_atomic(fileio.safe_output_path(out, "design.json"), fileio.dumps_json(summary) + "\n")
@@ -107,6 +109,7 @@ def run(args):
                         f" eta2 {g['eta2_um']:.4g} um, GM {g['gain_margin_dB']:.1f} dB,"
                         f" PM {g['phase_margin_deg']:.1f} deg; PD kp {a['pd']['kp']:.4g},"
                         f" kd {a['pd']['kd']:.4g} s; PI ki {a['pi']['ki']:.4g} 1/s")
+            rows += corner_rows(a["corner_margins"])
         rows.append("  stability conditions: " + ("all hold" if summary["ok"] else
                                                   "a condition FAILS (see design.json; exit 1)"))
         print("\n".join(rows))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from piezodesign.cli.common import EXIT_CHECK_FAILED, EXIT_OK
+from piezodesign.cli.common import EXIT_CHECK_FAILED, EXIT_OK, corner_rows
 from piezodesign.io import files as fileio
 from piezodesign.study.experiments import TASKS
 
@@ -18,6 +18,8 @@ every condition of its stability argument with its margin:
   lambda > 0, eta1 > 0, Gamma symmetric positive definite
   the RBF centres cover the inputs the references visit
   sampling: the linearised discrete loop's poles inside the unit circle
+  the smallest gain and phase margins and the largest sensitivity peak of the SMC+RBF,
+  PD and PI loops over the corners of the [uncertainty] set
   Lyapunov function (26) does not increase outside the boundary layer, along a
   simulated run of --task
 
@@ -94,6 +96,7 @@ def _validate_table(config, v):
                     f"{min(f.gain for f in a.dynamics_fits):.2f}-{max(f.gain for f in a.dynamics_fits):.2f},"
                     f" hysteresis held-out error {ident.holdout_rms_pct:.2f} % RMS,"
                     f" {ident.holdout_max_pct:.2f} % max")
+        rows += corner_rows(a.corner_margins())
     rows.append("")
     for a in v.study.axes:
         rows.append(a.bound.table())

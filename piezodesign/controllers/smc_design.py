@@ -37,7 +37,8 @@ from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.controllers.smc import SMCGains
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
-           "smc_loop", "design_smc", "SUM_SIGMA2"]
+           "smc_loop", "design_smc", "SUM_SIGMA2",
+           "LAMBDA_FRACTIONS", "W_S_FRACTIONS"]
 
 #: Table 1 (Section 4.1): K_1..K_4, lambda, eta1, eta2 (units unstated).
 PAPER_TABLE1 = {"K": (100.0, 500.0, 2000.0, 500.0), "lambda": 300.0, "eta1": 200.0, "eta2": 20.0}
@@ -168,53 +169,124 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
         The discrete loop transfer function, sample time ``dt_s``.
     """
     import control
-    z = control.tf([1, 0], [1], dt_s)
+    num, den = _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain)
+    return control.tf(num, den, dt_s)
+
+
+def _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0):
+    """Numerator and denominator of :func:`smc_loop` (highest power of ``z`` first)."""
+    import control
     plant = control.sample_system(
         control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
     a = dt_s / (velocity_filter_s + dt_s)
-    V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
-    S = V + lam
-    C = eta * S + K_I * dt_s * z ** -1 / (1 - z ** -1) * S
-    delay = z ** -int(delay_samples) if delay_samples else 1
-    return control.minreal(C * delay * plant, verbose=False)
+    cn = np.polymul([eta, -eta + K_I * dt_s], [a / dt_s + lam, -a / dt_s - lam * (1 - a)])
+    cd = np.polymul([1.0, -1.0], [1.0, -(1 - a)])
+    num = np.polymul(cn, np.asarray(plant.num[0][0], float))
+    den = np.polymul(np.polymul(cd, np.r_[1.0, np.zeros(int(delay_samples))]), np.asarray(plant.den[0][0], float))
+    return num, den
 
 
 class _FastLoop:
-    """The loop of :func:`smc_loop` as numpy polynomials, for the design search."""
+    """The loop of :func:`smc_loop` at every corner, on one frequency grid, for the design search.
 
-    def __init__(self, w_rad_s, zeta, dt_s, delay_samples, velocity_filter_s, gain=1.0):
+    The controller is the same at every corner and the plants differ, so the loop of a
+    candidate is its controller's response times a precomputed matrix of plant responses
+    (delay included).  Every accepted design is re-checked exactly
+    (:func:`piezodesign.controllers.robust.loop_margins`).
+    """
+
+    def __init__(self, corners, dt_s, velocity_filter_s):
         import control
-        plant = control.sample_system(
-            control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
-        self.Bp = np.asarray(plant.num[0][0], float)
-        self.Ap = np.asarray(plant.den[0][0], float)
-        self.dt, self.d = dt_s, int(delay_samples)
+        self.dt = dt_s
         self.a = dt_s / (velocity_filter_s + dt_s)
-        self.w = np.geomspace(0.1, np.pi / dt_s * 0.999, 4000)
+        nyq = np.pi / dt_s
+        w = [np.geomspace(0.1, nyq * 0.999, 2000)]
+        for c in corners:
+            w.append(np.linspace(c.w_rad_s * (1 - 6 * max(c.zeta, 0.005)),
+                                 min(c.w_rad_s * (1 + 6 * max(c.zeta, 0.005)), nyq * 0.999), 80))
+        self.w = np.unique(np.clip(np.concatenate(w), 0.1, nyq * 0.999))
         self.zw = np.exp(1j * self.w * dt_s)
+        self.polys = []
+        P = []
+        for c in corners:
+            plant = control.sample_system(
+                control.tf([c.gain * c.w_rad_s ** 2], [1, 2 * c.zeta * c.w_rad_s, c.w_rad_s ** 2]), dt_s)
+            Bp = np.asarray(plant.num[0][0], float)
+            Ap = np.polymul(np.r_[1.0, np.zeros(c.delay_samples)], np.asarray(plant.den[0][0], float))
+            self.polys.append((Bp, Ap))
+            P.append(np.polyval(Bp, self.zw) / np.polyval(Ap, self.zw))
+        self.P = np.array(P)
+        self.active = []
 
-    def polys(self, lam, eta, K_I):
+    def controller(self, lam, eta, K_I):
+        """Numerator and denominator of the controller (velocity filter, surface, reaching, networks)."""
         a, dt = self.a, self.dt
-        num = np.polymul(np.polymul([eta, -eta + K_I * dt], [a / dt + lam, -a / dt - lam * (1 - a)]), self.Bp)
-        den = np.polymul(np.polymul([1.0, -1.0], [1.0, -(1 - a)]), np.polymul(np.r_[1.0, np.zeros(self.d)], self.Ap))
+        num = np.polymul([eta, -eta + K_I * dt], [a / dt + lam, -a / dt - lam * (1 - a)])
+        den = np.polymul([1.0, -1.0], [1.0, -(1 - a)])
         return num, den
 
-    def check(self, lam, eta, K_I, gm_min_dB, pm_min_deg):
-        num, den = self.polys(lam, eta, K_I)
-        n = len(den) - len(num)
-        char = np.polyadd(den, np.r_[np.zeros(max(n, 0)), num])
-        rho = float(np.max(np.abs(np.roots(char))))
-        if rho >= 1.0:
-            return False, rho, -np.inf, -np.inf
-        L = np.polyval(num, self.zw) / np.polyval(den, self.zw)
-        mag = np.abs(L)
-        ph = np.unwrap(np.angle(L))
-        # gain margin at the first -180 deg crossing (mod 360), phase margin at |L| = 1
-        k = np.flatnonzero(np.diff(np.floor((ph + np.pi) / (2 * np.pi))) != 0)
-        gm_dB = float(-20 * np.log10(mag[k].max())) if k.size else np.inf
-        c = np.flatnonzero(np.diff(np.sign(mag - 1.0)) != 0)
-        pm = float(np.min((np.degrees(np.angle(L[c])) + 180.0) % 360.0)) if c.size else 180.0
-        return (gm_dB >= gm_min_dB and pm >= pm_min_deg), rho, gm_dB, pm
+    def margins(self, lam, eta, K_I, idx=None):
+        """Grid gain margin (dB), phase margin (deg) and Ms at each corner (or those in ``idx``)."""
+        cn, cd = self.controller(lam, eta, K_I)
+        P = self.P if idx is None else self.P[idx]
+        L = (np.polyval(cn, self.zw) / np.polyval(cd, self.zw))[None, :] * P
+        im, re = L.imag, L.real
+        cross = np.signbit(im[:, :-1]) != np.signbit(im[:, 1:])
+        with np.errstate(all="ignore"):
+            t = np.where(cross, im[:, :-1] / (im[:, :-1] - im[:, 1:]), 0.0)
+            r = re[:, :-1] + t * (re[:, 1:] - re[:, :-1])
+            rmin = np.where(cross & (r < 0), r, 0.0).min(axis=1)
+            gm = np.where(rmin < 0, -20 * np.log10(-np.where(rmin < 0, rmin, -1.0)), np.inf)
+            mag = np.abs(L)
+            mc = (mag[:, :-1] - 1.0) * (mag[:, 1:] - 1.0) < 0
+            tm = np.where(mc, (mag[:, :-1] - 1.0) / (mag[:, :-1] - mag[:, 1:]), 0.0)
+            Lc = L[:, :-1] + tm * (L[:, 1:] - L[:, :-1])
+            pm = np.where(mc, np.abs(np.degrees(np.angle(-Lc))), np.inf).min(axis=1)
+        ms = np.max(1.0 / np.abs(1.0 + L), axis=1)
+        return gm, pm, ms
+
+    def stable(self, lam, eta, K_I):
+        """Largest closed-loop pole modulus over the corners."""
+        cn, cd = self.controller(lam, eta, K_I)
+        rho = 0.0
+        for Bp, Ap in self.polys:
+            num, den = np.polymul(cn, Bp), np.polymul(cd, Ap)
+            char = np.polyadd(den, num)
+            rho = max(rho, float(np.max(np.abs(np.roots(char)))))
+        return rho
+
+    def check(self, lam, eta, K_I, gm_min_dB, pm_min_deg, ms_max):
+        """Whether the candidate meets the limits at every corner on the grid, with a small allowance.
+
+        The corners that failed last are tried first (most candidates fail there).
+        """
+        for idx in (self.active, None):
+            if idx is not None and not idx:
+                continue
+            gm, pm, ms = self.margins(lam, eta, K_I, None if idx is None else list(idx))
+            bad = (gm < gm_min_dB + 0.05) | (pm < pm_min_deg + 0.2)
+            if ms_max is not None:
+                bad |= ms > 0.995 * ms_max
+            if np.any(bad):
+                if idx is None:
+                    k = int(np.flatnonzero(bad)[0])
+                    self.active = (self.active + [k])[-4:] if k not in self.active else self.active
+                return False
+        return bool(self.stable(lam, eta, K_I) < 1.0)
+
+    def slack(self, lam, eta, K_I, gm_min_dB, pm_min_deg, ms_max):
+        """The smallest relative slack over the corners and limits (negative: missed), and its corner."""
+        gm, pm, ms = self.margins(lam, eta, K_I)
+        s = np.minimum((gm - gm_min_dB) / max(gm_min_dB, 1.0), (pm - pm_min_deg) / max(pm_min_deg, 1.0))
+        if ms_max is not None:
+            s = np.minimum(s, (ms_max - ms) / ms_max)
+        k = int(np.argmin(s))
+        return float(s[k]), k
+
+
+#: The search grid of the design: lambda and w_S as fractions of the natural frequency.
+LAMBDA_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
+W_S_FRACTIONS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 
 
 @dataclass(frozen=True)
@@ -237,6 +309,9 @@ class SMCDesign:
         For each gain, how it follows from the plant (text).
     gain : float
         The compensated-plant static gain designed for.
+    corner_margins : CornerMargins or None
+        The exact margins at every corner of the uncertainty set designed for
+        (:class:`~piezodesign.controllers.robust.CornerMargins`; the nominal alone without a set).
     """
 
     gains: SMCGains
@@ -247,16 +322,51 @@ class SMCDesign:
     max_pole_radius: float
     mapping: dict = field(default_factory=dict)
     gain: float = 1.0
+    corner_margins: object = None
+
+
+def _k_i_max(loop, lam, eta, limits, start=1.0):
+    """Largest ``K_I`` meeting the limits at every corner on the grid for this ``(lambda, eta)``; None if none.
+
+    From ``start``: doubled until it fails (the bound is found, never assumed) or halved
+    until it holds, then bisected geometrically to 0.3 %.
+    """
+    if not loop.check(lam, eta, 1e-9, *limits):
+        return None
+    k = start
+    if loop.check(lam, eta, k, *limits):
+        lo, hi = k, 2.0 * k
+        while loop.check(lam, eta, hi, *limits):
+            lo, hi = hi, 2.0 * hi
+            if hi > 1e9:
+                return lo
+    else:
+        lo, hi = 0.5 * k, k
+        while not loop.check(lam, eta, lo, *limits):
+            lo, hi = 0.5 * lo, lo
+            if lo < 1e-9:
+                return 1e-9
+    for _ in range(8):
+        mid = np.sqrt(lo * hi)
+        if loop.check(lam, eta, mid, *limits):
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
-               velocity_filter_s=None, sigma_mod_per_s=0.05, v_range_V=(-20.0, 120.0),
-               gain=1.0):
-    """Design SMC+RBF gains for one axis from the plant's scale.
+               ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=0.05,
+               v_range_V=(-20.0, 120.0), gain=1.0):
+    """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
-    See the module docstring for the mapping; the result is checked once more with
-    ``control.stability_margins`` on :func:`smc_loop`.
+    See the module docstring for the mapping.  The search runs ``lambda`` over
+    :data:`LAMBDA_FRACTIONS` and ``w_S`` over :data:`W_S_FRACTIONS` of ``w`` and, for each,
+    finds the largest ``K_I`` (grown until it fails, then bisected) meeting the limits at
+    every corner of ``uncertainty`` on a frequency grid; the best design is then re-checked
+    exactly at every corner (:func:`piezodesign.controllers.robust.loop_margins`) and
+    ``K_I`` lowered until it passes.  A design at an end of the grid says so in its mapping.
 
     Parameters
     ----------
@@ -277,7 +387,12 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     eta2_factor : float, optional
         Safety factor on the bound: ``eta2 = eta2_factor * eta2_bound_um``.
     gm_min_dB, pm_min_deg : float, optional
-        Least gain margin (dB) and phase margin (deg) of the linearised loop.
+        Least gain margin (dB) and phase margin (deg) of the linearised loop at every corner.
+    ms_max : float or None, optional
+        Largest sensitivity peak ``|1/(1 + L)|`` at every corner (default 2); None drops it.
+    uncertainty : UncertaintySet or None, optional
+        The set whose corners the loop must hold at (:func:`~piezodesign.controllers.robust.corner_axes`);
+        None: the nominal loop only.
     velocity_filter_s : float, optional
         Time constant of the velocity filter (s); default half a control period.
     sigma_mod_per_s : float, optional
@@ -286,13 +401,14 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         Amplifier range (V); not used by the design at present.
     gain : float
         Largest static gain of the compensated plant the loop must tolerate (1 for a
-        perfect inverse; the identified small-signal gain when it is larger).
+        perfect inverse; the identified small-signal gain when it is larger); the set's
+        hysteresis gain scales it at the corners.
 
     Returns
     -------
     SMCDesign
-        The gains (with ``reference_inputs`` and freezing on saturation on), the
-        margins and pole radius they were checked with, and the mapping as text.
+        The gains (with ``reference_inputs`` and freezing on saturation on), the nominal
+        margins and pole radius, the margins at every corner, and the mapping as text.
 
     Raises
     ------
@@ -300,49 +416,93 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         If ``w_rad_s``, ``dt_s``, ``eta2_bound_um`` or ``gain`` is not positive and
         finite, ``zeta`` is negative or not finite, or ``bias_share`` is outside [0, 1].
     DesignError
-        When no ``(lambda, w_S, K_I)`` in the search meets the margins.
+        When no ``(lambda, w_S, K_I)`` in the search meets the limits at every corner:
+        the message names the corner and the margin that fail and the best reached there.
     """
+    from piezodesign.controllers.robust import corner_axes, margins_over_corners
     w_rad_s = number("w_rad_s", w_rad_s, positive=True)
     dt_s = number("dt_s", dt_s, positive=True)
     eta2_bound_um = number("eta2_bound_um", eta2_bound_um, positive=True)
     zeta = number("zeta", zeta, nonneg=True)
     if not 0.0 <= number("bias_share", bias_share) <= 1.0:
         raise ConfigError(f"bias_share must be within [0, 1], got {bias_share!r}")
+    ms_max = number("ms_max", ms_max, above=1.0, optional=True)
     tau = 0.5 * dt_s if velocity_filter_s is None else float(velocity_filter_s)
     gain = number("gain", gain, positive=True)
-    loop = _FastLoop(w_rad_s, zeta, dt_s, delay_samples, tau, gain)
+    corners = corner_axes(w_rad_s, zeta, gain, delay_samples, uncertainty)
+    loop = _FastLoop(corners, dt_s, tau)
+    limits = (gm_min_dB, pm_min_deg, ms_max)
     best = None
-    for f_lam in (0.02, 0.04, 0.06, 0.1):           # lambda as a fraction of w
-        lam = f_lam * w_rad_s
-        for f_S in (0.1, 0.2, 0.35, 0.5):           # w_S as a fraction of w
-            eta = f_S * w_rad_s / w_rad_s ** 2
-            lo, hi = 0.0, 5.0                       # bisection on K_I (1/s)
-            ok_hi = None
-            for _ in range(12):
-                mid = 0.5 * (lo + hi)
-                ok, rho, gm, pm = loop.check(lam, eta, mid, gm_min_dB, pm_min_deg)
-                if ok:
-                    lo, ok_hi = mid, (mid, rho, gm, pm)
-                else:
-                    hi = mid
-            if ok_hi is None:
-                continue
-            K_I, rho, gm, pm = ok_hi
-            score = K_I * lam
-            if best is None or score > best[0]:
-                best = (score, lam, eta, K_I, rho, gm, pm)
+    scores = {}
+
+    def visit(i, j):
+        if (i, j) in scores or not (0 <= i < len(LAMBDA_FRACTIONS) and 0 <= j < len(W_S_FRACTIONS)):
+            return
+        lam = LAMBDA_FRACTIONS[i] * w_rad_s
+        K_I = _k_i_max(loop, lam, W_S_FRACTIONS[j] / w_rad_s, limits,
+                       start=1.0 if best is None else best[3])
+        scores[(i, j)] = None if K_I is None else K_I * lam
+        return None if K_I is None else (K_I * lam, i, j, K_I)
+
+    # every other grid point, then the full grid around the best until it stays put
+    for i in range(0, len(LAMBDA_FRACTIONS), 2):
+        for j in range(0, len(W_S_FRACTIONS), 2):
+            r = visit(i, j)
+            if r is not None and (best is None or r[0] > best[0]):
+                best = r
+    moved = best is not None
+    while moved:
+        moved = False
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                r = visit(best[1] + di, best[2] + dj)
+                if r is not None and r[0] > best[0]:
+                    best, moved = r, True
+    lim_txt = (f"gain margin >= {gm_min_dB} dB, phase margin >= {pm_min_deg} deg"
+               + (f" and Ms <= {ms_max:g}" if ms_max is not None else ""))
+    where = f"at {len(corners)} corner(s)" if uncertainty is not None else "on the nominal loop"
+
+    def make_loop(lam, eta, K_I):
+        return lambda c: (*_loop_polys(c.w_rad_s, c.zeta, dt_s, c.delay_samples, lam, eta, K_I, tau, c.gain), dt_s)
+
     if best is None:
+        # the best reachable: the (lambda, w_S) with the largest slack at a vanishing K_I
+        s_best = max(((loop.slack(f_l * w_rad_s, f_s / w_rad_s, 1e-6, *limits), f_l, f_s)
+                      for f_l in LAMBDA_FRACTIONS for f_s in W_S_FRACTIONS), key=lambda t: t[0][0])
+        (_, k), f_l, f_s = s_best
+        cm = margins_over_corners(make_loop(f_l * w_rad_s, f_s / w_rad_s, 1e-6), [corners[k]])
+        fail = cm.first_failure(*limits)
+        m = cm.nominal
         raise DesignError(
-            f"no sliding-mode design meets gain margin >= {gm_min_dB} dB and phase margin >="
-            f" {pm_min_deg} deg on this plant (w = {w_rad_s:.4g} rad/s, zeta = {zeta:.3g},"
-            f" dt = {dt_s:g} s, delay {delay_samples}): lower the margins or the delay")
-    _, lam, eta, K_I, rho, gm, pm = best
-    # the chosen design, checked once more with python-control on the same loop
-    import control
-    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, tau, gain)
-    rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
-    gm, pm, _, _, _, _ = control.stability_margins(L)
-    gm = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
+            f"no sliding-mode design meets {lim_txt} {where} (w = {w_rad_s:.4g} rad/s, zeta = {zeta:.3g},"
+            f" dt = {dt_s:g} s, delay {delay_samples}): at {corners[k].describe()}"
+            f" {'; '.join(fail[1]) if fail else 'a limit fails on the grid'}; the best there"
+            f" (lambda {f_l:g} w, w_S {f_s:g} w) reaches GM {m.gain_margin_dB:.2f} dB,"
+            f" PM {m.phase_margin_deg:.1f} deg, Ms {m.max_sensitivity:.3f}: lower the margins, the delay"
+            f" or the uncertainty")
+    _, i, j, K_I = best
+    lam, eta = LAMBDA_FRACTIONS[i] * w_rad_s, W_S_FRACTIONS[j] / w_rad_s
+    # the chosen design, re-checked exactly at every corner; K_I lowered until it passes
+    for _ in range(60):
+        cm = margins_over_corners(make_loop(lam, eta, K_I), corners)
+        fail = cm.first_failure(*limits)
+        if fail is None:
+            break
+        K_I *= 0.97
+    else:
+        raise DesignError(f"the sliding-mode design found on the grid misses {lim_txt} on the exact"
+                          f" re-check at {fail[0].describe()}: {'; '.join(fail[1])}")
+    nominal = cm.nominal
+    gm, pm, rho = nominal.gain_margin_dB, nominal.phase_margin_deg, nominal.max_pole_radius
+    ends = []
+    for name, k, grid, axis_ in (("lambda", i, LAMBDA_FRACTIONS, 0), ("w_S", j, W_S_FRACTIONS, 1)):
+        if k in (0, len(grid) - 1):
+            inner = (i + (1 if k == 0 else -1), j) if axis_ == 0 else (i, j + (1 if k == 0 else -1))
+            prev = scores.get(inner)
+            gain_txt = (f", {100 * (best[0] / prev - 1):.1f} % above the next grid point" if prev
+                        else "")
+            ends.append(f"{name} at the {'lower' if k == 0 else 'upper'} end of its search"
+                        f" ({grid[k]:g} w{gain_txt}): K_I lambda rises toward a pure integral loop")
     eta2 = eta2_factor * eta2_bound_um
     phi = 2.0 * eta2 / eta
     ratios = np.asarray(PAPER_TABLE1["K"])
@@ -362,8 +522,10 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "boundary_layer_um_per_s": "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term",
         "K": f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)",
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
-        "K_I_per_s": f"{K_I:.4g}, the largest meeting GM >= {gm_min_dB} dB and PM >= {pm_min_deg} deg",
+        "K_I_per_s": f"{K_I:.4g}, the largest meeting {lim_txt} {where}",
         "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
+        "corners": (f"{cm.summary()} (exact)"),
+        "search": "; ".join(ends) if ends else "inside its grid",
         "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
     }
-    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping, float(gain))
+    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping, float(gain), cm)

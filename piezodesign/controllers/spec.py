@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from piezodesign.stage.uncertainty import UncertaintySet
 
 __all__ = ["DesignSpec"]
 
@@ -14,8 +16,10 @@ class DesignSpec:
     Parameters
     ----------
     gain_margin_dB, phase_margin_deg : float
-        Margins of the SMC+RBF loop (and of the PD; the PI uses ``gain_margin_dB`` and a
-        peak sensitivity of 2).
+        Least gain and phase margins of every designed loop (SMC+RBF, PD, PI) at every
+        corner of ``uncertainty``.
+    max_sensitivity : float
+        Largest sensitivity peak ``|1/(1 + L)|`` of every designed loop at every corner.
     bias_share : float
         Share of the adaptation bandwidth carried by the four network biases (0 to 1).
     eta2_factor : float
@@ -30,6 +34,10 @@ class DesignSpec:
         Replace the designed values (to check a gain of one's own).
     seed : int
         Seed of the random parts of the design (noise of the identification runs).
+    uncertainty : UncertaintySet or None
+        The set the designs must hold over (the TOML ``[uncertainty]`` section; default
+        :class:`~piezodesign.stage.uncertainty.UncertaintySet` with its defaults); None:
+        the nominal loop only.
     """
 
     gain_margin_dB: float = 6.0
@@ -43,3 +51,5 @@ class DesignSpec:
     lambda_per_s: float | None = None
     eta1_s: float | None = None
     seed: int = 0
+    max_sensitivity: float = 2.0
+    uncertainty: UncertaintySet | None = field(default_factory=UncertaintySet)

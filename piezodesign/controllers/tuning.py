@@ -281,34 +281,64 @@ class _Loop:
         return float(np.max(1.0 / np.abs(1.0 + Lw)))
 
 
-def _feasible(loop, gains, Lw, gm, ms, pm_min):
-    """Stable and meets every given limit (on the grid)."""
+def _feasible(loop, gains, Lw, gm, ms, pm_min, order=None):
+    """Stable and meets every given limit (on the grid), at each loop when given lists.
+
+    With lists, the limits are checked at every loop before any stability test, in the
+    order ``order`` (a list of indices, updated in place: the loop that failed moves first).
+    """
+    if isinstance(loop, list):
+        order = list(range(len(loop))) if order is None else order
+        for pos, i in enumerate(order):
+            if not _limits_met(loop[i], Lw[i], gm, ms, pm_min):
+                order.insert(0, order.pop(pos))
+                return False
+        for pos, i in enumerate(order):
+            if not loop[i].stable(gains):
+                order.insert(0, order.pop(pos))
+                return False
+        return True
+    return _limits_met(loop, Lw, gm, ms, pm_min) and loop.stable(gains)
+
+
+def _limits_met(loop, Lw, gm, ms, pm_min):
+    """The gain margin, peak sensitivity and phase margin limits on the grid (no stability test)."""
     if gm is not None and loop.crit_gain(Lw) < 10 ** (gm / 20) * (1 + 1e-9):
         return False
     if ms is not None and loop.ms(Lw) > ms:
         return False
     if pm_min is not None and loop.phase_margin(Lw) < pm_min:
         return False
-    return loop.stable(gains)
+    return True
 
 
-def _max_gain(loop, make, L0w, gm, ms, pm_min):
-    """Largest ``k`` with ``make(k)`` feasible, the loop being ``k L0w``; 0 if none.
+def _max_gain(loop, make, L0w, gm, ms, pm_min, floor=0.0):
+    """Largest ``k`` with ``make(k)`` feasible, the loop being ``k L0w``; 0 if none (or none above ``floor``).
 
-    The gain margin gives ``k`` explicitly; then a descending scan and a bisection meet
-    the peak-sensitivity and phase-margin limits.
+    ``loop`` and ``L0w`` may be lists (one per corner of an uncertainty set): ``k`` must
+    then be feasible at every one (and the bisection stops at 0.1 %: the result is
+    re-checked exactly at each corner).  The gain margin gives ``k`` explicitly; then a
+    descending scan and a bisection meet the peak-sensitivity and phase-margin limits.
+    A shape that cannot beat ``floor`` (the best found so far) is not searched.
     """
-    kc = loop.crit_gain(L0w)
+    loops, L0s = (loop, L0w) if isinstance(loop, list) else ([loop], [L0w])
+    kc = min(lp.crit_gain(L) for lp, L in zip(loops, L0s))
     if not np.isfinite(kc):
         kc = 1e6  # no crossing of the negative real axis on the grid: cap the search
     k_hi = kc / (10 ** (gm / 20)) if gm is not None else kc
     k_hi *= 1 - 1e-9
-    ok = lambda k: _feasible(loop, make(k), k * L0w, gm, ms, pm_min)  # noqa: E731
+    if k_hi <= floor:
+        return 0.0
+    tol = 1e-3 if len(loops) > 1 else 1e-6
+    order = list(range(len(loops)))
+    ok = lambda k: _feasible(loops, make(k), [k * L for L in L0s], gm, ms, pm_min, order)  # noqa: E731
     if ok(k_hi):
         return k_hi
     ks = k_hi * np.logspace(0, -4, 41)[1:]
     prev = k_hi
     for k in ks:
+        if prev <= floor:
+            return 0.0
         if ok(k):
             lo, hi = k, prev
             for _ in range(40):
@@ -317,7 +347,7 @@ def _max_gain(loop, make, L0w, gm, ms, pm_min):
                     lo = mid
                 else:
                     hi = mid
-                if hi / lo < 1 + 1e-6:
+                if hi / lo < 1 + tol:
                     break
             return lo
         prev = k
@@ -358,6 +388,10 @@ class TuningResult:
         The specification that was asked for.
     notes : tuple of str
         What the tuning had to give up or found limiting.
+    corner_margins : CornerMargins or None
+        The exact margins at every corner of the uncertainty set tuned for
+        (:class:`~piezodesign.controllers.robust.CornerMargins`); None when tuned on the
+        nominal loop only.
     """
 
     gains: PIDGains
@@ -375,6 +409,7 @@ class TuningResult:
     delay_samples: int
     spec: dict = field(default_factory=dict)
     notes: tuple = ()
+    corner_margins: object = None
 
     @property
     def gain_margin_dB(self):
@@ -565,6 +600,46 @@ def _enforce(result_fn, gains, gm, ms, scale):
     return res
 
 
+def _corner_loops(corners, dt):
+    """A grid loop (:class:`_Loop`) per corner (:class:`~piezodesign.controllers.robust.CornerAxis`)."""
+    return [_Loop(loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples)) for c in corners]
+
+
+def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what):
+    """Re-check ``res`` exactly at every corner; lower the gains until each corner passes.
+
+    Returns ``res`` with its ``corner_margins``; raises DesignError naming the corner and
+    the margin when no scaling down to 1 % of the gains passes.
+    """
+    import dataclasses
+    from piezodesign.controllers.robust import CornerMargins, polynomial_margins
+    if not corners:
+        return res
+    dt = res.dt_s
+    plants = [loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples) for c in corners]
+
+    def margins(gains):
+        C = pid_tf(gains, dt)
+        cn, cd = np.ravel(C.num[0][0]), np.ravel(C.den[0][0])
+        return CornerMargins(tuple(
+            (c, polynomial_margins(np.convolve(cn, np.ravel(P.num[0][0])), np.convolve(cd, np.ravel(P.den[0][0])), dt))
+            for c, P in zip(corners, plants)))
+
+    gains, f = res.gains, 1.0
+    first = None
+    while f > 0.01:
+        cm = margins(gains)
+        fail = cm.first_failure(gm, pm, ms)
+        if fail is None:
+            if f < 1.0:
+                res = result_fn(gains)
+            return dataclasses.replace(res, corner_margins=cm)
+        first = first or fail
+        gains, f = scale(gains, 0.98), f * 0.98
+    raise DesignError(f"{what}: at {first[0].describe()} {'; '.join(first[1])}, and lowering the"
+                      f" gains does not meet the limits there")
+
+
 # ---------------------------------------------------------------- PI
 def _pi_gains(kp, ki, name):
     return PIDGains(kp=max(kp, 0.0), ki=max(ki, 0.0), name=name)
@@ -575,13 +650,19 @@ def _pi_shapes(dt):
     return [0.0] + list(1.0 / np.logspace(np.log10(np.pi / dt), -1, 80))
 
 
-def _best_pi(loop, gm, ms, name):
-    """``(ki, rho)`` of the largest-``ki`` PI meeting the limits (``rho`` None if none)."""
-    I = loop.dt * loop.z / (loop.z - 1.0)
+def _best_pi(loop, gm, ms, name, corners=(), pm_min=None):
+    """``(ki, rho)`` of the largest-``ki`` PI meeting the limits (``rho`` None if none), at the
+    nominal loop and at every loop of ``corners``."""
+    loops = [loop] + list(corners)
+    Is = [lp.dt * lp.z / (lp.z - 1.0) for lp in loops]
     best = (0.0, None)
-    for rho in _pi_shapes(loop.dt):
-        L0w = (rho + I) * loop.Pw
-        k = _max_gain(loop, lambda k, r=rho: _pi_gains(r * k, k, name), L0w, gm, ms, None)
+    shapes = _pi_shapes(loop.dt)
+    if corners:   # every other shape: each one is checked at every corner
+        shapes = shapes[::2]
+    for rho in shapes:
+        L0w = [(rho + I) * lp.Pw for I, lp in zip(Is, loops)]
+        k = _max_gain(loops, lambda k, r=rho: _pi_gains(r * k, k, name), L0w, gm, ms,
+                      None if pm_min is None else pm_min + 0.02, floor=best[0] if corners else 0.0)
         if k > best[0]:
             best = (k, rho)
     return best
@@ -620,7 +701,8 @@ def _pi_at_crossover(loop, wc, gm, ms, name):
 
 
 def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_dB=6.0,
-            max_sensitivity=2.0, dt_s=None, delay_samples, name="PI"):
+            max_sensitivity=2.0, dt_s=None, delay_samples, name="PI", corners=(),
+            phase_margin_min_deg=None):
     """Tune a PI controller ``kp + ki/s`` on the discrete loop with delay.
 
     Parameters
@@ -647,11 +729,18 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
         Computation delay in periods (``stage.delay_samples``).
     name : str
         Name of the controller.
+    corners : sequence of CornerAxis, optional
+        Without ``crossover_Hz``: the corners of an uncertainty set
+        (:func:`~piezodesign.controllers.robust.corner_axes`) where the loop must meet the
+        same limits too; the result is re-checked exactly at each.
+    phase_margin_min_deg : float, optional
+        Without ``crossover_Hz``: the least phase margin (deg) of the largest-integral-gain
+        PI, at the nominal loop and at every corner.
 
     Returns
     -------
     TuningResult
-        The tuned PI and its loop analysis.
+        The tuned PI and its loop analysis (with ``corner_margins`` when ``corners`` is given).
 
     Raises
     ------
@@ -679,12 +768,23 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     res_txt = _resonance_text(loop)
     lim_txt = _limits_text(gm, ms)
 
+    corners = tuple(corners)
+    pm_min = number("phase_margin_min_deg", phase_margin_min_deg, nonneg=True, optional=True)
+    if (corners or pm_min is not None) and fc is not None:
+        raise ConfigError("corners and phase_margin_min_deg apply to the largest-integral-gain PI"
+                          " (no crossover_Hz)")
+    where = f" at {len(corners)} corners" if corners else ""
+    if pm_min is not None:
+        lim_txt += f" and phase margin >= {pm_min:g} deg"
+
     def max_ki():
-        k, rho = _best_pi(loop, gm, ms, name)
+        k, rho = _best_pi(loop, gm, ms, name, _corner_loops(corners, dt), pm_min)
         if rho is None:
             return None
-        note = f"largest ki over {len(_pi_shapes(dt))} PI shapes (kp/ki) with {lim_txt}; {res_txt}"
-        return _enforce(lambda g: analyse(g, (note,)), _pi_gains(rho * k, k, name), gm, ms, scale)
+        note = f"largest ki over {len(_pi_shapes(dt))} PI shapes (kp/ki) with {lim_txt}{where}; {res_txt}"
+        res = _enforce(lambda g: analyse(g, (note,)), _pi_gains(rho * k, k, name), gm, ms, scale)
+        return _enforce_corners(res, corners, gm, ms, pm_min, scale, lambda g: analyse(g, (note,)),
+                                f"the PI with {lim_txt}")
 
     def achievable():
         r = max_ki()
@@ -697,7 +797,7 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     if fc is None:
         r = max_ki()
         if r is None:
-            raise DesignError(f"no PI controller is stable with {lim_txt}; {res_txt}")
+            raise DesignError(f"no PI controller is stable with {lim_txt}{where}; {res_txt}")
         return r
 
     wc = 2 * np.pi * fc
@@ -828,7 +928,7 @@ def tune_pd(plant_tf, crossover_Hz, phase_margin_deg, *, tf_s=None, gain_margin_
 
 
 def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitivity=None,
-            tf_s=None, dt_s=None, delay_samples, name="PD"):
+            tf_s=None, dt_s=None, delay_samples, name="PD", corners=()):
     """The PD with the largest ``kp`` that is stable and meets the margins.
 
     ``kp`` sets what the PD leaves of a low-frequency disturbance, ``1/(1 + kp)``.  The
@@ -858,11 +958,14 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
         Computation delay in periods.
     name : str, optional
         Name of the controller.
+    corners : sequence of CornerAxis, optional
+        The corners of an uncertainty set (:func:`~piezodesign.controllers.robust.corner_axes`)
+        where the loop must meet the same limits too; the result is re-checked exactly at each.
 
     Returns
     -------
     TuningResult
-        The best PD found and its loop analysis.
+        The best PD found and its loop analysis (with ``corner_margins`` when ``corners`` is given).
 
     Raises
     ------
@@ -881,28 +984,34 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
     tfs = [f * dt for f in (0.2, 0.5, 1.0, 2.0, 5.0)] if tf_s is None else \
         [number("tf_s", tf_s, positive=True)]
     loop = _Loop(P)
+    corners = tuple(corners)
+    loops = [loop] + _corner_loops(corners, dt)
     nyq = np.pi / dt
     best = (0.0, None)
+    n_zeros = 30 if corners else 60   # fewer derivative zeros when each is checked at every corner
     for tf in tfs:
-        D = (loop.z - 1.0) / (loop.z - tf / (tf + dt)) / (tf + dt)
-        for sigma in [0.0] + list(1.0 / np.logspace(np.log10(nyq), 1, 60)):
-            L0w = (1.0 + sigma * D) * loop.Pw
+        Ds = [(lp.z - 1.0) / (lp.z - tf / (tf + dt)) / (tf + dt) for lp in loops]
+        for sigma in [0.0] + list(1.0 / np.logspace(np.log10(nyq), 1, n_zeros)):
+            L0w = [(1.0 + sigma * D) * lp.Pw for D, lp in zip(Ds, loops)]
 
             def make(k, s=sigma, t=tf):
                 return PIDGains(kp=k, kd=s * k, tf_s=t, name=name)
-            k = _max_gain(loop, make, L0w, gm, ms, None if pm is None else pm + 0.02)
+            k = _max_gain(loops, make, L0w, gm, ms, None if pm is None else pm + 0.02,
+                          floor=best[0] if corners else 0.0)
             if k > best[0]:
                 best = (k, make(k))
     if best[1] is None:
         raise DesignError(f"no PD is stable with gain margin {gm} dB, phase margin >= {pm} deg and"
                           f" peak sensitivity {ms}; {_resonance_text(loop)}")
     spec = {"kind": "PD", "gain_margin_dB": gm, "phase_margin_deg_min": pm, "max_sensitivity": ms}
-    note = (f"largest kp over {len(tfs)} filter time constant(s) x 61 derivative zeros with gain"
+    note = (f"largest kp over {len(tfs)} filter time constant(s) x {n_zeros + 1} derivative zeros with gain"
             f" margin >= {gm} dB, phase margin >= {pm} deg, peak sensitivity <= {ms};"
             f" {_resonance_text(loop)}")
     scale = lambda g, f: PIDGains(kp=g.kp * f, kd=g.kd * f, tf_s=g.tf_s, name=g.name)  # noqa: E731
     res = _enforce(lambda g: _analyze(g, P, d, spec, (note,)),
                    best[1], gm, ms, scale)
+    res = _enforce_corners(res, corners, gm, ms, pm, scale, lambda g: _analyze(g, P, d, spec, (note,)),
+                           "the best PD")
     if pm is not None and res.phase_margin_deg < pm - 0.01:
         raise DesignError(f"the best PD found misses the phase margin on re-check"
                           f" ({res.phase_margin_deg:.2f} < {pm} deg)")

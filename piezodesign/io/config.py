@@ -596,8 +596,9 @@ def load_config(path):
     """
     path = Path(path)
     doc = read_toml(path)
-    return (stage_from_dict(doc, source=str(path), base_dir=path.parent),
-            design_from_dict(doc, source=str(path)))
+    spec = dataclasses.replace(design_from_dict(doc, source=str(path)),
+                               uncertainty=uncertainty_from_dict(doc, source=str(path)))
+    return stage_from_dict(doc, source=str(path), base_dir=path.parent), spec
 
 
 def uncertainty_from_dict(d, source="<dict>"):

@@ -148,6 +148,33 @@ class Perturbation:
             kw["noise_rms_um"] = self.noise_rms_um
         return dataclasses.replace(stage, **kw)
 
+    def linear_axis(self, w_rad_s, zeta, gain=1.0, delay_samples=0):
+        """The linearised axis this perturbation makes of a nominal one, as :meth:`apply` does.
+
+        The resonance scales by ``natural_freq_factor / sqrt(mass_factor)``, the damping
+        ratio is capped at ``damping_ratio`` and divided by ``sqrt(mass_factor)``
+        (stiffness and damping coefficient fixed), the compensated plant's static gain
+        scales with the hysteresis gain, and the delay grows.
+
+        Parameters
+        ----------
+        w_rad_s, zeta : float
+            Nominal natural frequency (rad/s) and damping ratio.
+        gain : float, optional
+            Nominal static gain of the compensated plant.
+        delay_samples : int, optional
+            Nominal computation delay (periods).
+
+        Returns
+        -------
+        (float, float, float, int)
+            ``(w_rad_s, zeta, gain, delay_samples)`` of the perturbed axis.
+        """
+        z = zeta if self.damping_ratio is None else min(zeta, self.damping_ratio)
+        s = float(np.sqrt(self.mass_factor))
+        return (float(w_rad_s) * self.natural_freq_factor / s, float(z) / s,
+                float(gain) * self.hysteresis_gain_factor, int(delay_samples) + self.extra_delay_samples)
+
     def _hysteresis(self, model):
         if self.hysteresis_shape:
             w = model.weights.copy()

@@ -34,7 +34,7 @@ from piezodesign.controllers.stability import check_design, estimate_delta_eps, 
 from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
-           "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "design_study",
+           "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
            "controllers_of", "run_task", "CONTROLLERS", "stage_and_spec", "DEFAULT_STAGE_SOURCE", "Validation", "validate_study",
            "Comparison", "compare"]
 
@@ -249,6 +249,10 @@ class AxisDesign:
         The stability conditions (:func:`~piezodesign.controllers.stability.check_design`).
     visited : tuple of ndarray
         The network inputs over every task.
+    pd, pi : TuningResult
+        The PD (the paper's comparator) and PI tuned on the identified axis for the same
+        margins and sensitivity peak over the same uncertainty set
+        (:func:`tune_comparators`).
     """
 
     identification: object
@@ -260,6 +264,26 @@ class AxisDesign:
     network_fit: object
     bound: object
     visited: tuple
+    pd: object = None
+    pi: object = None
+
+    def corner_margins(self):
+        """The smallest margins over the uncertainty set's corners of each designed loop.
+
+        Returns
+        -------
+        dict
+            ``{"SMC+RBF": {...}, "PD": {...}, "PI": {...}}``: the smallest gain margin (dB)
+            and phase margin (deg), the largest sensitivity peak and pole radius, and the
+            number of corners (a loop designed without a set has only the nominal).
+        """
+        out = {}
+        for label, cm in (("SMC+RBF", self.smc.corner_margins),
+                          ("PD", getattr(self.pd, "corner_margins", None)),
+                          ("PI", getattr(self.pi, "corner_margins", None))):
+            if cm is not None:
+                out[label] = {**cm.worst.to_dict(), "n_corners": len(cm.corners)}
+        return out
 
 
 @dataclass(frozen=True)
@@ -298,6 +322,53 @@ def _visited(stage):
                 other = h.evaluate(np.nan_to_num(vo[:, j]), dt=1e-3)
             out[i].append((r[:, i, 0], r[:, i, 1], r[:, i, 2], other))
     return out
+
+
+def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x"):
+    """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
+
+    PD: the largest ``kp`` (:func:`~piezodesign.controllers.tuning.best_pd`); PI: the
+    largest ``ki`` (:func:`~piezodesign.controllers.tuning.tune_pi`); both with gain margin
+    ``spec.gain_margin_dB``, phase margin ``spec.phase_margin_deg`` and sensitivity peak
+    ``spec.max_sensitivity`` on the compensated axis ``gain w^2 / (s^2 + 2 zeta w s + w^2)``
+    with the delay, and at every corner of ``spec.uncertainty``.
+
+    Parameters
+    ----------
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    gain : float
+        Largest small-signal gain of the compensated axis.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    spec : DesignSpec
+        The margins and the uncertainty set.
+    axis : str, optional
+        Axis name, for the controllers' names.
+
+    Returns
+    -------
+    (TuningResult, TuningResult)
+        The PD and the PI, each with its margins at every corner.
+
+    Raises
+    ------
+    DesignError
+        When no PD or PI meets the limits at every corner (naming the corner).
+    """
+    from piezodesign.controllers.robust import corner_axes
+    from piezodesign.controllers.tuning import best_pd, tune_pi
+    corners = corner_axes(w_rad_s, zeta, gain, delay_samples, spec.uncertainty)
+    G = corners[0].plant_tf()
+    pd = best_pd(G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+                 max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
+                 name=f"PD_{axis}", corners=corners)
+    pi = tune_pi(G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
+                 phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
+                 name=f"PI_{axis}", corners=corners)
+    return pd, pi
 
 
 def design_study(stage, spec=None):
@@ -343,7 +414,8 @@ def design_study(stage, spec=None):
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
                        n_centres=spec.n_centres, bias_share=spec.bias_share,
                        eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
-                       pm_min_deg=spec.phase_margin_deg, sigma_mod_per_s=spec.sigma_mod_per_s,
+                       pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
+                       uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
                        v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
         overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
                      if getattr(spec, k) is not None}
@@ -352,7 +424,8 @@ def design_study(stage, spec=None):
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                              delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
-        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited))
+        pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i])
+        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi))
     return StudyDesign(stage, tuple(axes), spec)
 
 
@@ -457,6 +530,7 @@ class Validation:
                           "gamma_bias": a.smc.gains.gamma_bias,
                           "boundary_layer_um_per_s": a.smc.gains.boundary_layer_um_per_s},
                 "bound": a.bound.to_dict(),
+                "corner_margins": a.corner_margins(),
             }
         return {"ok": self.ok, "task": self.task, "axes": axes,
                 "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics}

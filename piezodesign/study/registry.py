@@ -14,13 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import control
 import numpy as np
 
 from piezodesign.controllers.pid import PID
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.controllers.smc_design import paper_gains
-from piezodesign.controllers.tuning import best_pd, tune_pi
 from piezodesign.errors import ConfigError
 
 __all__ = ["ControllerEntry", "REGISTRY", "LABELS", "IDS", "entry", "entry_by_label", "build"]
@@ -113,16 +111,10 @@ def smc_rbf_paper_gains(study):
                                  "SMC+RBF paper gains", lyapunov_mass_s2=_lyapunov_mass(study))
 
 
-def _axis_plant(axis_design):
-    """The identified second-order dynamics times the largest small-signal gain, as a transfer function."""
-    w = 2 * np.pi * axis_design.dynamics.natural_freq_Hz
-    gain = axis_design.smc.gain
-    return control.tf([gain * w * w], [1.0, 2 * axis_design.dynamics.damping_ratio * w, w * w])
-
-
 def pd(study):
-    """PD with inverse feedforward, tuned with python-control on the identified dynamics
-    (:func:`~piezodesign.controllers.tuning.best_pd`).
+    """PD with inverse feedforward (the paper's comparator), tuned on the identified dynamics
+    (:func:`~piezodesign.controllers.tuning.best_pd`) for the largest ``kp`` meeting the
+    design's margins and sensitivity peak at every corner of its uncertainty set.
 
     Parameters
     ----------
@@ -132,16 +124,14 @@ def pd(study):
     -------
     PID
     """
-    st, spec = study.stage, study.spec
-    gains = tuple(best_pd(_axis_plant(a), gain_margin_dB=spec.gain_margin_dB,
-                          phase_margin_deg=spec.phase_margin_deg, dt_s=st.control_period_s,
-                          delay_samples=st.delay_samples, name=f"PD_{'xy'[i]}").gains
-                  for i, a in enumerate(study.axes))
+    st = study.stage
+    gains = tuple(a.pd.gains for a in study.axes)
     return PID.for_stage(st, study.models, gains, name="PD")
 
 
 def pi(study):
-    """PI with inverse feedforward, tuned by crossover and gain margin / peak sensitivity
+    """PI with inverse feedforward, the largest integral gain meeting the design's margins and
+    sensitivity peak at every corner of its uncertainty set
     (:func:`~piezodesign.controllers.tuning.tune_pi`).
 
     Parameters
@@ -152,11 +142,8 @@ def pi(study):
     -------
     PID
     """
-    st, spec = study.stage, study.spec
-    gains = tuple(tune_pi(_axis_plant(a), gain_margin_dB=spec.gain_margin_dB, max_sensitivity=2.0,
-                          dt_s=st.control_period_s, delay_samples=st.delay_samples,
-                          name=f"PI_{'xy'[i]}").gains
-                  for i, a in enumerate(study.axes))
+    st = study.stage
+    gains = tuple(a.pi.gains for a in study.axes)
     return PID.for_stage(st, study.models, gains, name="PI")
 
 
