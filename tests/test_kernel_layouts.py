@@ -85,15 +85,17 @@ def test_pack_then_unpack_by_name_gives_the_inputs(which):
 
 def test_a_layout_refuses_missing_unknown_and_misshapen_fields():
     layout = lay.pid_layouts((6, 8)).axis
-    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0)
+    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0, filter=[1.0, 0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ModelError, match="missing field 'b'"):
         layout.pack(**{k: v for k, v in good.items() if k != "b"})
     with pytest.raises(ModelError, match="unknown field 'kd'"):
         layout.pack(**good, kd=1.0)
-    with pytest.raises(ModelError, match="'axis_x' needs 4 values, got 3"):
+    with pytest.raises(ModelError, match="'filter' needs 5 values, got 4"):
+        layout.pack(**{**good, "filter": [1.0, 0.0, 0.0, 0.0]})
+    with pytest.raises(ModelError, match="'axis_x' needs 9 values, got 3"):
         lay.pid_layouts((6, 8)).params.pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, axis_x=[1, 2, 3],
-                              axis_y=[1, 2, 3, 4])
-    with pytest.raises(ModelError, match="expected 4 values"):
+                              axis_y=list(range(9)))
+    with pytest.raises(ModelError, match="expected 9 values"):
         layout.unpack(np.zeros(5))
     with pytest.raises(ModelError, match="starts at 2, expected 1"):
         lay.Layout("broken", [("a", 0, None), ("b", 2, None)])

@@ -450,26 +450,34 @@ def test_design_search_loop_matches_the_independent_loop(stage, delay):
     st_d = dataclasses.replace(stage, delay_samples=delay)
     dp = _design_point(st_d)
     K_I = dp["K_I"]
-    fast = smc_design._FastLoop(dp["w_rad_s"], dp["zeta"], dp["dt_s"], delay, dp["velocity_filter_s"], 1.2)
+    from piezodesign.controllers.robust import CornerAxis, loop_margins
+    corner = CornerAxis("nominal", dp["w_rad_s"], dp["zeta"], 1.2, delay)
+    fast = smc_design._FastLoop([corner], dp["dt_s"], dp["velocity_filter_s"])
     ref = independent_loop(st_d, 0, dp["lam"], dp["eta"], K_I, dp["velocity_filter_s"], gain=1.2)
-    num, den = fast.polys(dp["lam"], dp["eta"], K_I)
-    L = np.polyval(num, fast.zw) / np.polyval(den, fast.zw)
+    cn, cd = fast.controller(dp["lam"], dp["eta"], K_I)
+    L = np.polyval(cn, fast.zw) / np.polyval(cd, fast.zw) * fast.P[0]
     np.testing.assert_allclose(L, _freq_response(ref, fast.w), rtol=1e-6)
-    ok, rho, gm_dB, pm = fast.check(dp["lam"], dp["eta"], K_I, 0.0, 0.0)
+    rho = fast.stable(dp["lam"], dp["eta"], K_I)
     rho_ref = float(np.max(np.abs(control.poles(control.feedback(ref, 1)))))
     assert rho == pytest.approx(rho_ref, rel=1e-6)
-    assert rho_ref < 1.0 and ok
-    gm_r, pm_r, _, _ = control.margin(ref)
-    # the search reads the margins off its grid at the sample before each crossing: they
-    # agree to within what the loop's phase (at |L| = 1) and gain (at -180 deg) change over
-    # that grid cell
+    assert rho_ref < 1.0 and fast.check(dp["lam"], dp["eta"], K_I, 0.0, 0.0, None)
+    gm_dB, pm, ms = (float(x[0]) for x in fast.margins(dp["lam"], dp["eta"], K_I))
+    exact = loop_margins(ref)
+    # the search reads the margins off its grid, interpolated within a cell: they agree with
+    # the exact margins to within what the loop's phase (at |L| = 1) and gain (at -180 deg)
+    # change over that grid cell, and Ms to the grid's resolution
     L_ref = _freq_response(ref, fast.w)
     c = np.flatnonzero(np.diff(np.sign(np.abs(L_ref) - 1.0)) != 0)
     ph = np.degrees(np.unwrap(np.angle(L_ref)))
-    assert pm == pytest.approx(pm_r, abs=np.max(np.abs(ph[c + 1] - ph[c])) + 1e-3)
+    assert pm == pytest.approx(exact.phase_margin_deg, abs=np.max(np.abs(ph[c + 1] - ph[c])) + 1e-3)
     k = np.flatnonzero(np.diff(np.floor((np.radians(ph) + np.pi) / (2 * np.pi))) != 0)
     mag_dB = 20 * np.log10(np.abs(L_ref))
-    assert gm_dB == pytest.approx(20 * np.log10(gm_r), abs=np.max(np.abs(mag_dB[k + 1] - mag_dB[k])) + 1e-3)
+    assert gm_dB == pytest.approx(exact.gain_margin_dB, abs=np.max(np.abs(mag_dB[k + 1] - mag_dB[k])) + 1e-3)
+    assert ms == pytest.approx(exact.max_sensitivity, rel=1e-3) and ms <= exact.max_sensitivity * (1 + 1e-9)
+    # python-control reads the same gain margin (for the longer delays it falls back to its
+    # frequency-grid method, which agrees to about 1e-4 dB)
+    gm_r, _, _, _ = control.margin(ref)
+    assert exact.gain_margin_dB == pytest.approx(20 * np.log10(gm_r), abs=1e-3)
     # and with a wrong delay the independent loop is another loop
     wrong = independent_loop(st_d, 0, dp["lam"], dp["eta"], K_I, dp["velocity_filter_s"], gain=1.2,
                              delay=delay + 1)

@@ -52,6 +52,7 @@ from piezodesign.checks import number
 from piezodesign.controllers.base import Controller
 from piezodesign.errors import ConfigError
 from piezodesign.kernels.layout import pid_layouts
+from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients
 from piezodesign.kernels.pid import pid_step
 
 __all__ = ["PIDGains", "PID", "discrete_coefficients"]
@@ -74,6 +75,9 @@ class PIDGains:
         ``kd > 0`` (ignored otherwise).
     name : str
         A label for reports ("PD", "PI", ...).
+    resonance_filter : ResonanceFilter, dict or None
+        A filter on the error ahead of the controller
+        (:class:`~piezodesign.controllers.resonance.ResonanceFilter`); None for none.
 
     Raises
     ------
@@ -86,6 +90,7 @@ class PIDGains:
     kd: float = 0.0
     tf_s: float = 0.0
     name: str = "pid"
+    resonance_filter: object = None
 
     def __post_init__(self):
         owner = f"PIDGains({self.name!r})"
@@ -96,6 +101,8 @@ class PIDGains:
                               f" got {self.tf_s!r}")
         if not isinstance(self.name, str):
             raise ConfigError(f"PIDGains.name must be a string, got {self.name!r}")
+        object.__setattr__(self, "resonance_filter",
+                           ResonanceFilter.coerce(self.resonance_filter, f"{owner}.resonance_filter"))
 
     @property
     def kind(self):
@@ -116,7 +123,9 @@ class PIDGains:
         -------
         dict
         """
-        return {"kp": self.kp, "ki": self.ki, "kd": self.kd, "tf_s": self.tf_s, "name": self.name}
+        f = self.resonance_filter
+        return {"kp": self.kp, "ki": self.ki, "kd": self.kd, "tf_s": self.tf_s, "name": self.name,
+                "resonance_filter": None if f is None else f.to_dict()}
 
 
 def discrete_coefficients(gains, dt_s):
@@ -237,7 +246,8 @@ class PID(Controller):
         layout = pid_layouts([m.initial_state(0.0).size for m in self.models])
         p = layout.params.pack(
             v_min_V=self.v_min_V, v_max_V=self.v_max_V, anti_windup=1.0 if self.anti_windup else 0.0,
-            dv_max_V=dv, **{f"axis_{a}": layout.axis.pack(**dict(zip(("kp", "kiT", "a", "b"),
-                                                                    discrete_coefficients(g, self.dt_s))))
-                            for a, g in zip("xy", self.gains)})
+            dv_max_V=dv, **{f"axis_{a}": layout.axis.pack(
+                filter=filter_coefficients(g.resonance_filter, self.dt_s),
+                **dict(zip(("kp", "kiT", "a", "b"), discrete_coefficients(g, self.dt_s))))
+                for a, g in zip("xy", self.gains)})
         return p, np.zeros(layout.state.size)

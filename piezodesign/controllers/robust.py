@@ -199,8 +199,9 @@ def loop_margins(L):
 
     Parameters
     ----------
-    L : control.TransferFunction
-        The discrete loop transfer function (negative feedback), its sample time set.
+    L : control.LTI
+        The discrete loop (negative feedback), its sample time set; a state-space system
+        is converted to a transfer function.
 
     Returns
     -------
@@ -209,13 +210,14 @@ def loop_margins(L):
     Raises
     ------
     ConfigError
-        If ``L`` is not a discrete SISO python-control transfer function.
+        If ``L`` is not a discrete SISO python-control system.
     """
     import control
-    if not isinstance(L, control.TransferFunction) or L.ninputs != 1 or L.noutputs != 1:
-        raise ConfigError("L must be a SISO python-control TransferFunction")
+    if not isinstance(L, control.LTI) or L.ninputs != 1 or L.noutputs != 1:
+        raise ConfigError("L must be a SISO python-control system")
     if L.isctime() or L.dt is True:
         raise ConfigError("L must be discrete with a numeric sample time")
+    L = control.tf(L)
     num = np.atleast_1d(np.asarray(L.num[0][0], float))
     den = np.atleast_1d(np.asarray(L.den[0][0], float))
     return polynomial_margins(num, den, float(L.dt))

@@ -43,6 +43,7 @@ from piezodesign.controllers.base import Controller
 from piezodesign.controllers.rbf import SUBNETS, SubNetwork
 from piezodesign.errors import ConfigError
 from piezodesign.kernels.layout import controller_layouts, smc_layouts
+from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients
 from piezodesign.kernels.smc import smc_step
 
 __all__ = ["SMCGains", "SlidingModeController"]
@@ -87,6 +88,9 @@ class SMCGains:
         inputs a learned ``G_k(x)`` feeds position back through its local slope, and
         uneven weights make that slope exceed the stiffness it cancels: on the simulated
         stage this destabilises the loop (see the tests).  The co sub-network keeps ``x_j``.
+    resonance_filter : ResonanceFilter, dict or None
+        A filter on ``S`` ahead of the reaching terms and the adaptation
+        (:class:`~piezodesign.controllers.resonance.ResonanceFilter`); None for none.
     notes : dict
         Free-form notes of the design that produced the gains (not compared).
 
@@ -112,6 +116,7 @@ class SMCGains:
     w_max_um: float = float("inf")
     freeze_on_saturation: bool = False
     reference_inputs: bool = False
+    resonance_filter: object = None
     notes: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
@@ -132,6 +137,7 @@ class SMCGains:
         model = tuple(number(f"model[{i}]", x) for i, x in enumerate(self.model))
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "model", model)
+        object.__setattr__(self, "resonance_filter", ResonanceFilter.coerce(self.resonance_filter))
 
     @property
     def n_centres(self):
@@ -173,7 +179,7 @@ class SMCGains:
         """
         return replace(self, **kw)
 
-    def pack(self, v_range_V, reference_weights=None, lyapunov_mass_s2=0.0):
+    def pack(self, v_range_V, reference_weights=None, lyapunov_mass_s2=0.0, dt_s=None):
         """This axis' parameter block for the kernel (``axis`` of :func:`~piezodesign.kernels.layout.smc_layouts`).
 
         Parameters
@@ -184,11 +190,20 @@ class SMCGains:
             The ideal weights ``W*`` the Lyapunov function is logged against (zero by default).
         lyapunov_mass_s2 : float
             ``m/k = 1/w^2`` for the Lyapunov function.
+        dt_s : float, optional
+            Control period (s), for the resonance filter's coefficients (required with a filter).
 
         Returns
         -------
         ndarray
+
+        Raises
+        ------
+        ConfigError
+            With a resonance filter and no ``dt_s``.
         """
+        if self.resonance_filter is not None and dt_s is None:
+            raise ConfigError("SMCGains.pack needs dt_s for the resonance filter")
         L = self.n_centres
         if reference_weights is None:
             reference_weights = np.zeros((4, L + 1))
@@ -202,7 +217,8 @@ class SMCGains:
             v_min_V=v_range_V[0], v_max_V=v_range_V[1], a_m_s2=a_m, a_c_s=a_c, a_k=a_k, c1=c1, c2=c2,
             travel_um=travel, gamma_bias=self.gamma_bias, reference_inputs=float(self.reference_inputs),
             K=self.K, widths=[n.width for n in self.nets], centres=np.concatenate([n.centres for n in self.nets]),
-            reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2)
+            reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2,
+            filter=filter_coefficients(self.resonance_filter, dt_s))
 
 
 class SlidingModeController(Controller):
@@ -265,11 +281,11 @@ class SlidingModeController(Controller):
         L = self.gains[0].n_centres
         layout = smc_layouts(L)
         p = layout.params.pack(n_centres=L, **{
-            f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i])
+            f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i], self.dt_s)
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         s = layout.state.pack(**{
             f"axis_{a}": layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
-                                                weights=self.initial_weights[i])
+                                                weights=self.initial_weights[i], filter=np.zeros(4))
             for i, a in enumerate("xy")})
         return p, s
 

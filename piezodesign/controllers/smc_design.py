@@ -137,7 +137,8 @@ def paper_gains(nets, table=1, axis="x"):
                     gamma_bias=1.0, notes={"source": f"paper Table {table}, as written"})
 
 
-def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0):
+def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0,
+             resonance_filter=None):
     """Loop transfer function of one axis of SMC+RBF, linearised, discrete (python-control).
 
     The networks are lumped into an integrator of gain ``K_I`` on ``S``; the boundary
@@ -162,6 +163,8 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
         Time constant of the first-order velocity filter (s).
     gain : float, optional
         Static gain of the compensated plant.
+    resonance_filter : ResonanceFilter, optional
+        The filter on ``S`` (:mod:`piezodesign.controllers.resonance`), in series.
 
     Returns
     -------
@@ -169,11 +172,13 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
         The discrete loop transfer function, sample time ``dt_s``.
     """
     import control
-    num, den = _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain)
+    num, den = _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain,
+                           resonance_filter)
     return control.tf(num, den, dt_s)
 
 
-def _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0):
+def _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0,
+                resonance_filter=None):
     """Numerator and denominator of :func:`smc_loop` (highest power of ``z`` first)."""
     import control
     plant = control.sample_system(
@@ -181,6 +186,9 @@ def _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filt
     a = dt_s / (velocity_filter_s + dt_s)
     cn = np.polymul([eta, -eta + K_I * dt_s], [a / dt_s + lam, -a / dt_s - lam * (1 - a)])
     cd = np.polymul([1.0, -1.0], [1.0, -(1 - a)])
+    if resonance_filter is not None:
+        fn, fd = resonance_filter.discrete(dt_s)
+        cn, cd = np.polymul(cn, fn), np.polymul(cd, fd)
     num = np.polymul(cn, np.asarray(plant.num[0][0], float))
     den = np.polymul(np.polymul(cd, np.r_[1.0, np.zeros(int(delay_samples))]), np.asarray(plant.den[0][0], float))
     return num, den
@@ -195,10 +203,12 @@ class _FastLoop:
     (:func:`piezodesign.controllers.robust.loop_margins`).
     """
 
-    def __init__(self, corners, dt_s, velocity_filter_s):
+    def __init__(self, corners, dt_s, velocity_filter_s, resonance_filter=None):
         import control
         self.dt = dt_s
         self.a = dt_s / (velocity_filter_s + dt_s)
+        self.filt = (np.array([1.0]), np.array([1.0])) if resonance_filter is None else \
+            resonance_filter.discrete(dt_s)
         nyq = np.pi / dt_s
         w = [np.geomspace(0.1, nyq * 0.999, 2000)]
         for c in corners:
@@ -223,7 +233,7 @@ class _FastLoop:
         a, dt = self.a, self.dt
         num = np.polymul([eta, -eta + K_I * dt], [a / dt + lam, -a / dt - lam * (1 - a)])
         den = np.polymul([1.0, -1.0], [1.0, -(1 - a)])
-        return num, den
+        return np.polymul(num, self.filt[0]), np.polymul(den, self.filt[1])
 
     def margins(self, lam, eta, K_I, idx=None):
         """Grid gain margin (dB), phase margin (deg) and Ms at each corner (or those in ``idx``)."""
@@ -358,7 +368,7 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=0.05,
-               v_range_V=(-20.0, 120.0), gain=1.0):
+               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
     See the module docstring for the mapping.  The search runs ``lambda`` over
@@ -403,6 +413,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         Largest static gain of the compensated plant the loop must tolerate (1 for a
         perfect inverse; the identified small-signal gain when it is larger); the set's
         hysteresis gain scales it at the corners.
+    resonance_filter : ResonanceFilter, optional
+        A filter on ``S`` (:func:`piezodesign.controllers.resonance.design_resonance_filter`),
+        part of the loop designed and of the gains returned.
 
     Returns
     -------
@@ -430,7 +443,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     tau = 0.5 * dt_s if velocity_filter_s is None else float(velocity_filter_s)
     gain = number("gain", gain, positive=True)
     corners = corner_axes(w_rad_s, zeta, gain, delay_samples, uncertainty)
-    loop = _FastLoop(corners, dt_s, tau)
+    loop = _FastLoop(corners, dt_s, tau, resonance_filter)
     limits = (gm_min_dB, pm_min_deg, ms_max)
     best = None
     scores = {}
@@ -463,7 +476,8 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     where = f"at {len(corners)} corner(s)" if uncertainty is not None else "on the nominal loop"
 
     def make_loop(lam, eta, K_I):
-        return lambda c: (*_loop_polys(c.w_rad_s, c.zeta, dt_s, c.delay_samples, lam, eta, K_I, tau, c.gain), dt_s)
+        return lambda c: (*_loop_polys(c.w_rad_s, c.zeta, dt_s, c.delay_samples, lam, eta, K_I, tau, c.gain,
+                                       resonance_filter), dt_s)
 
     if best is None:
         # the best reachable: the (lambda, w_S) with the largest slack at a vanishing K_I
@@ -514,7 +528,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                      boundary_layer_um_per_s=phi, velocity_filter_s=tau,
                      sigma_mod_per_s=sigma_mod_per_s, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
                      freeze_on_saturation=True, reference_inputs=True,
-                     notes={"source": "design_smc"})
+                     resonance_filter=resonance_filter, notes={"source": "design_smc"})
     mapping = {
         "lambda_per_s": f"{lam / w_rad_s:.3g} w",
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
@@ -525,6 +539,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "K_I_per_s": f"{K_I:.4g}, the largest meeting {lim_txt} {where}",
         "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
         "corners": (f"{cm.summary()} (exact)"),
+        "resonance_filter": "none" if resonance_filter is None else resonance_filter.describe() + " on S",
         "search": "; ".join(ends) if ends else "inside its grid",
         "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
     }

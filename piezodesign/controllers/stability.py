@@ -331,7 +331,7 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
     K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
     if gains.boundary_layer_um_per_s > 0:
         L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
-                     gains.velocity_filter_s, gain)
+                     gains.velocity_filter_s, gain, gains.resonance_filter)
         rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
         checks.append(Check(f"{axis}: sampling: loop poles, max |z|", rho, 1.0, rho < 1.0,
                             f"eta = {eta:.4g} s, K_I = {K_I:.4g} 1/s", sense="<"))

@@ -600,12 +600,22 @@ def _enforce(result_fn, gains, gm, ms, scale):
     return res
 
 
-def _corner_loops(corners, dt):
-    """A grid loop (:class:`_Loop`) per corner (:class:`~piezodesign.controllers.robust.CornerAxis`)."""
-    return [_Loop(loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples)) for c in corners]
+def _corner_plant(c, dt, resonance_filter=None):
+    """``F(z) ZOH{G_c}(z) z^{-d_c}`` of a corner (:class:`~piezodesign.controllers.robust.CornerAxis`)."""
+    import control
+    P = loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples)
+    if resonance_filter is not None:
+        fn, fd = resonance_filter.discrete(dt)
+        P = P * control.tf(fn, fd, dt)
+    return P
 
 
-def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what):
+def _corner_loops(corners, dt, resonance_filter=None):
+    """A grid loop (:class:`_Loop`) per corner, the filter in series."""
+    return [_Loop(_corner_plant(c, dt, resonance_filter)) for c in corners]
+
+
+def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what, resonance_filter=None):
     """Re-check ``res`` exactly at every corner; lower the gains until each corner passes.
 
     Returns ``res`` with its ``corner_margins``; raises DesignError naming the corner and
@@ -616,7 +626,7 @@ def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what):
     if not corners:
         return res
     dt = res.dt_s
-    plants = [loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples) for c in corners]
+    plants = [_corner_plant(c, dt, resonance_filter) for c in corners]
 
     def margins(gains):
         C = pid_tf(gains, dt)
@@ -702,7 +712,7 @@ def _pi_at_crossover(loop, wc, gm, ms, name):
 
 def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_dB=6.0,
             max_sensitivity=2.0, dt_s=None, delay_samples, name="PI", corners=(),
-            phase_margin_min_deg=None):
+            phase_margin_min_deg=None, resonance_filter=None):
     """Tune a PI controller ``kp + ki/s`` on the discrete loop with delay.
 
     Parameters
@@ -736,6 +746,10 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     phase_margin_min_deg : float, optional
         Without ``crossover_Hz``: the least phase margin (deg) of the largest-integral-gain
         PI, at the nominal loop and at every corner.
+    resonance_filter : ResonanceFilter, optional
+        Without ``crossover_Hz``: a filter on the error in series with the PI
+        (:mod:`piezodesign.controllers.resonance`), part of every loop tuned and checked
+        and of the gains returned (the result's ``plant`` includes it).
 
     Returns
     -------
@@ -750,9 +764,14 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     ConfigError
         For a non-finite or out-of-range argument (named).
     """
+    import control
     P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
     d = int(delay_samples)
     dt = float(P.dt)
+    if resonance_filter is not None:
+        if crossover_Hz is not None:
+            raise ConfigError("resonance_filter applies to the largest-integral-gain PI (no crossover_Hz)")
+        P = P * control.tf(*resonance_filter.discrete(dt), dt)
     gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
     fc = None if crossover_Hz is None else _crossover("crossover_Hz", crossover_Hz, dt)
     pm = number("phase_margin_deg", phase_margin_deg, optional=True)
@@ -778,13 +797,19 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
         lim_txt += f" and phase margin >= {pm_min:g} deg"
 
     def max_ki():
-        k, rho = _best_pi(loop, gm, ms, name, _corner_loops(corners, dt), pm_min)
+        k, rho = _best_pi(loop, gm, ms, name, _corner_loops(corners, dt, resonance_filter), pm_min)
         if rho is None:
             return None
         note = f"largest ki over {len(_pi_shapes(dt))} PI shapes (kp/ki) with {lim_txt}{where}; {res_txt}"
+        if resonance_filter is not None:
+            note += f"; {resonance_filter.describe()} on the error"
         res = _enforce(lambda g: analyse(g, (note,)), _pi_gains(rho * k, k, name), gm, ms, scale)
-        return _enforce_corners(res, corners, gm, ms, pm_min, scale, lambda g: analyse(g, (note,)),
-                                f"the PI with {lim_txt}")
+        res = _enforce_corners(res, corners, gm, ms, pm_min, scale, lambda g: analyse(g, (note,)),
+                               f"the PI with {lim_txt}", resonance_filter)
+        if resonance_filter is not None:
+            import dataclasses
+            res = dataclasses.replace(res, gains=dataclasses.replace(res.gains, resonance_filter=resonance_filter))
+        return res
 
     def achievable():
         r = max_ki()

@@ -36,6 +36,7 @@ def _smc_gains_to_dict(g):
     d["K"] = list(g.K)
     d["model"] = list(g.model)
     d["w_max_um"] = None if not np.isfinite(g.w_max_um) else g.w_max_um
+    d["resonance_filter"] = None if g.resonance_filter is None else g.resonance_filter.to_dict()
     d["nets"] = [{"centres": n.centres.tolist(), "width": n.width} for n in g.nets]
     return d
 
@@ -124,7 +125,8 @@ def controller_from_dict(d, source="<artefact>"):
         gains = []
         for i, g in enumerate(d["gains"]):
             _keys(g, _SMC_FIELDS + ("nets",), f"{source}: gains[{i}]")
-            kw = {f: g[f] for f in _SMC_FIELDS}
+            kw = {f: g[f] for f in _SMC_FIELDS if f != "resonance_filter"}
+            kw["resonance_filter"] = g.get("resonance_filter")   # absent: written before filters existed
             kw["K"] = tuple(kw["K"])
             kw["model"] = tuple(kw["model"])
             kw["w_max_um"] = float("inf") if kw["w_max_um"] is None else kw["w_max_um"]

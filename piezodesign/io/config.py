@@ -34,7 +34,8 @@ perturbation_um           number                  >= 0           amplitude of P_
 perturbation_freq_Hz      number                  >= 0           frequency of P_i(t) (Hz)
 **[design]**
 gain_margin_dB            number                  > 0            gain margin of SMC+RBF, PD, PI loops (dB)
-phase_margin_deg          number                  > 0            phase margin of SMC+RBF and PD loops (deg)
+phase_margin_deg          number                  > 0            phase margin of SMC+RBF, PD, PI loops (deg)
+max_sensitivity           number                  > 1            largest sensitivity peak of every loop
 bias_share                number                  0 to 1         adaptation bandwidth share of the biases
 eta2_factor               number                  > 0            eta2 = factor (abs(P) + delta_eps)
 n_centres                 integer                 > 0            Gaussians per sub-network
@@ -44,6 +45,16 @@ eta2_um                   number                  > 0            override the de
 lambda_per_s              number                  > 0            override the designed lambda (1/s)
 eta1_s                    number                  > 0            override the designed eta1 (s)
 seed                      integer                 >= 0           seed of identification and noise
+**[uncertainty]**                                                the set every design must hold over
+natural_freq_pct          number                  0 to < 100     resonance +- % (default 30)
+damping_ratio_min         number                  >= 0           lowest damping ratio (default 0.01)
+mass_pct                  number                  0 to < 100     moving mass +- % (default 50)
+hysteresis_gain_pct       number                  0 to < 100     hysteresis gain +- % (default 20)
+extra_delay_samples       integer                 >= 0           extra periods of delay (default 1)
+hysteresis_shape_pct      number                  0 to < 100     sampling only: play weights +- %
+coupling_scale            array of two numbers    low <= high    sampling only: coupling factor range
+creep_pct_per_decade      array of two numbers    >= 0           sampling only: creep range
+noise_rms_um              array of two numbers    >= 0           sampling only: sensor noise range (um)
 ========================  ======================  =============  ==========================================
 
 Notes on the keys:
@@ -69,7 +80,9 @@ got -1``; an unknown key comes with a did-you-mean suggestion, a TOML syntax err
 its line.
 
 ``[design]`` is read by :func:`design_from_dict` into a
-:class:`~piezodesign.controllers.spec.DesignSpec`; every key is optional.
+:class:`~piezodesign.controllers.spec.DesignSpec`; every key is optional.  ``[uncertainty]``
+(:func:`uncertainty_from_dict`) becomes the spec's uncertainty set: every designed loop
+meets the margins at each of its corners.
 
 Extending the schema
 --------------------
@@ -154,7 +167,8 @@ AXIS_NAMES = ("x", "y")
 
 DESIGN_KEYS = {
     "gain_margin_dB": Key("number", "positive", doc="gain margin of the SMC+RBF, PD and PI loops (dB)"),
-    "phase_margin_deg": Key("number", "positive", doc="phase margin of the SMC+RBF and PD loops (deg)"),
+    "phase_margin_deg": Key("number", "positive", doc="phase margin of the SMC+RBF, PD and PI loops (deg)"),
+    "max_sensitivity": Key("number", "positive", doc="largest sensitivity peak of every loop, above 1"),
     "bias_share": Key("number", "nonneg", doc="share of the adaptation bandwidth on the biases, <= 1"),
     "eta2_factor": Key("number", "positive", doc="eta2 = factor (|P| + delta_eps)"),
     "n_centres": Key("integer", "positive", doc="Gaussians per sub-network"),
@@ -573,6 +587,8 @@ def design_from_dict(d, source="<dict>"):
     cfg = validate(d, source).get("design", {})
     if cfg.get("bias_share", 0.0) > 1.0:
         raise ConfigError(f"{source}: design.bias_share must be at most 1, got {cfg['bias_share']:g}")
+    if cfg.get("max_sensitivity", 2.0) <= 1.0:
+        raise ConfigError(f"{source}: design.max_sensitivity must be above 1, got {cfg['max_sensitivity']:g}")
     return DesignSpec(**cfg)
 
 

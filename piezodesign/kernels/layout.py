@@ -29,12 +29,15 @@ controller state ``s``
 sliding-mode own part
     ``[L, axis x, axis y]``, an axis block holding the scalars of :data:`SMC_SCALARS`,
     ``K (4)``, widths (4), centres ``(4 L)``, reference weights ``W* (4 (L + 1))`` and the
-    Lyapunov mass; its state ``[axis x, axis y]``, an axis holding last position,
-    velocity estimate, started flag and the weights ``(4 (L + 1))``.
+    Lyapunov mass and the resonance filter's coefficients (5); its state ``[axis x, axis y]``,
+    an axis holding last position, velocity estimate, started flag, the weights
+    ``(4 (L + 1))`` and the resonance filter's state (4).
 PD/PI own part
-    ``[v_min, v_max, anti_windup, dv_max, axis x, axis y]``, an axis ``[kp, ki T, a, b]``;
-    its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``, an axis
-    ``[I, D, e_prev, v_prev]``.
+    ``[v_min, v_max, anti_windup, dv_max, axis x, axis y]``, an axis ``[kp, ki T, a, b,
+    filter (5)]``; its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``,
+    an axis ``[I, D, e_prev, v_prev, filter state (4)]``.
+resonance filter
+    ``[b0, b1, b2, a1, a2]`` (the identity is ``[1, 0, 0, 0, 0]``); its state ``[x1, x2, y1, y2]``.
 """
 
 from __future__ import annotations
@@ -160,6 +163,20 @@ def controller_state_blocks(state_x, state_y):
     return model_y, model_y + state_y
 
 
+# ---- the resonance filter (a biquad on the feedback signal), relative to its block
+FILT_B0 = 0           # y = b0 x + b1 x[-1] + b2 x[-2] - a1 y[-1] - a2 y[-2]
+FILT_B1 = 1
+FILT_B2 = 2
+FILT_A1 = 3
+FILT_A2 = 4
+FILT_SIZE = 5
+FILT_S_X1 = 0         # relative to its state: the last two inputs, then the last two outputs
+FILT_S_X2 = 1
+FILT_S_Y1 = 2
+FILT_S_Y2 = 3
+FILT_S_SIZE = 4
+
+
 # ---- the sliding-mode controller's own part (relative to its start)
 SMC_N_CENTRES = 0     # number of Gaussians L per sub-network
 SMC_AXES = 1          # the block of axis x starts here; the block of axis y follows
@@ -218,7 +235,25 @@ def smc_axis_blocks(L):
     """
     ws = SMC_CENTRES + 4 * L
     mass = ws + 4 * (L + 1)
-    return ws, mass, mass + 1, SMC_S_WEIGHTS + 4 * (L + 1)
+    return ws, mass, mass + 1 + FILT_SIZE, SMC_S_WEIGHTS + 4 * (L + 1) + FILT_S_SIZE
+
+
+@njit(cache=True)
+def smc_filter_blocks(L):
+    """Where the resonance filter's coefficients and state sit in an SMC axis block and axis state.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    params, state : int
+        Offsets of the filter coefficients (:data:`FILT_SIZE`, after the Lyapunov mass) and of
+        its state (:data:`FILT_S_SIZE`, after the weights).
+    """
+    return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_WEIGHTS + 4 * (L + 1)
 
 
 SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
@@ -238,13 +273,15 @@ PID_KP = 0            # relative to an axis block: kp
 PID_KIT = 1           # ki T
 PID_A = 2             # derivative filter pole a
 PID_B = 3             # derivative gain b
-PID_AXIS_SIZE = 4
+PID_FILTER = 4        # the resonance filter's coefficients (FILT_SIZE), on the error
+PID_AXIS_SIZE = 4 + FILT_SIZE
 PID_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
 PID_S_INTEGRAL = 0    # relative to an axis' state: integrator I (um)
 PID_S_DERIVATIVE = 1  # filtered derivative D (um)
 PID_S_ERROR = 2       # previous error (um)
 PID_S_VOLTAGE = 3     # previous voltage (V)
-PID_S_AXIS_SIZE = 4
+PID_S_FILTER = 4      # the resonance filter's state (FILT_S_SIZE)
+PID_S_AXIS_SIZE = 4 + FILT_S_SIZE
 PID_S_STARTED = PID_S_AXES + 2 * PID_S_AXIS_SIZE   # after both axes: 0 before the first sample, then 1
 PID_S_SCRATCH = PID_S_STARTED + 1     # copies of the x then y model states (m_x + m_y)
 
@@ -487,16 +524,19 @@ def smc_layouts(L):
     AxisLayouts
     """
     ws, mass, pb, sb = smc_axis_blocks(L)
+    fp, fs = smc_filter_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
     return AxisLayouts(
         Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
         Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
             ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
-            ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None)]),
+            ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None),
+            ("filter", fp, FILT_SIZE)]),
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
-            ("started", SMC_S_STARTED, None), ("weights", SMC_S_WEIGHTS, 4 * (L + 1))]))
+            ("started", SMC_S_STARTED, None), ("weights", SMC_S_WEIGHTS, 4 * (L + 1)),
+            ("filter", fs, FILT_S_SIZE)]))
 
 
 def pid_layouts(state_sizes):
@@ -517,16 +557,18 @@ def pid_layouts(state_sizes):
             ("anti_windup", PID_ANTI_WINDUP, None), ("dv_max_V", PID_DV_MAX, None)]
             + _two_axes(PID_AXES, PID_AXIS_SIZE)),
         Layout("PD/PI axis parameters", [("kp", PID_KP, None), ("kiT", PID_KIT, None),
-                                         ("a", PID_A, None), ("b", PID_B, None)]),
+                                         ("a", PID_A, None), ("b", PID_B, None),
+                                         ("filter", PID_FILTER, FILT_SIZE)]),
         Layout("PD/PI state", _two_axes(PID_S_AXES, PID_S_AXIS_SIZE) + [
             ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_sizes[0]),
             ("scratch_y", PID_S_SCRATCH + state_sizes[0], state_sizes[1])]),
         Layout("PD/PI axis state", [
             ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
-            ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None)]))
+            ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None),
+            ("filter", PID_S_FILTER, FILT_S_SIZE)]))
 
 
 __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
-           "controller_blocks", "controller_state_blocks", "smc_axis_blocks"]
+           "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "smc_filter_blocks"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

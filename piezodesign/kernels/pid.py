@@ -13,6 +13,8 @@ from piezodesign.kernels.layout import (
     PID_KP, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_DERIVATIVE, PID_S_ERROR, PID_S_INTEGRAL,
     PID_S_SCRATCH, PID_S_STARTED, PID_S_VOLTAGE, PID_V_MAX, PID_V_MIN,
 )
+from piezodesign.kernels.filters import biquad_step
+from piezodesign.kernels.layout import PID_FILTER, PID_S_FILTER
 
 __all__ = ["pid_step"]
 
@@ -24,7 +26,9 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, 
     kiT = p[pb + PID_KIT]
     a = p[pb + PID_A]
     b = p[pb + PID_B]
-    e = ref - y
+    e_raw = ref - y
+    # the resonance filter on the error (the identity when none is designed)
+    e = biquad_step(p, pb + PID_FILTER, s, sb + PID_S_FILTER, e_raw, first)
     if first:
         s[sb + PID_S_ERROR] = e
     else:  # the slew-rate limit, as a range around the previous command
@@ -50,7 +54,7 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, 
     s[sb + PID_S_DERIVATIVE] = d
     s[sb + PID_S_ERROR] = e
     s[sb + PID_S_VOLTAGE] = v
-    return v, e, i_new, u
+    return v, e_raw, i_new, u
 
 
 @njit(cache=True)

@@ -15,6 +15,8 @@ from piezodesign.kernels.layout import (
     SMC_SIGMA_MOD, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
     SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_WIDTHS, smc_axis_blocks,
 )
+from piezodesign.kernels.filters import biquad_step
+from piezodesign.kernels.layout import smc_filter_blocks
 from piezodesign.kernels.rbf import rbf_activations
 
 __all__ = ["smc_step"]
@@ -24,6 +26,7 @@ __all__ = ["smc_step"]
 def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     """One axis of the sliding-mode step on its parameter block ``p`` and state ``s``; returns the voltage."""
     lam = p[SMC_LAMBDA]
+    first = s[SMC_S_STARTED] == 0.0
     # velocity estimate
     if s[SMC_S_STARTED] == 0.0:
         s[SMC_S_LAST_Y] = y
@@ -39,6 +42,9 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     e = y - xd
     de = xdot - xd_dot
     S = de + lam * e
+    # the resonance filter: the reaching terms and the adaptation act on S filtered
+    fp, fs = smc_filter_blocks(L)
+    Sf = biquad_step(p, fp, s, fs, S, first)
     zin = np.empty(4)
     if p[SMC_REFERENCE_INPUTS] != 0.0:  # networks fed by the reference: no feedback through their slopes
         zin[0] = xd_ddot
@@ -66,10 +72,10 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
                  - travel * (p[SMC_C1] * xo + p[SMC_C2] * xo * xo))
     phi = p[SMC_BOUNDARY_LAYER]
     if phi > 0.0:
-        sw = min(1.0, max(-1.0, S / phi))
+        sw = min(1.0, max(-1.0, Sf / phi))
     else:
-        sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
-    u = ghat - p[SMC_ETA1] * S - p[SMC_ETA2] * sw
+        sw = 1.0 if Sf > 0.0 else (-1.0 if Sf < 0.0 else 0.0)
+    u = ghat - p[SMC_ETA1] * Sf - p[SMC_ETA2] * sw
     v = hyst_inverse_step(hp, hs, u, dt)
     # adaptation (28), with the optional bounds
     wnorm = 0.0
@@ -81,7 +87,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
             for j in range(nb):
                 g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
                 if not frozen:
-                    W[j] -= dt * g * (sig[k, j] * S + p[SMC_SIGMA_MOD] * W[j])
+                    W[j] -= dt * g * (sig[k, j] * Sf + p[SMC_SIGMA_MOD] * W[j])
                     if W[j] > w_max:
                         W[j] = w_max
                     elif W[j] < -w_max:

@@ -29,6 +29,8 @@ from piezodesign.errors import ConfigError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
+from piezodesign.controllers.resonance import design_resonance_filter
+from piezodesign.controllers.robust import corner_axes
 from piezodesign.controllers.smc_design import OperatingSet, design_smc
 from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
 from piezodesign.study import registry
@@ -324,7 +326,7 @@ def _visited(stage):
     return out
 
 
-def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x"):
+def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto"):
     """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
 
     PD: the largest ``kp`` (:func:`~piezodesign.controllers.tuning.best_pd`); PI: the
@@ -347,6 +349,10 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x"):
         The margins and the uncertainty set.
     axis : str, optional
         Axis name, for the controllers' names.
+    resonance_filter : ResonanceFilter, None or "auto", optional
+        The PI's filter on the error (None: none); by default (``"auto"``) the one
+        :func:`~piezodesign.controllers.resonance.design_resonance_filter` measures best.
+        The PD (the paper's comparator) has none.
 
     Returns
     -------
@@ -358,16 +364,19 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x"):
     DesignError
         When no PD or PI meets the limits at every corner (naming the corner).
     """
-    from piezodesign.controllers.robust import corner_axes
     from piezodesign.controllers.tuning import best_pd, tune_pi
     corners = corner_axes(w_rad_s, zeta, gain, delay_samples, spec.uncertainty)
     G = corners[0].plant_tf()
+    if isinstance(resonance_filter, str) and resonance_filter == "auto":
+        resonance_filter, _ = design_resonance_filter(
+            corners, dt_s, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+            max_sensitivity=spec.max_sensitivity)
     pd = best_pd(G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
                  max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
                  name=f"PD_{axis}", corners=corners)
     pi = tune_pi(G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
                  phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
-                 name=f"PI_{axis}", corners=corners)
+                 name=f"PI_{axis}", corners=corners, resonance_filter=resonance_filter)
     return pd, pi
 
 
@@ -411,12 +420,18 @@ def design_study(stage, spec=None):
         out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
         creep_um = stage.creep_pct_per_decade / 100.0 * out_range
         P = estimate_perturbation(ident.holdout_max_pct, out_range, max(stage.perturbation_um), creep_um)
+        corners = corner_axes(w, zeta, gain, stage.delay_samples, spec.uncertainty)
+        filt, filt_measured = design_resonance_filter(
+            corners, dt, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+            max_sensitivity=spec.max_sensitivity)
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
                        n_centres=spec.n_centres, bias_share=spec.bias_share,
                        eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
                        pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
                        uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
-                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
+                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt)
+        d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
+            f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
         overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
                      if getattr(spec, k) is not None}
         if overrides:
@@ -424,7 +439,8 @@ def design_study(stage, spec=None):
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                              delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
-        pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i])
+        pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i],
+                                  resonance_filter=filt)
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi))
     return StudyDesign(stage, tuple(axes), spec)
 

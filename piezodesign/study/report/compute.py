@@ -339,7 +339,8 @@ def linear_models(stage, study):
                               if gains.boundary_layer_um_per_s > 0 else 0.0)
         K_I = axis.smc.K_I_per_s
         loops[name] = smc_loop(w_rad_s, axis.dynamics.damping_ratio, stage.control_period_s, stage.delay_samples,
-                               gains.lambda_per_s, eta, K_I, gains.velocity_filter_s, axis.smc.gain)
+                               gains.lambda_per_s, eta, K_I, gains.velocity_filter_s, axis.smc.gain,
+                               gains.resonance_filter)
         lin["smc_loop"][name] = {"gain_margin_dB": finite_or_none(axis.smc.gain_margin_dB),
                                  "phase_margin_deg": finite_or_none(axis.smc.phase_margin_deg),
                                  "max_pole_radius": float(axis.smc.max_pole_radius),

@@ -1,0 +1,258 @@
+"""Resonance handling: a second-order filter on the feedback signal, designed over an uncertainty set.
+
+The lightly damped resonance of a piezo stage caps the integral action of every
+controller here: with ``|G(j w_n)| = 1 / (2 zeta)`` a loop ``ki / s`` has
+``|L(j w_n)| ~ ki / (2 zeta w_n)``, so a gain margin caps ``ki`` near ``zeta w_n``.  Over an
+uncertainty set the cap is set by the corner with the lowest, least damped resonance.
+
+:class:`ResonanceFilter` is the building block: a biquad that the compiled controller
+step runs on its feedback signal (the error of the PI, the sliding variable ``S`` of
+SMC+RBF; :func:`piezodesign.kernels.filters.biquad_step`), either
+
+* ``"lowpass"``: ``w_f^2 / (s^2 + 2 zeta_f w_f s + w_f^2)``, a roll-off below the lowest
+  resonance of the set, which attenuates the resonance wherever in the set it falls; or
+* ``"notch"``: ``(s^2 + 2 zeta_z w_f s + w_f^2) / (s^2 + 2 zeta_f w_f s + w_f^2)``, deep at
+  ``w_f`` and as wide as ``zeta_f`` makes it.
+
+:func:`design_resonance_filter` measures, for each candidate, the largest integral gain
+meeting the margins at every corner of the set, and keeps the best.  On the default stage
+and set (the resonance between about 260 and 830 Hz over the corners: ±30 % at fixed mass,
+±50 % mass) a notch at the nominal resonance cannot cover the spread; the low-pass wins
+(see the numbers the design records).  Both are discretised by Tustin's method prewarped at
+``w_f``; the static gain is 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from piezodesign.checks import number
+from piezodesign.errors import ConfigError
+
+__all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "design_resonance_filter"]
+
+#: The biquad coefficients ``(b0, b1, b2, a1, a2)`` of no filter.
+IDENTITY = (1.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ResonanceFilter:
+    """A second-order filter on a controller's feedback signal.
+
+    Parameters
+    ----------
+    kind : {"lowpass", "notch"}
+        The shape (see the module docstring).
+    freq_Hz : float
+        Corner (low-pass) or centre (notch) frequency ``w_f / 2 pi`` (Hz).
+    damping_ratio : float, optional
+        Damping of the poles ``zeta_f`` (default 0.7).
+    notch_damping_ratio : float, optional
+        Damping of the zeros ``zeta_z`` of a notch (default 0.05; 0 for an infinitely deep notch).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown kind or a figure out of its range.
+    """
+
+    kind: str
+    freq_Hz: float
+    damping_ratio: float = 0.7
+    notch_damping_ratio: float = 0.05
+
+    def __post_init__(self):
+        if self.kind not in ("lowpass", "notch"):
+            raise ConfigError(f"ResonanceFilter.kind must be 'lowpass' or 'notch', got {self.kind!r}")
+        object.__setattr__(self, "freq_Hz", number("ResonanceFilter.freq_Hz", self.freq_Hz, positive=True))
+        object.__setattr__(self, "damping_ratio",
+                           number("ResonanceFilter.damping_ratio", self.damping_ratio, positive=True))
+        object.__setattr__(self, "notch_damping_ratio",
+                           number("ResonanceFilter.notch_damping_ratio", self.notch_damping_ratio, nonneg=True))
+
+    def continuous(self):
+        """The filter's continuous-time numerator and denominator (highest power first).
+
+        Returns
+        -------
+        (ndarray, ndarray)
+        """
+        w = 2 * np.pi * self.freq_Hz
+        den = np.array([1.0, 2 * self.damping_ratio * w, w * w])
+        num = np.array([0.0, 0.0, w * w]) if self.kind == "lowpass" else \
+            np.array([1.0, 2 * self.notch_damping_ratio * w, w * w])
+        return num, den
+
+    def coefficients(self, dt_s):
+        """The biquad ``(b0, b1, b2, a1, a2)`` the kernel runs (Tustin, prewarped at ``freq_Hz``).
+
+        Parameters
+        ----------
+        dt_s : float
+            Control period (s).
+
+        Returns
+        -------
+        tuple of five float
+
+        Raises
+        ------
+        ConfigError
+            If ``freq_Hz`` is not below the Nyquist frequency.
+        """
+        dt = number("dt_s", dt_s, positive=True)
+        if self.freq_Hz >= 0.5 / dt:
+            raise ConfigError(f"ResonanceFilter.freq_Hz = {self.freq_Hz:g} Hz must be below the Nyquist"
+                              f" frequency {0.5 / dt:g} Hz")
+        w = 2 * np.pi * self.freq_Hz
+        c = w / np.tan(w * dt / 2)            # s = c (z - 1) / (z + 1), exact at w
+        num, den = self.continuous()
+
+        def tustin(p):
+            a2, a1, a0 = p                     # a2 s^2 + a1 s + a0
+            return np.array([a2 * c * c + a1 * c + a0, 2 * (a0 - a2 * c * c), a2 * c * c - a1 * c + a0])
+        b, a = tustin(num), tustin(den)
+        b, a = b / a[0], a / a[0]
+        return float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2])
+
+    def discrete(self, dt_s):
+        """The filter the kernel runs as numerator and denominator in ``z`` (highest power first).
+
+        Parameters
+        ----------
+        dt_s : float
+            Control period (s).
+
+        Returns
+        -------
+        (ndarray, ndarray)
+        """
+        b0, b1, b2, a1, a2 = self.coefficients(dt_s)
+        return np.array([b0, b1, b2]), np.array([1.0, a1, a2])
+
+    def describe(self):
+        """The filter in one phrase.
+
+        Returns
+        -------
+        str
+        """
+        if self.kind == "lowpass":
+            return f"second-order low-pass at {self.freq_Hz:.4g} Hz (zeta {self.damping_ratio:g})"
+        return (f"notch at {self.freq_Hz:.4g} Hz (pole damping {self.damping_ratio:g}, zero damping"
+                f" {self.notch_damping_ratio:g})")
+
+    def to_dict(self):
+        """The constructor's keyword arguments.
+
+        Returns
+        -------
+        dict
+        """
+        return {"kind": self.kind, "freq_Hz": self.freq_Hz, "damping_ratio": self.damping_ratio,
+                "notch_damping_ratio": self.notch_damping_ratio}
+
+    @classmethod
+    def coerce(cls, value, owner="resonance_filter"):
+        """A filter from a filter, its dict, or None.
+
+        Parameters
+        ----------
+        value : ResonanceFilter, dict or None
+            What a gains object or an artefact holds.
+        owner : str, optional
+            Name for messages.
+
+        Returns
+        -------
+        ResonanceFilter or None
+
+        Raises
+        ------
+        ConfigError
+            For anything else, or a dict with unknown keys.
+        """
+        if value is None or isinstance(value, cls):
+            return value
+        if isinstance(value, dict):
+            unknown = sorted(set(value) - {"kind", "freq_Hz", "damping_ratio", "notch_damping_ratio"})
+            if unknown:
+                raise ConfigError(f"{owner}: unknown key {unknown[0]!r}")
+            return cls(**value)
+        raise ConfigError(f"{owner} must be a ResonanceFilter, its dict or None, got {type(value).__name__}")
+
+
+def filter_coefficients(resonance_filter, dt_s):
+    """The biquad coefficients of a filter, or of the identity for None.
+
+    Parameters
+    ----------
+    resonance_filter : ResonanceFilter or None
+        The filter.
+    dt_s : float
+        Control period (s).
+
+    Returns
+    -------
+    tuple of five float
+    """
+    return IDENTITY if resonance_filter is None else resonance_filter.coefficients(dt_s)
+
+
+#: Low-pass corners tried, as fractions of the lowest resonance over the corners.
+LOWPASS_FRACTIONS = (0.15, 0.25, 0.35, 0.45, 0.6)
+#: Notches tried: pole damping ratios, centred at the nominal resonance.
+NOTCH_DAMPING = (0.5, 1.0, 2.0)
+
+
+def design_resonance_filter(corners, dt_s, *, gain_margin_dB=6.0, phase_margin_deg=30.0,
+                            max_sensitivity=2.0):
+    """The filter that lets an integral loop reach the largest gain at every corner, measured.
+
+    Each candidate (none; a low-pass at each of :data:`LOWPASS_FRACTIONS` of the lowest
+    resonance over the corners; a notch at the nominal resonance with each pole damping of
+    :data:`NOTCH_DAMPING`) is measured by the largest ``ki`` of the loop ``F(z) ki T z/(z-1)
+    P(z)`` meeting the limits on a dense grid at every corner; the best is kept.
+
+    Parameters
+    ----------
+    corners : sequence of CornerAxis
+        The corners (:func:`piezodesign.controllers.robust.corner_axes`), the nominal first.
+    dt_s : float
+        Control period (s).
+    gain_margin_dB, phase_margin_deg, max_sensitivity : float or None, optional
+        The limits.
+
+    Returns
+    -------
+    best : ResonanceFilter or None
+        None when no filter beats none.
+    measured : list of (str, float)
+        Each candidate's description and its largest ``ki`` (1/s).
+    """
+    from piezodesign.controllers.pid import PIDGains
+    from piezodesign.controllers.tuning import _Loop, _max_gain, loop_plant
+    import control
+    dt = number("dt_s", dt_s, positive=True)
+    f_low = min(c.w_rad_s for c in corners) / (2 * np.pi)
+    f_nom = corners[0].w_rad_s / (2 * np.pi)
+    cands = [None] + [ResonanceFilter("lowpass", f * f_low) for f in LOWPASS_FRACTIONS] + \
+        [ResonanceFilter("notch", f_nom, z) for z in NOTCH_DAMPING if f_nom < 0.45 / dt]
+    plants = [loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples) for c in corners]
+    measured, best = [], (0.0, None)
+    for F in cands:
+        loops = []
+        for P in plants:
+            if F is not None:
+                fn, fd = F.discrete(dt)
+                P = P * control.tf(fn, fd, dt)
+            loops.append(_Loop(P))
+        L0 = [lp.dt * lp.z / (lp.z - 1.0) * lp.Pw for lp in loops]
+        k = _max_gain(loops, lambda k: PIDGains(ki=k), L0, gain_margin_dB, max_sensitivity,
+                      None if phase_margin_deg is None else phase_margin_deg + 0.02)
+        measured.append(("none" if F is None else F.describe(), float(k)))
+        if k > best[0] * 1.05 or (best[1] is None and F is None):
+            best = (k, F)
+    return best[1], measured
