@@ -368,7 +368,7 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=0.05,
-               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None):
+               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
     See the module docstring for the mapping.  The search runs ``lambda`` over
@@ -416,6 +416,14 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     resonance_filter : ResonanceFilter, optional
         A filter on ``S`` (:func:`piezodesign.controllers.resonance.design_resonance_filter`),
         part of the loop designed and of the gains returned.
+    adapt_coupling : bool, optional
+        Adapt the coupling sub-network's Gaussians (``K_co > 0``).  Off by default: that
+        sub-network is fed the *measured* position of the other axis, so its learned local
+        slope feeds the other axis' motion back; adapted, on the default stage at the corner
+        of the set with the lowest resonance and the smaller hysteresis gain, its weights grew
+        uneven and the loop diverged after about 8 s at that resonance (held at the offline
+        fit ``W*`` it runs at 0.05 um RMS there, and the nominal tasks stay within 15 %).
+        Its bias adapts either way.
 
     Returns
     -------
@@ -519,7 +527,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                         f" ({grid[k]:g} w{gain_txt}): K_I lambda rises toward a pure integral loop")
     eta2 = eta2_factor * eta2_bound_um
     phi = 2.0 * eta2 / eta
-    ratios = np.asarray(PAPER_TABLE1["K"])
+    ratios = np.asarray(PAPER_TABLE1["K"], float)
+    if not adapt_coupling:
+        ratios[3] = 0.0
     scale = (1.0 - bias_share) * K_I / (SUM_SIGMA2 * ratios.sum())
     K = tuple(scale * ratios)
     gamma_bias = bias_share * K_I / 4.0
@@ -534,7 +544,8 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
         "eta2_um": f"{eta2_factor:g} (|P| + delta_eps) = {eta2:.4g} um",
         "boundary_layer_um_per_s": "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term",
-        "K": f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)",
+        "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)"
+              + ("" if adapt_coupling else "; K_co = 0: the coupling sub-network stays at its offline fit")),
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
         "K_I_per_s": f"{K_I:.4g}, the largest meeting {lim_txt} {where}",
         "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
