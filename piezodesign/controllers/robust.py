@@ -279,7 +279,7 @@ def polynomial_margins(num, den, dt_s):
                     brackets += [(w[i - 1], r.x), (r.x, w[i + 1])]
     for a, b in brackets:
         wx = scipy.optimize.brentq(f_mag, a, b, xtol=1e-12 * b)
-        pms.append(abs(float(np.degrees(np.angle(-Lof(wx))))))
+        pms.append(float(np.degrees(np.angle(-Lof(wx)))))   # signed: negative when -1 is passed
     pm = float(min(pms)) if pms else float("inf")
     # sensitivity peak, below the Nyquist frequency
     v = np.abs(1.0 + Lw)
