@@ -35,7 +35,7 @@ def test_corner_axes_follow_what_perturbation_apply_does_to_the_stage():
 
 @pytest.mark.parametrize("delay", [0, 1, 2])
 def test_loop_margins_agree_with_python_control_and_a_fine_grid(delay):
-    C = control.tf([0.002 + 40 * DT, -0.002], [1.0, -1.0], DT)     # a PI, kp 0.002, ki 40: one crossover
+    C = control.tf([0.05 + 40 * DT, -0.05], [1.0, -1.0], DT)     # a PI, kp 0.05, ki 40
     P = control.sample_system(control.tf([W * W], [1.0, 2 * 0.05 * W, W * W]), DT)
     L = C * P * control.tf([1.0], [1.0] + [0.0] * delay, DT)
     m = loop_margins(L)
@@ -43,7 +43,7 @@ def test_loop_margins_agree_with_python_control_and_a_fine_grid(delay):
         warnings.simplefilter("ignore")
         gm, pm, sm, _, _, _ = control.stability_margins(L)
     assert m.gain_margin_dB == pytest.approx(20 * np.log10(gm), abs=1e-3)
-    assert m.phase_margin_deg == pytest.approx(pm, abs=1e-2)
+    assert m.phase_margin_deg == pytest.approx(abs(pm), abs=1e-2)
     w = np.linspace(1e-3, np.pi / DT, 2_000_001)[:-1]
     Lw = L(np.exp(1j * w * DT))
     assert m.max_sensitivity >= np.max(1 / np.abs(1 + Lw)) * (1 - 1e-9)

@@ -194,8 +194,9 @@ def loop_margins(L):
     with ``scipy.optimize.brentq``; the peak of ``|1/(1 + L)|`` is refined with a bounded
     scalar search; stability is read from the roots of the characteristic polynomial.
     The gain margin is the smallest over the crossings of the negative real axis (the
-    Nyquist frequency included, where ``L`` is real), the phase margin the smallest over
-    the gain crossovers.
+    Nyquist frequency included, where ``L`` is real), the phase margin the smallest distance
+    in phase to -180 deg over the gain crossovers (as ``control.stability_margins`` reads it;
+    a loop with a negative margin is caught by its poles).
 
     Parameters
     ----------
@@ -279,7 +280,9 @@ def polynomial_margins(num, den, dt_s):
                     brackets += [(w[i - 1], r.x), (r.x, w[i + 1])]
     for a, b in brackets:
         wx = scipy.optimize.brentq(f_mag, a, b, xtol=1e-12 * b)
-        pms.append(float(np.degrees(np.angle(-Lof(wx)))))   # signed: negative when -1 is passed
+        # the distance in phase to -180 deg, either way (a resonance peak above 0 dB on the
+        # far side of -180 deg is phase-stabilised); stability itself is read from the poles
+        pms.append(abs(float(np.degrees(np.angle(-Lof(wx))))))
     pm = float(min(pms)) if pms else float("inf")
     # sensitivity peak, below the Nyquist frequency
     v = np.abs(1.0 + Lw)

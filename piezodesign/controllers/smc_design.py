@@ -251,7 +251,7 @@ class _FastLoop:
             mc = (mag[:, :-1] - 1.0) * (mag[:, 1:] - 1.0) < 0
             tm = np.where(mc, (mag[:, :-1] - 1.0) / (mag[:, :-1] - mag[:, 1:]), 0.0)
             Lc = L[:, :-1] + tm * (L[:, 1:] - L[:, :-1])
-            pm = np.where(mc, np.degrees(np.angle(-Lc)), np.inf).min(axis=1)
+            pm = np.where(mc, np.abs(np.degrees(np.angle(-Lc))), np.inf).min(axis=1)
         ms = np.max(1.0 / np.abs(1.0 + L), axis=1)
         return gm, pm, ms
 
