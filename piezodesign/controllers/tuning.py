@@ -960,7 +960,8 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
     search runs over the derivative zero ``kp/kd`` (and the filter time constant, over
     ``(0.2, 0.5, 1, 2, 5)`` control periods unless ``tf_s`` is given); for each shape the
     gain margin gives the largest ``kp`` explicitly and the phase-margin and peak-sensitivity
-    limits are met by bisection.  ``phase_margin_deg`` is a lower limit here (default 30 deg;
+    limits are met by bisection (with ``corners``: two filter time constants, 0.5 and 2
+    periods, and 21 derivative zeros).  ``phase_margin_deg`` is a lower limit here (default 30 deg;
     without one the largest ``kp`` at 6 dB has a phase margin near 14 deg and Ms near 4.5 on
     the default stage).
 
@@ -1006,14 +1007,15 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
     pm = number("phase_margin_deg", phase_margin_deg, optional=True)
     if pm is not None and not 0 <= pm < 180:
         raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
-    tfs = [f * dt for f in (0.2, 0.5, 1.0, 2.0, 5.0)] if tf_s is None else \
+    # with corners each shape is checked at every corner: a coarser search
+    tfs = [f * dt for f in ((0.5, 2.0) if corners else (0.2, 0.5, 1.0, 2.0, 5.0))] if tf_s is None else \
         [number("tf_s", tf_s, positive=True)]
     loop = _Loop(P)
     corners = tuple(corners)
     loops = [loop] + _corner_loops(corners, dt)
     nyq = np.pi / dt
     best = (0.0, None)
-    n_zeros = 30 if corners else 60   # fewer derivative zeros when each is checked at every corner
+    n_zeros = 20 if corners else 60   # fewer derivative zeros when each is checked at every corner
     for tf in tfs:
         Ds = [(lp.z - 1.0) / (lp.z - tf / (tf + dt)) / (tf + dt) for lp in loops]
         for sigma in [0.0] + list(1.0 / np.logspace(np.log10(nyq), 1, n_zeros)):
