@@ -318,9 +318,14 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
                         f"|P| = {perturbation.total_um:.4g}, delta_eps = {delta_eps_um:.4g}"))
     checks.append(Check(f"{axis}: lambda > 0 (1/s)", gains.lambda_per_s, 0.0, gains.lambda_per_s > 0))
     checks.append(Check(f"{axis}: eta1 > 0 (s)", gains.eta1_s, 0.0, gains.eta1_s > 0))
-    diag = np.concatenate([gains.gamma(s) for s in SUBNETS])
+    # a sub-network whose Gaussians are not adapted (K = 0: held at their initial W*) has no
+    # adaptation term in V: Gamma is judged on the adapted weights
+    held = [s for s, k in zip(SUBNETS, gains.K) if k == 0]
+    diag = np.concatenate([gains.gamma(s) if s not in held else gains.gamma(s)[:1] for s in SUBNETS])
     checks.append(Check(f"{axis}: Gamma symmetric positive definite (min eig)", float(diag.min()), 0.0,
-                        bool(diag.min() > 0), "Gamma is diagonal by construction (Eq. 31)"))
+                        bool(diag.min() > 0), "Gamma is diagonal by construction (Eq. 31)"
+                        + (f"; the Gaussians of {', '.join(held)} are held (K = 0), only their bias adapts"
+                           if held else "")))
     for sub, net, z in zip(SUBNETS, gains.nets, visited):
         gap = net.coverage_gap(z)
         checks.append(Check(f"{axis}: centres cover z_{sub} (gap, widths)", gap, 1.0, gap <= 1.0,
