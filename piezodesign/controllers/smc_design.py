@@ -38,7 +38,7 @@ from piezodesign.controllers.smc import SMCGains
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
            "smc_loop", "design_smc", "SUM_SIGMA2",
-           "LAMBDA_FRACTIONS", "W_S_FRACTIONS"]
+           "LAMBDA_FRACTIONS", "W_S_FRACTIONS", "MIN_INTEGRAL_GAIN_PER_S"]
 
 #: Table 1 (Section 4.1): K_1..K_4, lambda, eta1, eta2 (units unstated).
 PAPER_TABLE1 = {"K": (100.0, 500.0, 2000.0, 500.0), "lambda": 300.0, "eta1": 200.0, "eta2": 20.0}
@@ -294,6 +294,9 @@ class _FastLoop:
         return float(s[k]), k
 
 
+#: The least integral gain ``K_I lambda`` (1/s) a design must reach: a vanishing loop gain
+#: meets any margin, and is no design.
+MIN_INTEGRAL_GAIN_PER_S = 1.0
 #: The search grid of the design: lambda and w_S as fractions of the natural frequency.
 LAMBDA_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
 W_S_FRACTIONS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
@@ -437,8 +440,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         If ``w_rad_s``, ``dt_s``, ``eta2_bound_um`` or ``gain`` is not positive and
         finite, ``zeta`` is negative or not finite, or ``bias_share`` is outside [0, 1].
     DesignError
-        When no ``(lambda, w_S, K_I)`` in the search meets the limits at every corner:
-        the message names the corner and the margin that fail and the best reached there.
+        When no ``(lambda, w_S, K_I)`` in the search meets the limits at every corner (the
+        message names the corner and the margin that fail and the best reached there), or
+        the largest integral gain that does is below :data:`MIN_INTEGRAL_GAIN_PER_S`.
     """
     from piezodesign.controllers.robust import corner_axes, margins_over_corners
     w_rad_s = number("w_rad_s", w_rad_s, positive=True)
@@ -502,6 +506,12 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
             f" (lambda {f_l:g} w, w_S {f_s:g} w) reaches GM {m.gain_margin_dB:.2f} dB,"
             f" PM {m.phase_margin_deg:.1f} deg, Ms {m.max_sensitivity:.3f}: lower the margins, the delay"
             f" or the uncertainty")
+    if best[0] < MIN_INTEGRAL_GAIN_PER_S:
+        raise DesignError(
+            f"no useful sliding-mode design meets {lim_txt} {where} (w = {w_rad_s:.4g} rad/s, zeta ="
+            f" {zeta:.3g}, dt = {dt_s:g} s, delay {delay_samples}): the largest integral gain K_I lambda"
+            f" that does is {best[0]:.3g} 1/s, below {MIN_INTEGRAL_GAIN_PER_S:g} 1/s; lower the margins,"
+            f" the delay or the uncertainty")
     _, i, j, K_I = best
     lam, eta = LAMBDA_FRACTIONS[i] * w_rad_s, W_S_FRACTIONS[j] / w_rad_s
     # the chosen design, re-checked exactly at every corner; K_I lowered until it passes
