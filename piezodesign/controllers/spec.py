@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from piezodesign.stage.uncertainty import UncertaintySet
 
 __all__ = ["DesignSpec"]
 
@@ -14,8 +16,10 @@ class DesignSpec:
     Parameters
     ----------
     gain_margin_dB, phase_margin_deg : float
-        Margins of the SMC+RBF loop (and of the PD; the PI uses ``gain_margin_dB`` and a
-        peak sensitivity of 2).
+        Least gain and phase margins of every designed loop (SMC+RBF, PD, PI) at every
+        corner of ``uncertainty``.
+    max_sensitivity : float
+        Largest sensitivity peak ``|1/(1 + L)|`` of every designed loop at every corner.
     bias_share : float
         Share of the adaptation bandwidth carried by the four network biases (0 to 1).
     eta2_factor : float
@@ -34,6 +38,10 @@ class DesignSpec:
         The position error the certificate must guarantee (um); default 1 % of the travel.
         The boundary layer is chosen from it where the sampled loop allows
         (:func:`~piezodesign.controllers.certificate.layer_from_error_spec`).
+    uncertainty : UncertaintySet or None
+        The set the designs must hold over (the TOML ``[uncertainty]`` section; default
+        :class:`~piezodesign.stage.uncertainty.UncertaintySet` with its defaults); None:
+        the nominal loop only.
     """
 
     gain_margin_dB: float = 6.0
@@ -48,3 +56,5 @@ class DesignSpec:
     eta1_s: float | None = None
     seed: int = 0
     error_spec_um: float | None = None
+    max_sensitivity: float = 2.0
+    uncertainty: UncertaintySet | None = field(default_factory=UncertaintySet)

@@ -29,12 +29,14 @@ from piezodesign.errors import ConfigError, SimulationError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
+from piezodesign.controllers.resonance import design_resonance_filter
+from piezodesign.controllers.robust import corner_axes
 from piezodesign.controllers.smc_design import OperatingSet, design_smc
 from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
 from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
-           "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "design_study",
+           "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
            "controllers_of", "run_task", "CONTROLLERS", "stage_and_spec", "DEFAULT_STAGE_SOURCE", "Validation", "validate_study",
            "Comparison", "compare"]
 
@@ -255,6 +257,10 @@ class AxisDesign:
         What the records run on the stage showed: ``hold``
         (:class:`~piezodesign.study.certify.HoldEstimates`) and ``kappa``
         (:func:`~piezodesign.study.certify.model_error_rate`).
+    pd, pi : TuningResult
+        The PD (the paper's comparator) and PI tuned on the identified axis for the same
+        margins and sensitivity peak over the same uncertainty set
+        (:func:`tune_comparators`).
     """
 
     identification: object
@@ -266,8 +272,28 @@ class AxisDesign:
     network_fit: object
     bound: object
     visited: tuple
+    pd: object = None
+    pi: object = None
     coupling_model: object = None
     measured: dict = field(default_factory=dict)
+
+    def corner_margins(self):
+        """The smallest margins over the uncertainty set's corners of each designed loop.
+
+        Returns
+        -------
+        dict
+            ``{"SMC+RBF": {...}, "PD": {...}, "PI": {...}}``: the smallest gain margin (dB)
+            and phase margin (deg), the largest sensitivity peak and pole radius, and the
+            number of corners (a loop designed without a set has only the nominal).
+        """
+        out = {}
+        for label, cm in (("SMC+RBF", self.smc.corner_margins),
+                          ("PD", getattr(self.pd, "corner_margins", None)),
+                          ("PI", getattr(self.pi, "corner_margins", None))):
+            if cm is not None:
+                out[label] = {**cm.worst.to_dict(), "n_corners": len(cm.corners)}
+        return out
 
 
 @dataclass(frozen=True)
@@ -320,6 +346,60 @@ def _layer_from_spec(d, spec, stage, eta2_min_um):
     return {"error_spec_um": e_spec, "phi_um_per_s": phi, "eta2_um": eta2, "reason": why}
 
 
+def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto"):
+    """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
+
+    PD: the largest ``kp`` (:func:`~piezodesign.controllers.tuning.best_pd`); PI: the
+    largest ``ki`` (:func:`~piezodesign.controllers.tuning.tune_pi`); both with gain margin
+    ``spec.gain_margin_dB``, phase margin ``spec.phase_margin_deg`` and sensitivity peak
+    ``spec.max_sensitivity`` on the compensated axis ``gain w^2 / (s^2 + 2 zeta w s + w^2)``
+    with the delay, and at every corner of ``spec.uncertainty``.
+
+    Parameters
+    ----------
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    gain : float
+        Largest small-signal gain of the compensated axis.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    spec : DesignSpec
+        The margins and the uncertainty set.
+    axis : str, optional
+        Axis name, for the controllers' names.
+    resonance_filter : ResonanceFilter, None or "auto", optional
+        The PI's filter on the error (None: none); by default (``"auto"``) the one
+        :func:`~piezodesign.controllers.resonance.design_resonance_filter` measures best.
+        The PD (the paper's comparator) has none.
+
+    Returns
+    -------
+    (TuningResult, TuningResult)
+        The PD and the PI, each with its margins at every corner.
+
+    Raises
+    ------
+    DesignError
+        When no PD or PI meets the limits at every corner (naming the corner).
+    """
+    from piezodesign.controllers.tuning import best_pd, tune_pi
+    corners = corner_axes(w_rad_s, zeta, gain, delay_samples, spec.uncertainty)
+    G = corners[0].plant_tf()
+    if isinstance(resonance_filter, str) and resonance_filter == "auto":
+        resonance_filter, _ = design_resonance_filter(
+            corners, dt_s, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+            max_sensitivity=spec.max_sensitivity)
+    pd = best_pd(G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+                 max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
+                 name=f"PD_{axis}", corners=corners)
+    pi = tune_pi(G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
+                 phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
+                 name=f"PI_{axis}", corners=corners, resonance_filter=resonance_filter)
+    return pd, pi
+
+
 def design_study(stage, spec=None):
     """Identify and design both axes of ``stage`` (the paper's pipeline, steps 1-3).
 
@@ -364,11 +444,18 @@ def design_study(stage, spec=None):
         out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
         creep_um = hold.creep_per_decade * out_range
         P = estimate_perturbation(ident.holdout_max_pct, out_range, hold.perturbation_um, creep_um)
+        corners = corner_axes(w, zeta, gain, stage.delay_samples, spec.uncertainty)
+        filt, filt_measured = design_resonance_filter(
+            corners, dt, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+            max_sensitivity=spec.max_sensitivity)
         d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
                        n_centres=spec.n_centres, bias_share=spec.bias_share,
                        eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
-                       pm_min_deg=spec.phase_margin_deg, sigma_mod_per_s=spec.sigma_mod_per_s,
-                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain)
+                       pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
+                       uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
+                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt)
+        d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
+            f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
         layer = _layer_from_spec(d, spec, stage, P.total_um + fit.delta_eps_um)
         if layer["phi_um_per_s"] is not None:
             d = dataclasses.replace(d, gains=d.gains.with_options(boundary_layer_um_per_s=layer["phi_um_per_s"],
@@ -384,7 +471,9 @@ def design_study(stage, spec=None):
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
         bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                              delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
-        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, coupling,
+        pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i],
+                                  resonance_filter=filt)
+        axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
     return StudyDesign(stage, tuple(axes), spec)
 
@@ -508,6 +597,7 @@ class Validation:
                           "gamma_bias": a.smc.gains.gamma_bias,
                           "boundary_layer_um_per_s": a.smc.gains.boundary_layer_um_per_s},
                 "bound": a.bound.to_dict(),
+                "corner_margins": a.corner_margins(),
             }
         return {"ok": self.ok, "task": self.task, "axes": axes,
                 "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics,
