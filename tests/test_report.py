@@ -327,7 +327,9 @@ def test_progress_lines_only_when_enabled():
 def test_cli_parser_and_command(monkeypatch, capsys, tmp_path):
     parser = argparse.ArgumentParser(prog="piezodesign")
     sub = parser.add_subparsers(dest="command")
-    report_cli.add_parser(sub)
+    command = sub.add_parser(report_cli.NAME)
+    report_cli.configure(command)
+    command.set_defaults(handler=report_cli.run)
     args = parser.parse_args(["report", "my.toml", "-o", "x/y.pdf", "--quiet", "--task", "circle",
                               "--no-ablation"])
     assert args.handler is report_cli.run

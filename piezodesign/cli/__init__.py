@@ -1,9 +1,9 @@
 """The ``piezodesign`` command line: one module per subcommand.
 
-Each subcommand module has ``add_parser(subparsers)`` and ``run(args)``, which returns
-the exit code: 0 success, 1 a check failed, 2 bad input (any piezodesign error, or a
-file that cannot be read or written: the message goes to stderr as
-``piezodesign: error: ...``).
+Each subcommand module has ``NAME``, ``SUMMARY``, ``HELP``, ``EXAMPLE``,
+``configure(parser)`` (its arguments) and ``run(args)``, which returns the exit code:
+0 success, 1 a check failed, 2 bad input (any piezodesign error, or a file that cannot be
+read or written: the message goes to stderr as ``piezodesign: error: ...``).
 """
 
 from __future__ import annotations
@@ -60,5 +60,8 @@ def _parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     for module in SUBCOMMANDS:
-        module.add_parser(sub)
+        p = sub.add_parser(module.NAME, help=module.SUMMARY, description=module.HELP, epilog=module.EXAMPLE,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.configure(p)
+        p.set_defaults(handler=module.run)
     return parser

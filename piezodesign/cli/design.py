@@ -25,48 +25,23 @@ example:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``design`` subcommand.
+NAME = "design"
+SUMMARY = "identify a stage and write tuned controllers (SMC+RBF, PD, PI)"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("design", help="identify a stage and write tuned controllers (SMC+RBF, PD, PI)",
-                              description=HELP, epilog=EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign design`` to its parser ``p``."""
     p.add_argument("config", metavar="CONFIG.toml", nargs="?",
                    help="stage and design file (default: the P-615-like default stage)")
     p.add_argument("-o", "--out", default="reports/out/design", metavar="DIR",
                    help="folder for the artefacts (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args):
     """Run ``piezodesign design``: design, write the artefacts and design.json, print a summary.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments (``config``, ``out``, ``json``).
-
-    Returns
-    -------
-    int
-        0 when every stability condition holds, 1 when one fails.
-
-    Raises
-    ------
-    PiezoDesignError
-        For a bad config file or output folder.
+    Returns the exit code: 0 when every stability condition holds, 1 when one fails.
     """
     from piezodesign.io.artefacts import save_controller
     from piezodesign.study.experiments import controllers_of, design_study

@@ -21,46 +21,21 @@ example:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``export`` subcommand.
+NAME = "export"
+SUMMARY = "write a controller artefact's step as C99"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("export", help="write a controller artefact's step as C99",
-                              description=HELP, epilog=EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign export`` to its parser ``p``."""
     p.add_argument("artefact", metavar="ARTEFACT.json", help="a controller artefact (piezodesign design)")
     p.add_argument("--c", action="store_true", help="write C99 source (the one target so far)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="folder for the generated files")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args):
     """Run ``piezodesign export``: write the C sources and print what was written.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments (``artefact``, ``c``, ``out``).
-
-    Returns
-    -------
-    int
-        0.
-
-    Raises
-    ------
-    ConfigError
-        Without a target (``--c``), or for an artefact that cannot be loaded.
+    Returns the exit code: 0.
     """
     if not args.c:
         raise ConfigError("choose a target: --c")

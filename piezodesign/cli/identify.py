@@ -47,22 +47,12 @@ example:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``identify`` subcommand.
+NAME = "identify"
+SUMMARY = "fit a hysteresis model to measured data"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        From ``ArgumentParser.add_subparsers``.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("identify", help="fit a hysteresis model to measured data",
-                              description=HELP, epilog=EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign identify`` to its parser ``p``."""
     p.add_argument("file", metavar="FILE", help="measurement file (CSV or whitespace numbers)")
     p.add_argument("--input", required=True, metavar="COL",
                    help="input (command) column: header name or 1-based index")
@@ -96,32 +86,10 @@ def add_parser(subparsers):
                    help="write the model as JSON (written atomically)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object with the figures instead of a table")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args):
-    """Run the subcommand.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments.
-
-    Returns
-    -------
-    int
-        The exit code (:data:`~piezodesign.cli.common.EXIT_OK`).
-
-    Raises
-    ------
-    DataError
-        For an unusable file or record, or ``-o`` naming the input file.
-    ConfigError
-        For a bad ``--lag`` or ``--warmup``.
-    IdentificationError
-        If a solver fails.
-    """
+    """Run ``piezodesign identify``: fit, optionally write the model, print the figures; return 0."""
     lag = _parse_lag(args.lag)
     warmup = _parse_warmup(args.warmup)
     if args.out and Path(args.out).resolve() == Path(args.file).resolve():

@@ -33,22 +33,12 @@ examples:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``report`` subcommand.
+NAME = "report"
+SUMMARY = "build the paper report (PDF) and its metrics (JSON)"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("report", help="build the paper report (PDF) and its metrics (JSON)",
-                              description=HELP, epilog=EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign report`` to its parser ``p``."""
     p.add_argument("config", metavar="CONFIG.toml", nargs="?",
                    help="stage and design file (default: the P-615-like default stage)")
     p.add_argument("-o", "--out", default=str(DEFAULT_OUT), metavar="OUT.pdf",
@@ -65,30 +55,12 @@ def add_parser(subparsers):
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true",
                    help="print the paths, page count and summary as one JSON object")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args) -> int:
     """Run ``piezodesign report``: build the report and print where it went and its summary.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments (``config``, ``out``, ``data``, ``task``, ``no_ablation``,
-        ``robustness``, ``quiet``, ``json``).
-
-    Returns
-    -------
-    int
-        0 when the report is written.
-
-    Raises
-    ------
-    DataError
-        When ``--data`` is not a folder, or for a refused output name.
-    PiezoDesignError
-        For any other bad input (config file, task, ``SOURCE_DATE_EPOCH``).
+    Returns the exit code: 0 when the report is written.
     """
     if args.data is not None and not Path(args.data).is_dir():
         raise DataError(f"--data {args.data}: not a folder")

@@ -40,21 +40,12 @@ examples:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``robustness`` subcommand.
+NAME = "robustness"
+SUMMARY = "Monte-Carlo runs over plant uncertainty and gain sweeps, on Dask"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("robustness", help="Monte Carlo over plant uncertainty and gain sweeps, on Dask",
-                              description=HELP, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign robustness`` to its parser ``p``."""
     p.add_argument("config", metavar="CONFIG.toml", nargs="?",
                    help="stage, design and [uncertainty] file (default: the P-615-like stage, default set)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="study folder")
@@ -82,28 +73,12 @@ def add_parser(subparsers):
     p.add_argument("--resume", action="store_true", help="finish the study in DIR (same options)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print the paths and summary as one JSON object")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args) -> int:
     """Run ``piezodesign robustness``.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments.
-
-    Returns
-    -------
-    int
-        0 when the study is complete, 130 when interrupted (its rows are kept).
-
-    Raises
-    ------
-    PiezoDesignError
-        For bad input: config file, options, a study folder holding another study, a
-        scheduler that does not answer.
+    Returns the exit code: 0 when the study is complete, 130 when interrupted (its rows are kept).
     """
     from piezodesign.io.config import load_uncertainty
     from piezodesign.stage.uncertainty import UncertaintySet

@@ -26,22 +26,12 @@ example:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``simulate`` subcommand.
+NAME = "simulate"
+SUMMARY = "run one experiment of the paper with one controller"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("simulate", help="run one experiment of the paper with one controller",
-                              description=HELP, epilog=EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign simulate`` to its parser ``p``."""
     p.add_argument("config", metavar="CONFIG.toml", nargs="?",
                    help="stage and design file (default: the P-615-like default stage)")
     p.add_argument("--task", default="sine_y_driven", choices=sorted(TASKS),
@@ -56,30 +46,12 @@ def add_parser(subparsers):
     p.add_argument("--every", type=int, default=10, metavar="N",
                    help="keep every N-th sample in the written series (default: %(default)s, 1 kHz)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args):
     """Run ``piezodesign simulate``: one task with one controller; print or write its metrics.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments (``config``, ``task``, ``controller`` or ``controller_file``,
-        ``out``, ``every``, ``json``).
-
-    Returns
-    -------
-    int
-        0.
-
-    Raises
-    ------
-    DataError
-        For ``--every`` below 1 or an ``-o`` name not ending in .json or .csv.
-    PiezoDesignError
-        For a bad config file or controller artefact.
+    Returns the exit code: 0.
     """
     import numpy as np
     from piezodesign.io.artefacts import load_controller

@@ -47,22 +47,12 @@ example:
 """
 
 
-def add_parser(subparsers):
-    """Add the ``validate`` subcommand.
+NAME = "validate"
+SUMMARY = "check a stage's SMC+RBF design against its stability conditions"
 
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
 
-    Returns
-    -------
-    argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p = subparsers.add_parser("validate", help="check a stage's SMC+RBF design against its stability conditions",
-                              description=HELP, epilog=EXAMPLE,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+def configure(p):
+    """Add the arguments of ``piezodesign validate`` to its parser ``p``."""
     p.add_argument("config", metavar="CONFIG.toml",
                    help="stage and design file (schema: piezodesign.io.config; reports/p615_default.toml)")
     p.add_argument("--task", default=None, choices=sorted(TASKS),
@@ -73,28 +63,13 @@ def add_parser(subparsers):
     p.add_argument("--allow-not-judged", action="store_true",
                    help="exit 0 when nothing fails but a check had nothing to judge")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.set_defaults(handler=run)
-    return p
 
 
 def run(args):
     """Run ``piezodesign validate``.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed arguments.
-
-    Returns
-    -------
-    int
-        0 when every check holds (or none fails and ``--allow-not-judged``), 1 when one
-        fails or was not judged.
-
-    Raises
-    ------
-    PiezoDesignError
-        For bad input.
+    Returns the exit code: 0 when every check holds (or none fails and
+    ``--allow-not-judged``), 1 when one fails or was not judged.
     """
     from piezodesign.io.config import load_config
     from piezodesign.study.experiments import design_study, validate_study

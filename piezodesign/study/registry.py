@@ -111,10 +111,16 @@ def smc_rbf_paper_gains(study):
                                  "SMC+RBF paper gains", lyapunov_mass_s2=_lyapunov_mass(study))
 
 
+def _tuned_pid(study, label):
+    """The study's tuned PD or PI (``label``) with inverse feedforward, both axes."""
+    gains = tuple(getattr(a, label.lower()).gains for a in study.axes)
+    return PID.for_stage(study.stage, study.models, gains, name=label)
+
+
 def pd(study):
-    """PD with inverse feedforward (the paper's comparator), tuned on the identified dynamics
-    (:func:`~piezodesign.controllers.tuning.best_pd`) for the largest ``kp`` meeting the
-    design's margins and sensitivity peak at every corner of its uncertainty set.
+    """PD with inverse feedforward (the paper's comparator), the largest ``kp``
+    (:func:`~piezodesign.controllers.tuning.best_pd`) meeting the design's margins and
+    sensitivity peak at every corner of its uncertainty set.
 
     Parameters
     ----------
@@ -124,15 +130,13 @@ def pd(study):
     -------
     PID
     """
-    st = study.stage
-    gains = tuple(a.pd.gains for a in study.axes)
-    return PID.for_stage(st, study.models, gains, name="PD")
+    return _tuned_pid(study, "PD")
 
 
 def pi(study):
-    """PI with inverse feedforward, the largest integral gain meeting the design's margins and
-    sensitivity peak at every corner of its uncertainty set
-    (:func:`~piezodesign.controllers.tuning.tune_pi`).
+    """PI with inverse feedforward, the largest ``ki``
+    (:func:`~piezodesign.controllers.tuning.tune_pi`) meeting the same margins, sensitivity
+    peak and set as the PD.
 
     Parameters
     ----------
@@ -142,9 +146,7 @@ def pi(study):
     -------
     PID
     """
-    st = study.stage
-    gains = tuple(a.pi.gains for a in study.axes)
-    return PID.for_stage(st, study.models, gains, name="PI")
+    return _tuned_pid(study, "PI")
 
 
 #: The controllers of the comparison, in report order.
