@@ -146,12 +146,16 @@ def test_freeze_adaptation_holds_the_integrators(design_artefacts, name):
     col = [names.index("int_x_um"), names.index("int_y_um")]
     rt.start([40.0, 70.0])
     ref = np.array([[41.0, 0.0, 0.0], [69.0, 0.0, 0.0]])     # a standing error of 1 um on each axis
+    # a measurement that never changes while the output moves is a frozen sensor (the guard
+    # latches after frozen_time_s): a dither of 1 nm keeps it live
+    dither = 1e-3 * np.array([[0.0, 0.0], [1.0, -1.0]])
 
     def run(n):
         ints = []
-        for _ in range(n):
-            rt.step([40.0, 70.0], ref)
+        for k in range(n):
+            rt.step(np.array([40.0, 70.0]) + dither[k % 2], ref)
             ints.append(rt._log[col].copy())
+            assert not rt.status.fault_latched
         return np.array(ints)
 
     moving = run(50)

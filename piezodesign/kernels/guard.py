@@ -24,7 +24,9 @@ and scratch followed by the controller's state (layout:
    ``freeze_on_saturation`` is set.  For a PD/PI, the user's hold holds the integrators: the
    step runs from ``I - ki T e`` and ``I`` is put back after it, so the output carries the
    held integral ``I`` and the state keeps it (a PD has ``ki = 0``: nothing to hold); on
-   saturation a PD/PI relies on its own anti-windup (clamping).
+   saturation a PD/PI relies on its own anti-windup (clamping).  The ``e`` of a PD/PI is the
+   error after its resonance filter: the guard takes it from the filter's step on a copy of
+   the filter's state, and rescales the previous error after a gap with it.
 5. The controller's voltage is clamped to ``[v_min, v_max]`` and to ``dv_max`` around the last
    output.  When that changes it, the inverse models are moved with the voltage really
    applied (as the PD/PI kernel does for its own range), and the sample counts as saturated.
@@ -40,15 +42,17 @@ import numpy as np
 from numba import njit
 
 from piezodesign.kernels.controller import feedforward_step, hysteresis_views
+from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.hysteresis import hyst_step
 from piezodesign.kernels.layout import (
-    CTRL_DT, CTRL_OWN, GS_BAD_RUN, GS_CTRL_FAULT, GS_FAULTS, GS_FROZEN, GS_FZ_MOVE_X, GS_FZ_RUN_X, GS_FZ_Y_X,
-    GS_GAP, GS_LATCHED, GS_MEAS_FAULT, GS_REF_FAULT, GS_SAT_COUNT, GS_SATURATED, GS_SCRATCH, GS_STEPS,
+    CTRL_DT, CTRL_OWN, FILT_S_SIZE, GS_BAD_RUN, GS_CTRL_FAULT, GS_FAULTS, GS_FROZEN, GS_FZ_MOVE_X,
+    GS_FZ_RUN_X, GS_FZ_Y_X, GS_GAP, GS_LATCHED, GS_MEAS_FAULT, GS_REF_FAULT, GS_SAT_COUNT, GS_SATURATED, GS_SCRATCH, GS_STEPS,
     GS_USER_HOLD, GS_V_X, GS_V_Y, GUARD_BURST_MAX, GUARD_DV_MAX, GUARD_FREEZE_ON_SAT, GUARD_FROZEN_DV,
     GUARD_FROZEN_SAMPLES, GUARD_FROZEN_TOL, GUARD_KIND, GUARD_KIND_PID, GUARD_KIND_SMC, GUARD_LOG,
     GUARD_RAMP, GUARD_REF_MAX, GUARD_REF_MIN, GUARD_SIZE, GUARD_STATE_OFFSET, GUARD_V_MAX,
-    GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_AXES, PID_AXIS_SIZE, PID_KIT, PID_S_AXES,
-    PID_S_AXIS_SIZE, PID_S_ERROR, PID_S_INTEGRAL, PID_S_VOLTAGE, SMC_N_CENTRES, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, smc_axis_blocks,
+    GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_AXES, PID_AXIS_SIZE, PID_FILTER, PID_KIT,
+    PID_S_AXES, PID_S_AXIS_SIZE, PID_S_ERROR, PID_S_FILTER, PID_S_INTEGRAL, PID_S_STARTED, PID_S_VOLTAGE,
+    SMC_N_CENTRES, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, smc_axis_blocks,
 )
 from piezodesign.kernels.pid import pid_step
 from piezodesign.kernels.smc import smc_step
@@ -156,11 +160,26 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
                 cs[a + SMC_S_HOLD] = hold
                 if gap > 0.0:
                     cs[a + SMC_S_LAST_Y] = y_meas[i] - (y_meas[i] - cs[a + SMC_S_LAST_Y]) / (gap + 1.0)
-        elif kind == GUARD_KIND_PID and gap > 0.0:
+        pid_e0 = 0.0
+        pid_e1 = 0.0
+        if kind == GUARD_KIND_PID:
+            # the error the step will act on: the resonance filter's next output, from a copy
+            # of its state (the step itself then advances the filter)
+            first = cs[so + PID_S_STARTED] == 0.0
+            fs = np.empty(FILT_S_SIZE)
             for i in range(2):
-                a = so + PID_S_AXES + i * PID_S_AXIS_SIZE + PID_S_ERROR
-                e = ref[i, 0] - y_meas[i]
-                cs[a] = e - (e - cs[a]) / (gap + 1.0)
+                sb = so + PID_S_AXES + i * PID_S_AXIS_SIZE
+                for j in range(FILT_S_SIZE):
+                    fs[j] = cs[sb + PID_S_FILTER + j]
+                pb = po + CTRL_OWN + PID_AXES + i * PID_AXIS_SIZE + PID_FILTER
+                e = biquad_step(cp, pb, fs, 0, ref[i, 0] - y_meas[i], first)
+                if i == 0:
+                    pid_e0 = e
+                else:
+                    pid_e1 = e
+                if gap > 0.0:
+                    a = sb + PID_S_ERROR
+                    cs[a] = e - (e - cs[a]) / (gap + 1.0)
         s[GS_GAP] = 0.0
         m0 = hs0.shape[0]
         m1 = hs1.shape[0]
@@ -172,15 +191,17 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
         i_held0 = 0.0
         i_held1 = 0.0
         if pid_hold:
-            # integrators held: the step adds ki T e to I, so it starts from I - ki T e
+            # integrators held: the step adds ki T e (e the filtered error) to I, so it starts
+            # from I - ki T e
             for i in range(2):
                 a = so + PID_S_AXES + i * PID_S_AXIS_SIZE + PID_S_INTEGRAL
                 kiT = cp[po + CTRL_OWN + PID_AXES + i * PID_AXIS_SIZE + PID_KIT]
                 if i == 0:
                     i_held0 = cs[a]
+                    cs[a] -= kiT * pid_e0
                 else:
                     i_held1 = cs[a]
-                cs[a] -= kiT * (ref[i, 0] - y_meas[i])
+                    cs[a] -= kiT * pid_e1
         _controller_step(kind, cp, cs, t, y_meas, ref, v_out, clog)
         if pid_hold:
             cs[so + PID_S_AXES + PID_S_INTEGRAL] = i_held0
