@@ -53,6 +53,9 @@ def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, name):
     assert "malloc" not in src and "static const double PZ_P" in src
     dll = _compile(tmp_path)
     rt = runtime.load(art)
+    # the designed default: the resonance filter on for SMC+RBF (on S) and PI (on the error)
+    filtered = [g.resonance_filter is not None for g in rt.controller.gains]
+    assert filtered == [name != "pd"] * 2
     y, ref = _inputs(rt)
     rt.start(y[0])
     s = rt.state
