@@ -102,6 +102,11 @@ def _with_artefact(study, path):
     return with_gains(study, c.gains)
 
 
+def _num(x, width, fmt):
+    """``x`` formatted in ``width`` columns; "none" for a figure that does not exist (None)."""
+    return f"{'none':>{width}s}" if x is None else format(x, f"{width}{fmt}")
+
+
 def _certificate_rows(v):
     rows = ["certificate of the sampled law (bound guaranteed ultimately, beside the largest measured"
             " after the settle time):",
@@ -111,11 +116,13 @@ def _certificate_rows(v):
     for t, per in v.certificate.items():
         for n, e in per.items():
             ok = "not judged" if e["ok"] is None else ("yes" if e["ok"] else "NO")
-            rows.append(f"  {t:14s} {n:4s} {e['error_bound_um']:10.4g} {e['measured_max_error_um']:9.4g}"
-                        f" {e['bound_over_measured']:6.2f} {e['s_bound_um_per_s']:9.4g}"
-                        f" {e['measured_max_s_um_per_s']:9.4g} {e['n_judged']:7d} {e['p_estimated_um']:8.4g}"
-                        f" {e['p_observed_um']:8.4g} {e['delta_eps_estimated_um']:9.4g}"
-                        f" {e['delta_eps_observed_um']:9.4g}  {ok}")
+            rows.append(f"  {t:14s} {n:4s} {_num(e['error_bound_um'], 10, '.4g')}"
+                        f" {_num(e['measured_max_error_um'], 9, '.4g')} {_num(e['bound_over_measured'], 6, '.2f')}"
+                        f" {_num(e['s_bound_um_per_s'], 9, '.4g')} {_num(e['measured_max_s_um_per_s'], 9, '.4g')}"
+                        f" {e['n_judged']:7d} {e['p_estimated_um']:8.4g} {_num(e['p_observed_um'], 8, '.4g')}"
+                        f" {e['delta_eps_estimated_um']:9.4g} {_num(e['delta_eps_observed_um'], 9, '.4g')}  {ok}")
+            if e.get("bound_reason"):
+                rows.append(f"      {e['bound_reason']}")
             for name in e["failed"]:
                 rows.append(f"      FAILS: {name}")
     for n, a in zip("xy", v.study.axes):

@@ -49,7 +49,7 @@ from piezodesign.checks import number
 from piezodesign.controllers.stability import Check, combine_ok
 
 __all__ = ["NOISE_PEAK_SIGMAS", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
-           "certify_axis", "layer_from_error_spec"]
+           "certify_axis", "layer_from_error_spec", "finite_or_none", "json_parts", "json_check"]
 
 #: The sensor noise's peak, in RMS: 5 sigma (exceeded on a Gaussian sample with probability 6e-7).
 NOISE_PEAK_SIGMAS = 5.0
@@ -64,28 +64,38 @@ class LoopNorms:
     e_per_dw : float
         ``||R||_1``: um of error per um of residual-input change per period.
     s_per_dw : float
-        ``||(V + lambda) R||_1`` (um/s per um).
+        ``||(V + lambda) R||_1`` (um/s per um): the sliding variable ``S``.
     e_per_noise : float
         ``||T_n||_1``: um of error per um of sensor noise.
     s_per_noise : float
-        ``||(V + lambda) T_n||_1`` (1/s).
+        ``||(V + lambda) S_n||_1`` (1/s): ``S`` is computed from the measurement, so the
+        noise reaches it through the sensitivity ``S_n = 1 - T_n``.
+    sf_per_dw, sf_per_noise : float
+        The same two gains to the filtered ``F S`` the reaching terms act on (``F`` the
+        resonance filter on ``S``; equal to the unfiltered ones without it).
     max_pole_radius : float
         Largest closed-loop pole radius (stable below 1).
     gain_margin_dB, phase_margin_deg : float
         Margins of the loop.
     eta_s, K_I_per_s : float
-        The linear reaching gain ``eta1 + eta2 / phi`` and the networks' integral gain.
+        The linear reaching gain ``eta1 + eta2 / phi`` and the networks' integral gain
+        (the adapted sub-networks only: a held sub-network has ``K = 0``).
+    bounded : bool
+        False when the loop is unstable: the norms are then infinite, and no bound exists.
     """
 
     e_per_dw: float
     s_per_dw: float
     e_per_noise: float
     s_per_noise: float
+    sf_per_dw: float
+    sf_per_noise: float
     max_pole_radius: float
     gain_margin_dB: float
     phase_margin_deg: float
     eta_s: float
     K_I_per_s: float
+    bounded: bool = True
 
 
 def _l1(sys, dt_s, n):
@@ -99,11 +109,16 @@ def _l1(sys, dt_s, n):
 def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
     """The sampled loop of ``gains`` on the identified axis, and its peak gains.
 
+    The loop is the law as it runs: the velocity filter, the computation delay, the
+    resonance filter ``F`` on ``S`` (``gains.resonance_filter``; the reaching terms and the
+    adaptation act on ``F S``) and the networks lumped into one integrator of gain ``K_I``
+    from the adapted sub-networks (:func:`~piezodesign.controllers.smc_design.smc_loop`).
+
     Parameters
     ----------
     gains : SMCGains
-        The gains certified (designed, overridden or loaded): ``eta`` and ``K_I`` are
-        recomputed from them.
+        The gains certified (designed, overridden or loaded): ``eta``, ``K_I`` and the
+        filter are taken from them.
     w_rad_s, zeta : float
         Identified natural frequency (rad/s) and damping ratio.
     dt_s : float
@@ -116,39 +131,48 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
     Returns
     -------
     LoopNorms
-        With infinite norms when the loop is unstable.
+        With infinite norms, infinite negative margins and ``bounded`` False when the
+        loop is unstable.
     """
     import control
     from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
     phi = gains.boundary_layer_um_per_s
     eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
     K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    filt = gains.resonance_filter
     L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
-                 gains.velocity_filter_s, gain)
+                 gains.velocity_filter_s, gain, filt)
     rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
-    if rho >= 1.0:
+    if not rho < 1.0:
         inf = float("inf")
-        return LoopNorms(inf, inf, inf, inf, rho, -inf, -inf, eta, K_I)
+        return LoopNorms(inf, inf, inf, inf, inf, inf, rho, -inf, -inf, float(eta), float(K_I), False)
     gm, pm, _, _, _, _ = control.stability_margins(L)
     gm_dB = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
     z = control.tf([1, 0], [1], dt_s)
     plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
     a = dt_s / (gains.velocity_filter_s + dt_s)
     V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
+    F = 1 if filt is None else control.tf(*filt.discrete(dt_s), dt_s)
     sens = 1 / (1 + L)
     R = control.minreal(plant * sens / (1 - z ** -1), verbose=False)
     Tn = control.minreal(L * sens, verbose=False)
+    Sn = control.minreal(sens, verbose=False)
     n = int(min(400000, max(20000, 30.0 / max(1.0 - rho, 1e-9))))
-    return LoopNorms(_l1(R, dt_s, n), _l1(control.minreal((V + gains.lambda_per_s) * R, verbose=False), dt_s, n),
-                     _l1(Tn, dt_s, n), _l1(control.minreal((V + gains.lambda_per_s) * Tn, verbose=False), dt_s, n),
+
+    def l1(sys):
+        return _l1(control.minreal(sys, verbose=False), dt_s, n)
+    sv = V + gains.lambda_per_s
+    return LoopNorms(l1(R), l1(sv * R), l1(Tn), l1(sv * Sn), l1(F * sv * R), l1(F * sv * Sn),
                      rho, gm_dB, float(pm), float(eta), float(K_I))
 
 
-def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, coupling_um, gain=1.0):
-    """Largest rate of the input the reference needs, ``G`` along the reference over the gain (um/s).
+def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, coupling_um, gain=1.0,
+                        held_um=None):
+    """Largest rate of the input the reference needs, less what held networks supply (um/s).
 
     ``G_d = (1/w^2) xdd_d + (2 zeta / w) xdot_d + x_d - C(x_j)`` (Eq. 14 per unit
-    stiffness, on the sliding surface), ``u_req = G_d / gain``.
+    stiffness, on the sliding surface), ``u_req = G_d / gain - h``, ``h`` the output of
+    the sub-networks held at their offline fit (a fixed part of the law).
 
     Parameters
     ----------
@@ -165,6 +189,8 @@ def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, c
         The identified coupling ``C(x_j)`` (um).
     gain : float, optional
         Compensated-plant static gain.
+    held_um : ndarray, optional
+        ``h`` along the task (um); none by default.
 
     Returns
     -------
@@ -172,7 +198,8 @@ def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, c
         ``max |d u_req / dt|`` (um/s).
     """
     G = xd_ddot / w_rad_s ** 2 + 2 * zeta / w_rad_s * xd_dot + x_d - coupling_um(np.asarray(x_other))
-    return float(np.max(np.abs(np.diff(G))) / dt_s / gain)
+    u = G / gain - (0.0 if held_um is None else np.asarray(held_um, float))
+    return float(np.max(np.abs(np.diff(u))) / dt_s)
 
 
 @dataclass(frozen=True)
@@ -187,27 +214,32 @@ class AxisCertificate:
         The task the residual's rate was taken from.
     conditions : tuple of Check
         The conditions, each with its margin.
-    s_bound_um_per_s : float
-        Ultimate bound on ``|S|`` (the quasi-sliding band), um/s.
-    error_bound_um : float
-        Ultimate bound on ``|e|`` (um): the smaller of the direct bound and ``s_bound / lambda``.
+    s_bound_um_per_s : float or None
+        Ultimate bound on ``|S|`` (the quasi-sliding band), um/s; None when there is none
+        (see ``bound_reason``).
+    error_bound_um : float or None
+        Ultimate bound on ``|e|`` (um): the smaller of the direct bound and ``s_bound / lambda``;
+        None when there is none.
     rate_um_per_s : float
         Bound on the residual input's rate used (um/s): reference part plus ``P`` part.
     parts : dict
         What the bounds are made of (norms, rates, noise peak), JSON-ready.
     p_estimated_um, delta_eps_estimated_um : float
         The design's ``|P|`` and ``delta_eps`` (um).
+    bound_reason : str or None
+        Why there is no bound (the sampled loop unstable, a gain infinite), None when there is one.
     """
 
     axis: str
     task: str
     conditions: tuple
-    s_bound_um_per_s: float
-    error_bound_um: float
+    s_bound_um_per_s: object
+    error_bound_um: object
     rate_um_per_s: float
     parts: dict = field(default_factory=dict)
     p_estimated_um: float = 0.0
     delta_eps_estimated_um: float = 0.0
+    bound_reason: object = None
 
     @property
     def ok(self):
@@ -224,21 +256,73 @@ class AxisCertificate:
         return [c for c in self.conditions if not c.ok]
 
     def to_dict(self):
-        """The certificate as a JSON-ready dict.
+        """The certificate as a JSON-ready dict: a missing bound and any non-finite figure are null.
 
         Returns
         -------
         dict
         """
         return {"axis": self.axis, "task": self.task, "ok": self.ok,
-                "conditions": [c.to_dict() for c in self.conditions],
+                "conditions": [json_check(c) for c in self.conditions],
                 "s_bound_um_per_s": self.s_bound_um_per_s, "error_bound_um": self.error_bound_um,
-                "rate_um_per_s": self.rate_um_per_s, "parts": dict(self.parts),
+                "bound_reason": self.bound_reason,
+                "rate_um_per_s": finite_or_none(self.rate_um_per_s), "parts": json_parts(self.parts),
                 "p_estimated_um": self.p_estimated_um, "delta_eps_estimated_um": self.delta_eps_estimated_um}
 
 
+def finite_or_none(x):
+    """``x`` as a float, or None when it is infinite or undefined (JSON has no such numbers).
+
+    Parameters
+    ----------
+    x : float or None
+
+    Returns
+    -------
+    float or None
+    """
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def json_parts(parts):
+    """A certificate's parts with every non-finite number as None.
+
+    Parameters
+    ----------
+    parts : dict
+        Names to numbers (or other JSON values).
+
+    Returns
+    -------
+    dict
+    """
+    return {k: (finite_or_none(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
+            for k, v in parts.items()}
+
+
+def json_check(check):
+    """A condition as a JSON-ready dict, its non-finite value, limit or margin as None.
+
+    A condition on a figure that does not exist (the margins of an unstable loop) still
+    fails: its ``ok`` is kept.
+
+    Parameters
+    ----------
+    check : Check
+
+    Returns
+    -------
+    dict
+    """
+    return json_parts(check.to_dict())
+
+
 def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_rate_um_per_s, noise_rms_um,
-                 p_um, delta_eps_um, required_input_max_um, error_spec_um, gm_min_dB, pm_min_deg):
+                 p_um, delta_eps_um, required_input_max_um, error_spec_um, gm_min_dB, pm_min_deg,
+                 held_noise_slope=0.0):
     """State the conditions and the guaranteed ultimate bounds of one axis on one task.
 
     Parameters
@@ -265,13 +349,17 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
         The error the design must guarantee (um).
     gm_min_dB, pm_min_deg : float
         The design's margin specification.
+    held_noise_slope : float, optional
+        Largest slope (um per um) of a held sub-network fed by a measurement: the noise
+        moves its output by up to ``2 slope n_max`` in one period.
 
     Returns
     -------
     AxisCertificate
     """
     for name, x in (("reference_rate_um_per_s", reference_rate_um_per_s), ("p_rate_um_per_s", p_rate_um_per_s),
-                    ("noise_rms_um", noise_rms_um), ("error_spec_um", error_spec_um)):
+                    ("noise_rms_um", noise_rms_um), ("error_spec_um", error_spec_um),
+                    ("held_noise_slope", held_noise_slope)):
         number(name, x, nonneg=True)
     dt_rate = reference_rate_um_per_s + p_rate_um_per_s
     n_max = NOISE_PEAK_SIGMAS * noise_rms_um
@@ -281,15 +369,27 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
              "e_per_noise": norms.e_per_noise, "s_per_noise": norms.s_per_noise,
              "eta_s": norms.eta_s, "K_I_per_s": norms.K_I_per_s, "max_pole_radius": norms.max_pole_radius,
              "gain_margin_dB": norms.gain_margin_dB, "phase_margin_deg": norms.phase_margin_deg}
+    parts.update({"sf_per_dw": norms.sf_per_dw, "sf_per_noise": norms.sf_per_noise})
     lam = gains.lambda_per_s
     phi = gains.boundary_layer_um_per_s
-    dw = dt_rate * dt_s          # the residual input's largest change in one period (um)
-    parts["dw_per_period_um"] = dw
+    # the residual input's largest change in one period (um): its rate, and the noise through held networks
+    dw = dt_rate * dt_s + 2.0 * held_noise_slope * n_max
+    parts.update({"held_noise_slope": held_noise_slope, "dw_per_period_um": dw})
     s_bound = norms.s_per_dw * dw + norms.s_per_noise * n_max
+    sf_bound = norms.sf_per_dw * dw + norms.sf_per_noise * n_max     # the filtered S the layer acts on
     e_direct = norms.e_per_dw * dw + norms.e_per_noise * n_max
     e_surface = s_bound / lam if lam > 0 else float("inf")
-    parts.update({"error_bound_direct_um": e_direct, "error_bound_surface_um": e_surface})
+    parts.update({"error_bound_direct_um": e_direct, "error_bound_surface_um": e_surface,
+                  "sf_bound_um_per_s": sf_bound})
     e_bound = min(e_direct, e_surface)
+    if not norms.bounded:
+        reason = (f"no bound: the sampled loop is unstable (max |z| = {norms.max_pole_radius:.4g} >= 1 with"
+                  f" eta = {norms.eta_s:.4g} s, K_I = {norms.K_I_per_s:.4g} 1/s)")
+    elif not (np.isfinite(e_bound) and np.isfinite(s_bound) and np.isfinite(sf_bound)):
+        reason = (f"no bound: a peak gain or rate is not finite (error {e_bound:.4g} um, |S| {s_bound:.4g} um/s,"
+                  f" residual rate {dt_rate:.4g} um/s)")
+    else:
+        reason = None
     checks = [
         Check(f"{axis}: sampled loop poles, max |z|", norms.max_pole_radius, 1.0, norms.max_pole_radius < 1.0,
               f"eta = {norms.eta_s:.4g} s, K_I = {norms.K_I_per_s:.4g} 1/s, the gains certified", sense="<"),
@@ -301,8 +401,9 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
               gains.eta2_um > p_um + delta_eps_um, f"|P| = {p_um:.4g}, delta_eps = {delta_eps_um:.4g}"),
     ]
     if phi > 0:
-        checks.append(Check(f"{axis}: band inside the layer: s_bound < phi (um/s)", s_bound, phi, s_bound < phi,
-                            "the law stays linear, so the bound applies", sense="<"))
+        checks.append(Check(f"{axis}: band inside the layer: s_bound < phi (um/s)", sf_bound, phi, sf_bound < phi,
+                            "on the filtered S the reaching terms act on: the law stays linear, so the bound"
+                            " applies", sense="<"))
     else:
         checks.append(Check(f"{axis}: band inside the layer: s_bound < phi (um/s)", s_bound, 0.0, False,
                             "sgn(S): no layer, the linear bound does not apply", sense="<"))
@@ -310,7 +411,10 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
     checks.append(Check(f"{axis}: projection leaves room: needed input < 4 w_max (um)", required_input_max_um,
                         room, required_input_max_um < room, "the four biases carry the input", sense="<"))
     checks.append(Check(f"{axis}: error bound within the specification (um)", e_bound, error_spec_um,
-                        e_bound <= error_spec_um, f"task {task}", sense="<"))
+                        reason is None and e_bound <= error_spec_um, reason or f"task {task}", sense="<"))
+    if reason is not None:
+        return AxisCertificate(axis, task, tuple(checks), None, None, float(dt_rate), parts, float(p_um),
+                               float(delta_eps_um), reason)
     return AxisCertificate(axis, task, tuple(checks), float(s_bound), float(e_bound), float(dt_rate), parts,
                            float(p_um), float(delta_eps_um))
 

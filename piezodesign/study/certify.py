@@ -24,10 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodesign.controllers.certificate import certify_axis, loop_norms, required_input_rate
+from piezodesign.controllers.certificate import (certify_axis, finite_or_none, json_check, json_parts, loop_norms,
+                                                 required_input_rate)
 from piezodesign.stage.simulate import Reference, simulate
 
-__all__ = ["HoldEstimates", "hold_record_estimates", "model_error_rate", "certify_study", "observe",
+__all__ = ["HoldEstimates", "hold_record_estimates", "model_error_rate", "held_networks", "certify_study", "observe",
            "AxisObservation", "judge_entry", "diverged_entry", "with_gains"]
 
 
@@ -154,6 +155,50 @@ def _task_signals(study, task, dt_s):
     return out
 
 
+def held_networks(gains, weights, zin):
+    """What the sub-networks held at their offline fit (adaptation gain ``K = 0``) add to ``G_hat``.
+
+    A held sub-network's Gaussians do not move (its bias still adapts with ``gamma_bias``
+    and is lumped with the adapted networks), so the law subtracts a fixed function of
+    its input from the residual input: its output along the task enters the residual's
+    rate, and the sensor noise reaches it, through its slope, on the sub-networks fed by
+    a measurement (the coupling one always, the others without ``reference_inputs``).
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The gains certified (``K``, the sub-networks, ``reference_inputs``).
+    weights : ndarray, shape (4, L + 1)
+        The weights the law starts from (the offline fit).
+    zin : sequence of four ndarray
+        The sub-networks' inputs along the task (m, c, k, co).
+
+    Returns
+    -------
+    held_um : ndarray
+        Their output along the task (um), bias excluded.
+    noise_slope : float
+        Largest slope (um per um) of a held sub-network fed by a measurement, where the task
+        takes its input (a width either side: the sensor noise is far smaller than a width).
+    """
+    held = np.zeros(np.asarray(zin[0]).size)
+    slope = 0.0
+    for k, (net, w, z) in enumerate(zip(gains.nets, weights, zin)):
+        if gains.K[k] != 0.0:
+            continue
+        w = np.asarray(w, float)
+        held = held + net.activations(z)[:, 1:] @ w[1:]
+        if k == 3 or not gains.reference_inputs:
+            c = np.asarray(net.centres, float)
+            z = np.asarray(z, float)       # where the task takes the input, a width either side
+            n = int(np.ceil(20 * (np.ptp(z) / net.width + 2))) + 1
+            grid = np.linspace(z.min() - net.width, z.max() + net.width, n)
+            u = (grid[:, None] - c[None, :]) / net.width
+            d = (-u / net.width * np.exp(-0.5 * u * u)) @ w[1:]
+            slope = max(slope, float(np.max(np.abs(d))))
+    return held, slope
+
+
 def certify_study(study, tasks=None):
     """The certificate of every controlled axis on every task.
 
@@ -184,15 +229,16 @@ def certify_study(study, tasks=None):
             zeta = a.dynamics.damping_ratio
             norms = loop_norms(g, w_rad_s=w, zeta=zeta, dt_s=dt, delay_samples=stage.delay_samples,
                                gain=a.smc.gain)
+            held, slope = held_networks(g, a.network_fit.weights, (xddd, xdd, xd, other))
             rate = required_input_rate(xd, xdd, xddd, other, dt, w_rad_s=w, zeta=zeta,
-                                       coupling_um=a.coupling_model, gain=a.smc.gain)
+                                       coupling_um=a.coupling_model, gain=a.smc.gain, held_um=held)
             m = a.measured
             p_rate = m["kappa"] * float(np.max(np.abs(xdd))) + m["hold"].perturbation_rate_um_per_s
             G_d = xddd / w ** 2 + 2 * zeta / w * xdd + xd - a.coupling_model(other)
             spec_um = spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um
             out[task]["xy"[i]] = certify_axis(
                 g, norms, axis="xy"[i], task=task, dt_s=dt, reference_rate_um_per_s=rate,
-                p_rate_um_per_s=p_rate, noise_rms_um=m["hold"].noise_rms_um,
+                p_rate_um_per_s=p_rate, noise_rms_um=m["hold"].noise_rms_um, held_noise_slope=slope,
                 p_um=a.bound.perturbation.total_um, delta_eps_um=a.bound.delta_eps_um,
                 required_input_max_um=float(np.max(np.abs(G_d)) / a.smc.gain + a.bound.perturbation.total_um),
                 error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg)
@@ -280,6 +326,8 @@ def judge_entry(cert, obs):
     Holds when every condition holds, the measured error stays within the bound and
     ``|S|`` within the band on every judged sample, and the observed ``|P|`` and
     ``delta_eps`` stay within their estimates; None (not judged) when no sample was judged.
+    A certificate without a bound fails: the bound and the band are None, with
+    ``bound_reason`` saying why, and the measurements cannot be within them.
 
     Parameters
     ----------
@@ -291,32 +339,39 @@ def judge_entry(cert, obs):
     dict
         JSON-ready: the bounds, the measurements, their ratio, the estimates and what was
         observed, the failing conditions by name, ``ok`` (conditions and observations) and
-        ``bound_holds`` (the observations alone: the bound and the estimates held).
+        ``bound_holds`` (the observations alone: the bound and the estimates held).  Every
+        figure that does not exist or is not finite is None.
     """
     from piezodesign.controllers.stability import combine_ok
     judged = [c.ok for c in cert.conditions]
     failed = [c.name for c in cert.conditions if not c.ok]
     seen = []
+    def within(x, bound):
+        return bound is not None and x <= bound
     if obs.n_judged == 0:
         seen.append(None)
     else:
-        for ok, what in ((obs.measured_max_error_um <= cert.error_bound_um, "measured error within the bound"),
-                         (obs.measured_max_s_um_per_s <= cert.s_bound_um_per_s, "|S| within the band"),
+        for ok, what in ((within(obs.measured_max_error_um, cert.error_bound_um), "measured error within the bound"),
+                         (within(obs.measured_max_s_um_per_s, cert.s_bound_um_per_s), "|S| within the band"),
                          (obs.p_observed_um <= cert.p_estimated_um, "observed |P| within the estimate"),
                          (obs.delta_eps_observed_um <= cert.delta_eps_estimated_um,
                           "observed delta_eps within the estimate")):
             seen.append(bool(ok))
             if not ok:
                 failed.append(f"{cert.axis}: {what}")
-    return {"ok": combine_ok(judged + seen), "bound_holds": combine_ok(seen), "task": cert.task, "error_bound_um": cert.error_bound_um,
-            "s_bound_um_per_s": cert.s_bound_um_per_s, "measured_max_error_um": obs.measured_max_error_um,
-            "measured_max_s_um_per_s": obs.measured_max_s_um_per_s,
-            "bound_over_measured": (cert.error_bound_um / obs.measured_max_error_um
-                                    if obs.measured_max_error_um > 0 else float("inf")),
-            "n_judged": obs.n_judged, "p_estimated_um": cert.p_estimated_um, "p_observed_um": obs.p_observed_um,
+    ratio = (cert.error_bound_um / obs.measured_max_error_um
+             if cert.error_bound_um is not None and 0 < obs.measured_max_error_um else None)
+    return {"ok": combine_ok(judged + seen), "bound_holds": combine_ok(seen), "task": cert.task,
+            "error_bound_um": cert.error_bound_um, "s_bound_um_per_s": cert.s_bound_um_per_s,
+            "bound_reason": cert.bound_reason,
+            "measured_max_error_um": finite_or_none(obs.measured_max_error_um),
+            "measured_max_s_um_per_s": finite_or_none(obs.measured_max_s_um_per_s),
+            "bound_over_measured": finite_or_none(ratio),
+            "n_judged": obs.n_judged, "p_estimated_um": cert.p_estimated_um,
+            "p_observed_um": finite_or_none(obs.p_observed_um),
             "delta_eps_estimated_um": cert.delta_eps_estimated_um,
-            "delta_eps_observed_um": obs.delta_eps_observed_um, "failed": failed,
-            "conditions": [c.to_dict() for c in cert.conditions], "parts": dict(cert.parts)}
+            "delta_eps_observed_um": finite_or_none(obs.delta_eps_observed_um), "failed": failed,
+            "conditions": [json_check(c) for c in cert.conditions], "parts": json_parts(cert.parts)}
 
 
 def diverged_entry(cert, message):
@@ -331,7 +386,7 @@ def diverged_entry(cert, message):
     Returns
     -------
     dict
-        As :func:`judge_entry`, the measurements infinite, ``ok`` False.
+        As :func:`judge_entry`, the measurements None (the run has none), ``ok`` False.
     """
     inf = float("inf")
     e = judge_entry(cert, AxisObservation(inf, inf, 1, inf, inf))
