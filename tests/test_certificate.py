@@ -11,6 +11,7 @@ import pytest
 from piezodesign.cli import main
 from piezodesign.controllers.certificate import layer_from_error_spec
 from piezodesign.controllers.stability import PerturbationBound
+from piezodesign.io.files import dumps_json
 from piezodesign.stage.plant import p615_like
 from piezodesign.study.certify import with_gains
 from piezodesign.study.experiments import TASKS, design_study, validate_study
@@ -46,10 +47,10 @@ def test_certificate_holds_and_is_informative_on_every_default_task(validation, 
         assert e["measured_max_error_um"] <= e["error_bound_um"] <= 10 * e["measured_max_error_um"], (t, n)
         assert e["measured_max_s_um_per_s"] <= e["s_bound_um_per_s"]
         assert e["p_observed_um"] <= e["p_estimated_um"] and e["delta_eps_observed_um"] <= e["delta_eps_estimated_um"]
-    # under 1 % of the travel where the residual is slow; the multisine's fast reference is not (see docs)
+    # under 1 % of the travel on every task: with the resonance filter on S the multisine's bound is too
     for t, n, e in entries:
-        if t != "multisine":
-            assert e["error_bound_um"] < 0.01 * travel, (t, n)
+        assert e["error_bound_um"] < 0.01 * travel, (t, n)
+    dumps_json(validation.to_dict())                               # strict JSON: every figure finite
 
 
 @pytest.mark.slow
@@ -75,13 +76,19 @@ def _failed(v):
 
 @pytest.mark.slow
 def test_unstable_sampled_loop_fails_and_the_run_oscillates_at_the_amplifier_limits(study, validation):
-    v = validate_study(_violate(study, eta1_s=30 * study.axes[0].smc.gains.eta1_s), "circle", ["circle"])
+    # the resonance filter on S rolls the loop off: eta1 x 100 is still stable (below the margins), x 300 is not
+    v = validate_study(_violate(study, eta1_s=300 * study.axes[0].smc.gains.eta1_s), "circle", ["circle"])
     assert v.ok is False
-    assert "sampled loop poles, max |z|" in _failed(v)
+    f = _failed(v)
+    assert "sampled loop poles, max |z|" in f and "measured error within the bound" in f
     for n, e in v.certificate["circle"].items():
-        assert e["error_bound_um"] == float("inf")                 # no bound for an unstable loop
+        assert e["error_bound_um"] is None and e["s_bound_um_per_s"] is None     # no bound for an unstable loop
+        assert "unstable" in e["bound_reason"] and e["bound_over_measured"] is None
         designed = validation.certificate["circle"][n]["error_bound_um"]
         assert e["measured_max_error_um"] > 10 * designed            # the consequence: it oscillates
+    doc = json.loads(dumps_json(v.to_dict()))                        # strict JSON: null, never Infinity
+    for n in "xy":
+        assert doc["certificate"][n]["error_bound_um"] is None and doc["certificate"][n]["ok"] is False
 
 
 @pytest.mark.slow
@@ -106,7 +113,7 @@ def test_projection_without_room_fails_and_the_error_exceeds_the_bound(study):
 @pytest.mark.slow
 def test_margins_are_recomputed_for_overridden_gains_and_fail_below_the_spec(study):
     g = study.axes[0].smc.gains
-    hot = _violate(study, eta1_s=6 * g.eta1_s)
+    hot = _violate(study, eta1_s=100 * g.eta1_s)      # stable, its gain margin below the 6 dB specified
     assert hot.axes[0].smc.phase_margin_deg != study.axes[0].smc.phase_margin_deg
     v = validate_study(hot, "circle", ["circle"])
     f = _failed(v)
@@ -123,10 +130,10 @@ def test_observed_perturbation_above_the_estimate_fails(study):
 
 @pytest.mark.slow
 def test_a_tight_error_spec_fails_and_the_measured_error_exceeds_it(study):
-    v = validate_study(dataclasses.replace(study, spec=dataclasses.replace(study.spec, error_spec_um=0.1)),
+    v = validate_study(dataclasses.replace(study, spec=dataclasses.replace(study.spec, error_spec_um=0.05)),
                        "circle", ["circle"])
     assert "error bound within the specification (um)" in _failed(v)
-    assert all(e["measured_max_error_um"] > 0.1 for _, _, e in _entries(v))
+    assert all(e["measured_max_error_um"] > 0.05 for _, _, e in _entries(v))
 
 
 def test_layer_from_error_spec_says_when_the_loop_does_not_allow_it():

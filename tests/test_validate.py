@@ -60,8 +60,9 @@ def test_validate_default_config_prints_the_table_and_exits_1_when_not_judged(de
     out = capsys.readouterr().out
     assert "x: eta2 > |P| + delta_eps (um)" in out and "y: sampling" in out
     assert "certificate of the sampled law" in out
-    # the multisine's guaranteed bound is above 1 % of travel: that condition fails, by name
-    assert "FAILS: x: error bound within the specification (um)" in out
+    # every task's guaranteed bound is within 1 % of travel (the multisine's too, with the resonance filter
+    # on S): no certificate condition fails, the exit 1 is the Lyapunov check's nothing judged
+    assert "FAILS:" not in out and "no condition fails, but not judged" in out
     assert main(["validate", str(DEFAULT), "--task", "circle"]) == 1   # the Lyapunov check judges nothing
     out = capsys.readouterr().out
     assert "not judged: x: Lyapunov function (26)" in out and "all conditions hold" not in out

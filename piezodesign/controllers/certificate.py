@@ -2,25 +2,33 @@
 
 The law in use (see :mod:`piezodesign.controllers.smc`) is sampled at ``dt``, its command
 is held back ``delay`` periods, the velocity is a first-order filtered difference, the
-switching term is ``eta2 sat(S / phi)`` and the networks are fed by the reference.  While
-``|S| < phi`` that law is linear in ``S``: ``u = G_hat - eta S`` with
-``eta = eta1 + eta2 / phi``, and the networks act on ``S`` like an integrator of gain
-``K_I = 4 gamma_bias + sqrt(pi) sum K`` (their weights move by ``-dt Gamma sigma S``).
+resonance filter ``F`` (``gains.resonance_filter``, a biquad) acts on ``S``, the
+switching term is ``eta2 sat(F S / phi)`` and the networks are fed by the reference.  While
+``|F S| < phi`` that law is linear in ``S``: ``u = G_hat - eta F S`` with
+``eta = eta1 + eta2 / phi``, and the adapted networks act on ``F S`` like an integrator of gain
+``K_I = 4 gamma_bias + sqrt(pi) sum K`` (their weights move by ``-dt Gamma sigma F S``).
+A sub-network with ``K = 0`` (the coupling one of the robust design) keeps its offline
+fit: a fixed function of its input, subtracted from the residual below.
 The error dynamics are then the linear sampled loop of
-:func:`~piezodesign.controllers.smc_design.smc_loop` driven by the *residual input*
-``w(t)``: what the plant needs to follow the reference (``G`` along the reference,
-divided by the compensated gain) minus what the networks have learnt, plus ``P`` (the
-hysteresis model's error, creep, perturbation).  Because the networks integrate,
+:func:`~piezodesign.controllers.smc_design.smc_loop` (``F`` in series) driven by the
+*residual input* ``w(t)``: what the plant needs to follow the reference (``G`` along the
+reference, divided by the compensated gain) less what the held sub-networks supply, minus
+what the adapted networks have learnt, plus ``P`` (the hysteresis model's error, creep,
+perturbation).  Because the networks integrate,
 ``e = R(z) (w_k - w_{k-1})`` with ``R = T / (1 - z^-1)``, ``T`` the map from the plant
 input to the position, so, with ``||.||_1`` the sum of the absolute impulse response
 (the exact worst-case peak gain of a stable sampled system):
 
     |e| <= ||R||_1 max|w_k - w_{k-1}| + ||T_n||_1 n_max
-    |S| <= ||(V + lambda) R||_1 max|w_k - w_{k-1}| + ||(V + lambda) T_n||_1 n_max
+    |S| <= ||(V + lambda) R||_1 max|w_k - w_{k-1}| + ||(V + lambda) S_n||_1 n_max
 
-``T_n`` is the map from the sensor noise to the position, ``n_max`` five times its RMS.
-The residual's rate is bounded by the rate of the input the reference needs (the
-networks are given no credit for what they learn) plus the estimated rate of ``P``.
+``T_n`` is the map from the sensor noise to the position, ``S_n = 1 - T_n`` the one to the
+measured error ``S`` is computed from, ``n_max`` five times the noise RMS; the layer is
+judged on ``F S``, the same gains with ``F`` in front.  ``max|w_k - w_{k-1}|`` is ``dt``
+times the rate of the input the reference needs less the held sub-networks' output (the
+adapted networks are given no credit for what they learn) plus the estimated rate of
+``P``, plus the noise through the held sub-networks fed by a measurement.  An unstable
+loop has no bound: the bounds are None, with the reason, and the conditions fail.
 This is the quasi-sliding band of the sampled law: ``|S|`` ultimately stays inside
 ``s_bound`` (of order ``dt`` times the residual's rate, through the loop), and the
 position error inside ``error_bound`` (also ``<= s_bound / lambda`` through the
@@ -31,7 +39,7 @@ Conditions (each a :class:`~piezodesign.controllers.stability.Check`):
 * the sampled loop's poles inside the unit circle, and its gain and phase margins at
   least the design's specification (recomputed for whatever gains are certified);
 * ``eta2 > |P| + delta_eps``: outside the layer ``S`` is driven back into it;
-* ``s_bound < phi``: the law stays in its linear layer, so the linear analysis applies;
+* the band of ``F S`` below ``phi``: the law stays in its linear layer, so the linear analysis applies;
 * the bias weights' projection bound leaves room for the input the reference needs;
 * ``error_bound`` within the error specification (default 1 % of the travel).
 
