@@ -514,6 +514,12 @@ def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None)
     return res, res.metrics(t.settle_s if settle_s is None else settle_s)
 
 
+def _closest_to_bound(entry):
+    """Measured error over its bound; infinite without a bound or a measurement (None): the worst."""
+    m, b = entry["measured_max_error_um"], entry["error_bound_um"]
+    return float("inf") if m is None or b is None else m / max(b, 1e-300)
+
+
 @dataclass(frozen=True)
 class Validation:
     """Every stability condition of a study's SMC+RBF design, and the Lyapunov check.
@@ -557,7 +563,7 @@ class Validation:
             per = {t: e[name] for t, e in self.certificate.items() if name in e}
             if not per:
                 continue
-            worst = max(per.values(), key=lambda e: e["measured_max_error_um"] / max(e["error_bound_um"], 1e-300))
+            worst = max(per.values(), key=_closest_to_bound)
             out[name] = {**{k: v for k, v in worst.items() if k not in ("conditions", "parts")},
                          "ok": combine_ok(e["ok"] for e in per.values()), "tasks": per}
         return out
