@@ -610,11 +610,12 @@ def stability(judge):
     verdict = checked["ok"]
     if cert:
         from piezodesign.controllers.stability import combine_ok
-        ratios = [e["bound_over_measured"] for _, _, e in cert]
+        ratios = [e["bound_over_measured"] for _, _, e in cert if e["bound_over_measured"] is not None]
         held = sum(e["bound_holds"] is True for _, _, e in cert)
         text += (f" Certificate: bound {judge.derived('certificate_ratio_min', min(ratios), '.2f')} to "
-                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')} times the measured, held on "
-                 f"{judge.derived('certificate_held', held, 'd')} of "
+                 f"{judge.derived('certificate_ratio_max', max(ratios), '.2f')} times the measured, held on"
+                 if ratios else " Certificate: no bound on any task-axis, held on")
+        text += (f" {judge.derived('certificate_held', held, 'd')} of "
                  f"{judge.derived('certificate_entries', len(cert), 'd')} task-axes.")
         # the claim is about stability: the bound and the Lyapunov check, not the error specification
         verdict = combine_ok([checked["axes"][a]["ok"] for a in "xy"] + [v["ok"] for v in lyap.values()]

@@ -386,8 +386,10 @@ def _stability_page(ctx, page):
         for t, per in stability["certificate"].items():
             for a, e in per.items():
                 k = ("stability", "certificate", t, a)
-                rows.append([t, a.upper(), num(*k, "error_bound_um", fmt=".3g"), num(*k, "measured_max_error_um", fmt=".3g"),
-                             num(*k, "bound_over_measured", fmt=".2f"), num(*k, "n_judged", fmt="d"),
+                bounded = e["error_bound_um"] is not None
+                rows.append([t, a.upper(), num(*k, "error_bound_um", fmt=".3g") if bounded else "none",
+                             num(*k, "measured_max_error_um", fmt=".3g"),
+                             num(*k, "bound_over_measured", fmt=".2f") if bounded else "-", num(*k, "n_judged", fmt="d"),
                              f"{num(*k, 'p_estimated_um', fmt='.3g')} / {num(*k, 'p_observed_um', fmt='.3g')}",
                              f"{num(*k, 'delta_eps_estimated_um', fmt='.3g')} / {num(*k, 'delta_eps_observed_um', fmt='.3g')}",
                              "not judged" if e["ok"] is None else ("yes" if e["ok"] else "NO")])
