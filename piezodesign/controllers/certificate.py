@@ -49,6 +49,7 @@ sampled loop allows it, and says why not where it does not.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -154,7 +155,11 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
     if not rho < 1.0:
         inf = float("inf")
         return LoopNorms(inf, inf, inf, inf, inf, inf, rho, -inf, -inf, float(eta), float(K_I), False)
-    gm, pm, _, _, _, _ = control.stability_margins(L)
+    with warnings.catch_warnings():
+        # python-control says when it falls back from its 'poly' to its 'frd' method: the
+        # fallback is the accurate one, and the note is noise on a user's terminal
+        warnings.filterwarnings("ignore", message="stability_margins: Falling back", category=UserWarning)
+        gm, pm, _, _, _, _ = control.stability_margins(L)
     gm_dB = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
     z = control.tf([1, 0], [1], dt_s)
     plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
