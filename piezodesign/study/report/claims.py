@@ -176,6 +176,23 @@ class Judge:
         """
         return self.metrics["experiments"][task]["controllers"][controller]["axes"][axis][key]
 
+    def rms_factors(self, controller, reference="SMC+RBF"):
+        """RMS of ``controller`` over that of ``reference`` on every task axis both completed.
+
+        Parameters
+        ----------
+        controller, reference : str
+            Controller labels.
+
+        Returns
+        -------
+        dict
+            ``{(task, axis): factor}``; empty when no task axis has both runs.
+        """
+        pairs = [(t, a) for t in self.tasks if self.run(t, reference) and self.run(t, controller)
+                 for a in self.axes(t, reference)]
+        return {(t, a): self.value(t, controller, a) / max(self.value(t, reference, a), 1e-12) for t, a in pairs}
+
     def show(self, task, controller, axis, key="rms_um", fmt=".3g"):
         """One run metric, printed (and recorded).
 
@@ -335,11 +352,9 @@ def network(judge):
         The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
         did not run what the claim needs.
     """
-    pairs = [(t, a) for t in judge.tasks if judge.run(t, "SMC+RBF") and judge.run(t, "SMC alone")
-             for a in judge.axes(t, "SMC+RBF")]
-    if not pairs:
+    factor = judge.rms_factors("SMC alone")
+    if not factor:
         return None
-    factor = {(t, a): judge.value(t, "SMC alone", a) / max(judge.value(t, "SMC+RBF", a), 1e-12) for t, a in pairs}
     ok = all(v >= judge.thresholds["network_factor"] for v in factor.values())
     task, axis = min(factor, key=factor.get)
     return _statement(
@@ -444,11 +459,9 @@ def pd_poor(judge):
         The statement (``id``, ``paper``, ``agrees``, ``finding``), or None when the report
         did not run what the claim needs.
     """
-    both = [(t, a) for t in judge.tasks if judge.run(t, "PD") and judge.run(t, "SMC+RBF")
-            for a in judge.axes(t, "SMC+RBF")]
-    if not both:
+    factor = judge.rms_factors("PD")
+    if not factor:
         return None
-    factor = {k: judge.value(k[0], "PD", k[1]) / max(judge.value(k[0], "SMC+RBF", k[1]), 1e-12) for k in both}
     ok = all(v >= judge.thresholds["pd_poor_factor"] for v in factor.values())
     task, axis = min(factor, key=factor.get)
     return _statement(
