@@ -43,6 +43,9 @@ __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positio
 #: The format of the files :meth:`RuntimeController.save_state` writes.
 STATE_FORMAT = "piezodesign.runtime-state/1"
 
+_clock_ns = time.perf_counter_ns
+_STEPS = GUARD_STATE["steps"]
+
 
 @dataclass(frozen=True)
 class RuntimeStatus:
@@ -257,12 +260,13 @@ class RuntimeController:
         ndarray, shape (2,)
             Finite, within the output range and the slew limit.
         """
-        t0 = time.perf_counter_ns()
+        clock = _clock_ns
+        t0 = clock()
         self._y[:] = measured_um
         self._ref[:] = reference
         s = self._s
-        self._kernel(self._p, s, s[GUARD_STATE["steps"]] * self.dt_s, self._y, self._ref, self._v, self._log)
-        if time.perf_counter_ns() - t0 > self._dt_ns:
+        self._kernel(self._p, s, s[_STEPS] * self.dt_s, self._y, self._ref, self._v, self._log)
+        if clock() - t0 > self._dt_ns:
             self._overruns += 1
         return self._v.copy()
 
