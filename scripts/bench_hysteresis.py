@@ -10,6 +10,10 @@ import os
 import sys
 import time
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 import numpy as np
 from scipy.optimize import lsq_linear
 

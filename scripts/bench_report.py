@@ -13,6 +13,10 @@ import argparse
 import sys
 import time
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 T0 = time.perf_counter()
 
 

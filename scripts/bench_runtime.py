@@ -32,6 +32,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 import numpy as np
 
 TARGETS = {"python median": (10.0, 3.0), "python p99.9": (50.0, None), "c": (2.0, 0.5)}

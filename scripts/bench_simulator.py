@@ -30,6 +30,10 @@ import inspect
 import time
 import types
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 import numpy as np
 
 

@@ -12,6 +12,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 import numpy as np
 
 from piezodesign.io.data import default_dbo_dir, load_dbo

@@ -13,6 +13,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 from piezodesign.io.artefacts import save_controller
 from piezodesign.io.config import load_config
 from piezodesign.errors import PiezoDesignError

@@ -10,6 +10,10 @@ the second half, prints the figures side by side and writes the asymmetric model
 import argparse
 import sys
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 from piezodesign.io import files as fileio
 from piezodesign.io.data import dbo_split, default_dbo_dir, load_dbo
 from piezodesign.errors import DataError

@@ -11,6 +11,10 @@ reports/p615_default.toml, edit it, and pass it to ``piezodesign report``.
 import argparse
 import sys
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
 from piezodesign.errors import PiezoDesignError
 from piezodesign.study.report import DEFAULT_OUT, build_report
 

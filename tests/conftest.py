@@ -15,7 +15,12 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+from piezodesign.threads import pin_blas_threads
+
+# one BLAS thread, as the command line has (piezodesign.threads): the same numbers on any machine
+assert pin_blas_threads(), "numpy was imported before tests/conftest.py could pin its BLAS threads"
+
+import numpy as np  # noqa: E402
 import pytest
 
 from hypothesis import HealthCheck, settings

@@ -2,7 +2,7 @@
 
 Layers, bottom to top (imports within one layer are fine)::
 
-    0 piezodesign.errors, piezodesign.checks
+    0 piezodesign.errors, piezodesign.checks, piezodesign.threads
     1 piezodesign.kernels
     2 piezodesign.hysteresis
     3 piezodesign.stage
@@ -28,7 +28,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "piezodesign"
 
 LAYERS = (
-    ("piezodesign.errors", "piezodesign.checks"),
+    ("piezodesign.errors", "piezodesign.checks", "piezodesign.threads"),
     ("piezodesign.kernels",),
     ("piezodesign.hysteresis",),
     ("piezodesign.stage",),
@@ -183,7 +183,7 @@ def test_the_checker_finds_upward_imports_at_any_depth(tmp_path):
 
 
 @pytest.mark.parametrize("module, layer", [
-    ("piezodesign.errors", 0), ("piezodesign.checks", 0), ("piezodesign.kernels.hyst", 1),
+    ("piezodesign.errors", 0), ("piezodesign.checks", 0), ("piezodesign.threads", 0), ("piezodesign.kernels.hyst", 1),
     ("piezodesign.hysteresis.model", 2), ("piezodesign.stage", 3), ("piezodesign.controllers.smc", 4),
     ("piezodesign.io.config", 5), ("piezodesign.plotting", 6), ("piezodesign.study.report.pages", 7),
     ("piezodesign.testing", 8), ("piezodesign.cli.design", 9), ("piezodesign", None),

@@ -11,6 +11,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()   # before numpy loads (the subcommands import it): see piezodesign.threads
+
 from piezodesign.cli import design, export, identify, report, robustness, simulate, validate
 from piezodesign.cli.common import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
 from piezodesign.errors import PiezoDesignError

@@ -56,6 +56,7 @@ import numpy as np
 
 from piezodesign.checks import number
 from piezodesign.controllers.stability import Check, combine_ok
+from piezodesign.stage.plant import zoh_second_order
 
 __all__ = ["NOISE_PEAK_SIGMAS", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
            "certify_axis", "layer_from_error_spec", "finite_or_none", "json_parts", "json_check"]
@@ -162,7 +163,7 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
         gm, pm, _, _, _, _ = control.stability_margins(L)
     gm_dB = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
     z = control.tf([1, 0], [1], dt_s)
-    plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+    plant = control.tf(*zoh_second_order(gain, w_rad_s, zeta, dt_s), dt_s)
     a = dt_s / (gains.velocity_filter_s + dt_s)
     V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
     F = 1 if filt is None else control.tf(*filt.discrete(dt_s), dt_s)

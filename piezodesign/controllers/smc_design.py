@@ -35,6 +35,7 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError, DesignError
 from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.controllers.smc import SMCGains
+from piezodesign.stage.plant import zoh_second_order
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
            "smc_loop", "design_smc", "SUM_SIGMA2",
@@ -180,17 +181,15 @@ def smc_loop(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_
 def _loop_polys(w_rad_s, zeta, dt_s, delay_samples, lam, eta, K_I, velocity_filter_s, gain=1.0,
                 resonance_filter=None):
     """Numerator and denominator of :func:`smc_loop` (highest power of ``z`` first)."""
-    import control
-    plant = control.sample_system(
-        control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+    Bp, Ap = zoh_second_order(gain, w_rad_s, zeta, dt_s)
     a = dt_s / (velocity_filter_s + dt_s)
     cn = np.polymul([eta, -eta + K_I * dt_s], [a / dt_s + lam, -a / dt_s - lam * (1 - a)])
     cd = np.polymul([1.0, -1.0], [1.0, -(1 - a)])
     if resonance_filter is not None:
         fn, fd = resonance_filter.discrete(dt_s)
         cn, cd = np.polymul(cn, fn), np.polymul(cd, fd)
-    num = np.polymul(cn, np.asarray(plant.num[0][0], float))
-    den = np.polymul(np.polymul(cd, np.r_[1.0, np.zeros(int(delay_samples))]), np.asarray(plant.den[0][0], float))
+    num = np.polymul(cn, Bp)
+    den = np.polymul(np.polymul(cd, np.r_[1.0, np.zeros(int(delay_samples))]), Ap)
     return num, den
 
 
@@ -204,7 +203,6 @@ class _FastLoop:
     """
 
     def __init__(self, corners, dt_s, velocity_filter_s, resonance_filter=None):
-        import control
         self.dt = dt_s
         self.a = dt_s / (velocity_filter_s + dt_s)
         self.filt = (np.array([1.0]), np.array([1.0])) if resonance_filter is None else \
@@ -219,10 +217,8 @@ class _FastLoop:
         self.polys = []
         P = []
         for c in corners:
-            plant = control.sample_system(
-                control.tf([c.gain * c.w_rad_s ** 2], [1, 2 * c.zeta * c.w_rad_s, c.w_rad_s ** 2]), dt_s)
-            Bp = np.asarray(plant.num[0][0], float)
-            Ap = np.polymul(np.r_[1.0, np.zeros(c.delay_samples)], np.asarray(plant.den[0][0], float))
+            Bp, Ap = zoh_second_order(c.gain, c.w_rad_s, c.zeta, dt_s)
+            Ap = np.polymul(np.r_[1.0, np.zeros(c.delay_samples)], Ap)
             self.polys.append((Bp, Ap))
             P.append(np.polyval(Bp, self.zw) / np.polyval(Ap, self.zw))
         self.P = np.array(P)

@@ -18,6 +18,7 @@ Every effect can be switched off (:meth:`Stage.without`), so its cost can be mea
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,7 +28,7 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 
-__all__ = ["Axis", "Stage", "EFFECTS", "linearize", "axis_model", "discretize",
+__all__ = ["Axis", "Stage", "EFFECTS", "linearize", "axis_model", "discretize", "zoh_second_order",
            "coupling_gain", "linear_part", "p615_like"]
 
 EFFECTS = ("hysteresis", "creep", "coupling", "perturbation", "noise", "delay", "amplifier")
@@ -486,7 +487,42 @@ def discretize(sys, dt_s, method="zoh"):
                 np.concatenate([np.ravel(c) for row in sys.den for c in row])]
     if not all(np.all(np.isfinite(np.asarray(m, dtype=float))) for m in mats):
         raise ConfigError("the system has a non-finite coefficient")
+    if isinstance(sys, control.TransferFunction) and sys.ninputs == 1 and sys.noutputs == 1:
+        # the designs discretise the same few plants hundreds of times: once each is enough
+        num, den = _sampled_tf(tuple(map(float, mats[0])), tuple(map(float, mats[1])), dt, method)
+        return control.tf(list(num), list(den), dt, inputs=sys.input_labels, outputs=sys.output_labels)
     return control.sample_system(sys, dt, method=method)
+
+
+@functools.lru_cache(maxsize=4096)
+def _sampled_tf(num, den, dt_s, method):
+    import control
+    d = control.sample_system(control.tf(list(num), list(den)), dt_s, method=method)
+    return tuple(np.ravel(d.num[0][0]).astype(float)), tuple(np.ravel(d.den[0][0]).astype(float))
+
+
+def zoh_second_order(gain, w_rad_s, zeta, dt_s):
+    """Zero-order-hold discretisation of ``gain w^2 / (s^2 + 2 zeta w s + w^2)``.
+
+    Parameters
+    ----------
+    gain : float
+        Static gain.
+    w_rad_s : float
+        Natural frequency (rad/s).
+    zeta : float
+        Damping ratio.
+    dt_s : float
+        Sample time (s).
+
+    Returns
+    -------
+    num, den : ndarray
+        Coefficients in ``z``, highest power first (``den[0] = 1``); fresh arrays.
+    """
+    num, den = _sampled_tf((float(gain * w_rad_s ** 2),), (1.0, float(2 * zeta * w_rad_s), float(w_rad_s ** 2)),
+                           float(dt_s), "zoh")
+    return np.array(num), np.array(den)
 
 
 # ---------------------------------------------------------------- the default stage
