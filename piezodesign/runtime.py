@@ -26,6 +26,9 @@ Python's bytecode) the import takes about 0.3 s on an idle desktop, of which num
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import os
 import time
 from dataclasses import dataclass
 
@@ -38,7 +41,7 @@ from piezodesign.errors import ArtefactError, ConfigError
 from piezodesign.kernels.layout import GUARD_SCALARS, GUARD_STATE, smc_layouts
 
 __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positions", "GuardConfig",
-           "STATE_FORMAT"]
+           "STATE_FORMAT", "RealtimeSettings", "realtime"]
 
 #: The format of the files :meth:`RuntimeController.save_state` writes.
 STATE_FORMAT = "piezodesign.runtime-state/1"
@@ -436,3 +439,83 @@ def load(path, config=None, state=None):
     if state is not None:
         rt.load_state(state)
     return rt
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """What :func:`realtime` could set for its block.
+
+    Parameters
+    ----------
+    gc_disabled : bool
+        Python's cyclic garbage collector is off.
+    cpu : int or None
+        The CPU the process is pinned to (None: not pinned).
+    fifo_priority : int or None
+        The ``SCHED_FIFO`` priority the process runs at (None: the normal scheduler).
+    notes : tuple of str
+        What was asked and could not be set, and why.
+    """
+
+    gc_disabled: bool
+    cpu: int | None
+    fifo_priority: int | None
+    notes: tuple = ()
+
+
+@contextlib.contextmanager
+def realtime(cpu=None, fifo_priority=None, disable_gc=True):
+    """Process settings for a control loop in Python, for the duration of a ``with`` block.
+
+    What a real-time loop on a general-purpose OS wants: no garbage-collector pause inside
+    the loop, the process on a CPU of its own, and a real-time scheduling class so other
+    processes do not preempt it.  Each is restored on leaving the block.  What the OS refuses
+    (``SCHED_FIFO`` needs ``CAP_SYS_NICE``, affinity is Linux-only) is skipped and said in
+    :attr:`RealtimeSettings.notes`, never raised.
+
+    Parameters
+    ----------
+    cpu : int, optional
+        Pin the process to this CPU (``os.sched_setaffinity``).
+    fifo_priority : int, optional
+        Run under ``SCHED_FIFO`` at this priority (1-99).  A loop that never sleeps at this
+        class can starve the CPU it runs on: pin it to a CPU other tasks can leave.
+    disable_gc : bool, optional
+        Switch the cyclic garbage collector off (default True).  The runtime step leaves no
+        object the collector tracks, so a loop of steps never starts a collection and does
+        not grow memory with it off (a test counts).
+
+    Yields
+    ------
+    RealtimeSettings
+    """
+    notes = []
+    was_enabled = gc.isenabled()
+    old_affinity = old_policy = None
+    pinned = fifo = None
+    if disable_gc:
+        gc.disable()
+    if cpu is not None:
+        try:
+            old_affinity = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {int(cpu)})
+            pinned = int(cpu)
+        except (AttributeError, OSError, ValueError) as exc:
+            notes.append(f"cpu {cpu}: not pinned ({exc})")
+    if fifo_priority is not None:
+        try:
+            old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(fifo_priority)))
+            fifo = int(fifo_priority)
+        except (AttributeError, OSError, ValueError) as exc:
+            old_policy = None
+            notes.append(f"SCHED_FIFO {fifo_priority}: not set ({exc})")
+    try:
+        yield RealtimeSettings(gc_disabled=disable_gc, cpu=pinned, fifo_priority=fifo, notes=tuple(notes))
+    finally:
+        if old_policy is not None:
+            os.sched_setscheduler(0, *old_policy)
+        if old_affinity is not None:
+            os.sched_setaffinity(0, old_affinity)
+        if disable_gc and was_enabled:
+            gc.enable()

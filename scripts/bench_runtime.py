@@ -8,7 +8,9 @@ a measurement that follows it):
 
 * ``runtime.step()`` called from Python, one call per sample (the compiled kernel behind the
   Python method): median and 99.9th percentile of ``time.perf_counter_ns`` around each call
-  (targets: median <= 10 us, stretch 3 us; p99.9 <= 50 us);
+  (targets: median <= 10 us, stretch 3 us; p99.9 <= 50 us), once in a plain process and once
+  inside ``runtime.realtime()`` (garbage collector off, pinned to the last CPU, ``SCHED_FIFO``
+  where the OS allows it: what a real-time loop in Python runs under);
 * the same step as plain Python on numpy arrays: the kernels' own source run with numba's
   compiler switched off (``NUMBA_DISABLE_JIT=1``, in a subprocess), checked to give the same
   voltages as the compiled step to 1e-12;
@@ -22,7 +24,9 @@ The machine's load shows in the numbers: say so when you report them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
+import io
 import json
 import os
 import shutil
@@ -106,7 +110,8 @@ def bench_c(rt, art, y, ref, tmp, rounds=5):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
-    assert main(["export", str(art), "--c", "-o", str(tmp / "c")]) == 0
+    with contextlib.redirect_stdout(io.StringIO()):      # the files it writes: not the benchmark's
+        assert main(["export", str(art), "--c", "-o", str(tmp / "c")]) == 0
     lib = tmp / "c" / "libpz.so"
     subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(lib),
                     str(tmp / "c" / "pz_step.c"), "-lm"], check=True)
@@ -154,6 +159,8 @@ def main(argv=None):
     ap.add_argument("artefact", nargs="?", help="a controller artefact (default: design the default stage's)")
     ap.add_argument("--steps", type=int, default=100_000, help="samples timed from Python and in C")
     ap.add_argument("--plain-steps", type=int, default=2_000, help="samples of the plain Python/numpy step")
+    ap.add_argument("--fifo-priority", type=int, default=50,
+                    help="SCHED_FIFO priority of the runtime.realtime() run (default 50)")
     args = ap.parse_args(argv)
     from piezodesign import runtime
     with tempfile.TemporaryDirectory() as d:
@@ -168,8 +175,16 @@ def main(argv=None):
         print(f"{Path(art).name}: {rt.controller.name}, guarded, two axes, {args.steps} samples of the circle"
               f" at {1 / rt.dt_s:g} Hz; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
         med, p999, v = bench_python(rt, y, ref)
-        print(f"runtime.step() from Python: median {med:6.2f} us {_mark(med, 'python median')}")
-        print(f"                            p99.9  {p999:6.2f} us {_mark(p999, 'python p99.9')}")
+        print(f"runtime.step() from Python, a plain process: median {med:6.2f} us {_mark(med, 'python median')}")
+        print(f"{'':45s}p99.9  {p999:6.2f} us {_mark(p999, 'python p99.9')}")
+        cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        with runtime.realtime(cpu=cpu, fifo_priority=args.fifo_priority) as rts:
+            med_rt, p999_rt, v_rt = bench_python(rt, y, ref)
+        print(f"runtime.step() in runtime.realtime():        median {med_rt:6.2f} us {_mark(med_rt, 'python median')}")
+        print(f"{'':45s}p99.9  {p999_rt:6.2f} us {_mark(p999_rt, 'python p99.9')}")
+        print(f"  (garbage collector off, cpu {rts.cpu}, SCHED_FIFO {rts.fifo_priority}"
+              + (f"; {'; '.join(rts.notes)})" if rts.notes else ")"))
+        assert np.array_equal(v, v_rt)
         plain = bench_plain(art, y, ref, min(args.plain_steps, args.steps), v, tmp)
         print(f"plain Python/numpy step:    median {plain['median_us']:6.1f} us, p99.9 {plain['p999_us']:6.1f} us"
               f" ({min(args.plain_steps, args.steps)} samples; max |dv| vs compiled {plain['max_diff_V']:.1e} V)")
@@ -180,7 +195,10 @@ def main(argv=None):
         if c is None:
             print("C step: no C compiler (cc, gcc) found")
         else:
-            print(f"C step in a C loop (pz_bench, -O2): {c:6.3f} us per step {_mark(c, 'c')}")
+            with runtime.realtime(cpu=cpu, fifo_priority=args.fifo_priority):
+                c_rt = bench_c(rt, art, y, ref, tmp)
+            print(f"C step in a C loop (pz_bench, -O2), plain:   {c:6.3f} us per step {_mark(c, 'c')}")
+            print(f"C step in a C loop, in runtime.realtime():   {c_rt:6.3f} us per step {_mark(c_rt, 'c')}")
     return 0
 
 

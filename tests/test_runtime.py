@@ -187,3 +187,38 @@ def test_readme_use_the_tuned_controller_block_runs(design_artefacts, tmp_path, 
     rt = runtime.load("my_design/smc_rbf.json", state="my_design/weights.json")
     assert rt.status.steps == 0 and rt.weights() is not None
     (tmp_path / "my_design" / "weights.json").unlink()
+
+
+def test_step_leaves_nothing_for_the_garbage_collector(design_artefacts):
+    """The collector's count (tracked objects allocated less those freed), which starts a
+    collection pause when it passes a threshold, does not grow over a loop of steps."""
+    import gc
+    rt = runtime.load(design_artefacts / "smc_rbf.json")
+    t = np.arange(3000) * rt.dt_s
+    ref = runtime.reference_from_positions(np.column_stack([40 + 5 * np.sin(60 * t), 40 + 5 * np.cos(60 * t)]),
+                                           rt.dt_s)
+    y = ref[:, :, 0] + 0.01
+    rt.start(y[0])
+    for k in range(500):
+        rt.step(y[k], ref[k])
+    with runtime.realtime() as settings:
+        assert settings.gc_disabled and not gc.isenabled()
+        n0 = gc.get_count()[0]
+        for k in range(500, 3000):
+            rt.step(y[k], ref[k])
+        grown = gc.get_count()[0] - n0
+    assert gc.isenabled()
+    assert grown <= 5, f"{grown} tracked objects left by 2500 steps"
+
+
+def test_realtime_restores_what_it_set_and_says_what_it_could_not():
+    import gc
+    affinity = os.sched_getaffinity(0)
+    cpu = min(affinity)
+    with runtime.realtime(cpu=cpu) as settings:
+        assert settings.cpu == cpu and os.sched_getaffinity(0) == {cpu}
+    assert os.sched_getaffinity(0) == affinity and gc.isenabled()
+    with runtime.realtime(cpu=10 ** 6, fifo_priority=1000, disable_gc=False) as settings:
+        assert settings.cpu is None and settings.fifo_priority is None and gc.isenabled()
+        assert [n.split(":")[0] for n in settings.notes] == [f"cpu {10 ** 6}", "SCHED_FIFO 1000"]
+    assert os.sched_getaffinity(0) == affinity and os.sched_getscheduler(0) == os.SCHED_OTHER
