@@ -24,7 +24,7 @@ from piezodesign.study.report.numbers import finite_or_none
 from piezodesign.study.report.progress import Progress
 
 __all__ = ["SCHEMA", "REPORT_TITLE", "ReportData", "compute_report", "dbo_identification", "source_date",
-           "FIG3_KI_PER_S", "FIG3_DURATION_S", "FIG3_SETTLE_S",
+           "FIG3_KI_PER_S", "FIG3_DURATION_S", "FIG3_SETTLE_S", "unseen_runs", "corner_margins",
            "LINEAR_OP_UM"]
 
 #: Identifier of the metrics file layout (``metrics["schema"]``); see ``reports/metrics_schema.md``.
@@ -574,6 +574,75 @@ def rate_independent_ablation(stage, controllers, tasks, seed):
     return out, results
 
 
+def unseen_runs(study, seed):
+    """Runs the design has not seen (:func:`piezodesign.study.unseen.run_unseen`): steps, a
+    band-limited random reference, the tracking frequency response and the noise-to-position
+    response of every controller.
+
+    Parameters
+    ----------
+    study : StudyDesign
+    seed : int
+
+    Returns
+    -------
+    metrics : dict
+    result : UnseenResult
+        The runs and curves the pages draw.
+    """
+    from piezodesign.study.unseen import run_unseen
+    result = run_unseen(study, seed=seed)
+    return result.metrics, result
+
+
+def _worst_corner(corners, key, largest):
+    """The label of the corner with the smallest (or largest) finite ``key``; None when every value is infinite."""
+    finite = [c for c in corners if c[key] is not None]
+    if not finite:
+        return None
+    return (max if largest else min)(finite, key=lambda c: c[key])["label"]
+
+
+def corner_margins(study):
+    """The margins of every designed loop at every corner of the design's uncertainty set
+    (:class:`~piezodesign.controllers.robust.CornerMargins`), the smallest over the corners and where.
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    dict
+        ``axes.{x,y}.{SMC+RBF,PD,PI}``: ``nominal``, ``worst``, ``worst_at`` (corner labels),
+        ``n_corners`` and ``corners`` (each corner's figures and margins); an infinite margin is
+        None.  ``rms_ratio`` says that the corners' RMS in the nonlinear simulation is not run here.
+    """
+    spec = study.spec
+    out = {"limits": {"gain_margin_dB": spec.gain_margin_dB, "phase_margin_deg": spec.phase_margin_deg,
+                      "max_sensitivity": spec.max_sensitivity},
+           "uncertainty": None if spec.uncertainty is None else spec.uncertainty.to_dict(),
+           "rms_ratio": {"computed": False,
+                         "reason": "the nonlinear runs at the corners (2x nominal RMS) are checked by"
+                                   " tests/test_robust_simulation.py; 32 corners times the tasks would cost"
+                                   " minutes, past the report's budget"},
+           "axes": {}}
+    for name, axis in zip("xy", study.axes):
+        per = {}
+        for label, cm in (("SMC+RBF", axis.smc.corner_margins), ("PD", getattr(axis.pd, "corner_margins", None)),
+                          ("PI", getattr(axis.pi, "corner_margins", None))):
+            if cm is None:
+                continue
+            d = cm.to_dict()
+            per[label] = {"nominal": cm.nominal.to_dict(), "worst": d["worst"], "n_corners": d["n_corners"],
+                          "worst_at": {"gain_margin_dB": _worst_corner(d["corners"], "gain_margin_dB", False),
+                                       "phase_margin_deg": _worst_corner(d["corners"], "phase_margin_deg", False),
+                                       "max_sensitivity": _worst_corner(d["corners"], "max_sensitivity", True)},
+                          "corners": d["corners"]}
+        out["axes"][name] = per
+    return out
+
+
 def robustness_table(path):
     """The robustness page's numbers, from a study table written by ``piezodesign robustness``.
 
@@ -643,7 +712,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     from piezodesign.study import experiments
     progress = Progress(False) if progress is None else progress
     tasks = _ordered_tasks(tasks)
-    progress.total = 9 + len(tasks) + (1 if ablation else 0) + (robustness is not None)
+    progress.total = 10 + len(tasks) + (1 if ablation else 0) + (robustness is not None)
     stage, spec, source = experiments.stage_and_spec(config)
     metrics = {"schema": SCHEMA, "report": _report_header(config, source, tasks, spec),
                "stage": _stage_dict(stage, source)}
@@ -687,6 +756,9 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
             results.update(ablation_results)
     else:
         metrics["ablation"] = {"run": False, "skipped": "not requested"}
+    with progress.step("runs the design has not seen: steps, random reference, frequency and noise responses"):
+        metrics["unseen"], extra["unseen"] = unseen_runs(study, spec.seed)
+    metrics["corners"] = corner_margins(study)
 
     # plain JSON values from here on (numpy scalars become Python numbers; NaN fails with its key)
     metrics = fileio.loads_json(fileio.dumps_json(metrics), source="report metrics")

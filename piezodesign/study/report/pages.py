@@ -17,6 +17,7 @@ from piezodesign.study.report.claims import FEEDFORWARD, VERDICTS
 from piezodesign.study.report.compute import FIG3_SETTLE_S
 from piezodesign.study.report.layout import MAX_POINTS
 from piezodesign.study.report.numbers import ok_run
+from piezodesign.study.report.unseen_pages import corners_page, frequency_page, random_page, steps_page
 
 __all__ = ["PageContext", "PageSpec", "PAGES", "pages_of"]
 
@@ -650,6 +651,15 @@ PAGES = (
              shown=lambda ctx: bool(ctx.metrics["ablation"].get("run"))),
     PageSpec("13. Robustness: the controllers on members of the stage's uncertainty set", _robustness_page, 0.45,
              shown=lambda ctx: "robustness" in ctx.metrics),
+    PageSpec("14. Margins at the corners of the uncertainty set", corners_page, 0.42,
+             subtitle="Every designed loop, linearised and discrete, at every corner (controllers.robust)",
+             shown=lambda ctx: "corners" in ctx.metrics),
+    PageSpec("15. Runs the design has not seen: steps of 1, 10 and 100 um", steps_page, 0.3,
+             shown=lambda ctx: "unseen" in ctx.metrics),
+    PageSpec("16. Runs the design has not seen: a band-limited random reference", random_page, 0.45,
+             shown=lambda ctx: "unseen" in ctx.metrics),
+    PageSpec("17. Runs the design has not seen: tracking frequency response and noise", frequency_page, 0.42,
+             shown=lambda ctx: "unseen" in ctx.metrics),
 )
 
 
