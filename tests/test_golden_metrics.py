@@ -47,6 +47,8 @@ TOLERANCES = (
     ("stability.lyapunov", 2e-4, 1e-9),          # the Lyapunov check and its run's metrics
     ("stability.certificate", 2e-4, 1e-9),       # the certificate beside its runs' measurements
     ("summary.derived.", 2e-4, 1e-9),
+    ("unseen.", 2e-4, 1e-9),                     # closed-loop runs the design has not seen
+    ("corners.", 1e-7, 1e-12),                   # margins at the corners, from python-control
     ("identification.", 1e-7, 1e-12),
     ("linear_model.", 1e-7, 1e-12),
     ("design.axes.", 1e-7, 1e-12),

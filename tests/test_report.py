@@ -29,7 +29,8 @@ SECTIONS = ("Summary", "1. The stage", "2. The linearised model", "3. Hysteresis
             "5. Designed gains", "5. The paper's gains as written", "6. Stability",
             "7. The effect of axis coupling (Fig. 3)", "(Fig. 11)", "(Fig. 12)", "(Fig. 13)", "(Fig. 14)",
             "(Fig. 16)", "(Fig. 17)", "(Fig. 18)", "(Fig. 19)", "(Fig. 20)", "11. Every controller on every task",
-            "12. Ablation")
+            "12. Ablation", "14. Margins at the corners", "15. Runs the design has not seen: steps",
+            "16. Runs the design has not seen: a band-limited random", "17. Runs the design has not seen: tracking")
 
 def _page_count(pdf_bytes):
     """Page objects in the file (``/Type /Page``, not ``/Pages``): matplotlib leaves them uncompressed."""

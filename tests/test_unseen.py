@@ -213,3 +213,60 @@ def test_sine_gain_reads_a_known_sine():
     drifting = x + 40.0 * t                                  # a loop drifting 40 um/s: not a sine
     h = unseen.sine_gain(t, drifting, 50.0, 0.02, 0.08, 0.6)
     assert abs(h) == pytest.approx(0.5, rel=1e-9) and np.angle(h) == pytest.approx(0.4, abs=1e-9)
+
+
+# ---------------------------------------------------------------- in the report
+UNSEEN_PAGES = ("14. Margins at the corners of the uncertainty set",
+                "15. Runs the design has not seen: steps of 1, 10 and 100 um",
+                "16. Runs the design has not seen: a band-limited random reference",
+                "17. Runs the design has not seen: tracking frequency response and noise")
+
+
+@pytest.mark.slow
+def test_the_pages_are_in_the_pdf_with_their_numbers(built):
+    from pypdf import PdfReader
+    r = built.result
+    reader = PdfReader(str(r.pdf_path))
+    for title, words in zip(UNSEEN_PAGES, (("GM worst", "Ms worst", "corner"), ("rise (s)", "overshoot", "settling"),
+                                             ("RMS", "random-phase multisine"), ("-3 dB", "noise RMS"))):
+        k = r.pages.index(title)
+        text = " ".join(reader.pages[k].extract_text().replace("\u2212", "-").split())
+        assert title.replace(" um", " \u00b5m") in text
+        for w in words:
+            assert w.replace("(um)", "(\u00b5m)") in text, (title, w)
+        printed = [p for p in r.printed if p[0] == title]
+        assert len(printed) > 20, title          # its numbers come from the metrics (checked by test_report)
+
+
+@pytest.mark.slow
+def test_the_report_numbers_are_the_study_s(built):
+    M, study = built.result.metrics, built.data.study
+    U = M["unseen"]
+    assert U["controllers"] == ["SMC+RBF", "SMC alone", "SMC+RBF paper gains", "PD", "PI"]
+    lo, hi = unseen.usable_range_um(study)
+    assert U["operating_point_um"] == pytest.approx(0.5 * (lo + hi))
+    assert U["steps"]["amplitudes_um"] == [1.0, 10.0, 100.0] and not any(U["steps"]["scaled"])
+    for label in U["controllers"]:
+        for name in "xy":
+            for e in U["steps"]["controllers"][label][name]:
+                assert e["status"] == "ok"
+                if e["follows"] and e["rise_s"] is not None:
+                    assert 0 <= e["rise_s"] < U["steps"]["duration_s"]
+    # the comparators with an integral hold their point: they settle every step, within the run
+    for e in U["steps"]["controllers"]["PI"]["x"]:
+        assert e["follows"] and e["settling_s"] is not None and abs(e["final_error_um"]) < 0.01 * e["amplitude_um"] + 0.05
+    for label, name in (("PD", "x"), ("PI", "x")):
+        fr = U["frequency_response"]["controllers"][label][name]
+        assert fr["bandwidth_status"] == "ok" and fr["bandwidth_linear_status"] == "ok"
+        assert fr["bandwidth_Hz"] == pytest.approx(fr["bandwidth_linear_Hz"], rel=0.15)
+        nz = U["noise"]["controllers"][label]["axes"][name]
+        assert nz["rms_um"] == pytest.approx(nz["linear_rms_um"], rel=0.5)
+    C = M["corners"]
+    for name, axis in zip("xy", study.axes):
+        w = axis.smc.corner_margins.worst
+        assert C["axes"][name]["SMC+RBF"]["worst"]["max_sensitivity"] == pytest.approx(w.max_sensitivity, rel=1e-12)
+        assert C["axes"][name]["PI"]["n_corners"] == len(axis.pi.corner_margins.corners)
+        for label, e in C["axes"][name].items():
+            ms = [c["max_sensitivity"] for c in e["corners"]]
+            assert e["worst"]["max_sensitivity"] == pytest.approx(max(ms))
+            assert e["corners"][ms.index(max(ms))]["label"] == e["worst_at"]["max_sensitivity"]

@@ -50,6 +50,9 @@ __all__ = ["STEP_AMPLITUDES_UM", "SETTLE_BAND_FRACTION", "StepMetrics", "step_me
 STEP_AMPLITUDES_UM = (1.0, 10.0, 100.0)
 #: Settling band, a fraction of the step.
 SETTLE_BAND_FRACTION = 0.01
+#: A response follows a step when its own step is within this share of the reference's; otherwise
+#: rise, overshoot and settling are not read (they would describe a drift, not a step).
+STEP_FOLLOWS = (0.5, 1.5)
 #: Step runs: the hold before the step (the controller settles on the operating point from its start,
 #: which on the default stage takes SMC+RBF about 20 ms) and the run length (s).
 STEP_T0_S, STEP_DURATION_S = 0.05, 0.2
@@ -80,15 +83,15 @@ class StepMetrics:
     ----------
     rise_s : float or None
         10-90 % rise time (s); None when 90 % is never reached.
-    overshoot_pct : float
-        Largest excursion past the final value, % of the step (0 without one).
+    overshoot_pct : float or None
+        Largest excursion past the final value, % of the step (0 without one); None when not read.
     settling_s : float or None
         Time from the step's start until the response stays within the band (s); None when
         it is outside the band at the end of the run.
     """
 
     rise_s: float | None
-    overshoot_pct: float
+    overshoot_pct: float | None
     settling_s: float | None
 
     def to_dict(self):
@@ -771,9 +774,11 @@ def run_unseen(study, labels=None, seed=0, operating_point_um=None):
                     entries.append({"amplitude_um": A, "status": "diverged", "error": str(exc)})
                     continue
                 x0, x1 = step_levels(res.t_s, res.x_um[:, i], STEP_T0_S)
-                sm = step_metrics(res.t_s, res.x_um[:, i], x0, x1, STEP_T0_S)
+                follows = bool(STEP_FOLLOWS[0] <= (x1 - x0) / A <= STEP_FOLLOWS[1])
+                sm = (step_metrics(res.t_s, res.x_um[:, i], x0, x1, STEP_T0_S) if follows
+                      else StepMetrics(None, None, None))
                 run = _run_entry(res, stage, STEP_T0_S)[name]
-                entries.append({"amplitude_um": A, "status": "ok", **sm.to_dict(),
+                entries.append({"amplitude_um": A, "status": "ok", "follows": follows, **sm.to_dict(),
                                 "response_step_um": x1 - x0, "initial_error_um": x0 - (op - 0.5 * A),
                                 "final_error_um": x1 - (op + 0.5 * A),
                                 "max_dv_V": run["max_dv_V"], "saturated_fraction": run["saturated_fraction"],

@@ -144,7 +144,9 @@ def steps_page(ctx, page):
               f"after {num('unseen', 'steps', 't0_s', fmt='g')} s holding the point. Measured on the true position by the "
               "classic definitions, against the response's own levels before and after (mean of the last 10 ms before, "
               "of the last 10 % of the run): rise 10-90 %, overshoot past the final level, settling into 1 % of the "
-              "step from the start of the transition. 'Final error': the final level minus the reference's. "
+              "step from the start of the transition; 'no step' where the response's own step is not within "
+              "50-150 % of the reference's (a drift, not a step response). 'Final error': the final level minus the "
+              "reference's. "
               "Slew: share of the periods at the amplifier's slew limit.", size=8.0)
     rows = []
     for label in un["controllers"]:
@@ -154,10 +156,13 @@ def steps_page(ctx, page):
                 if e["status"] != "ok":
                     rows.append([label, name.upper(), num(*base, "amplitude_um", fmt="g"), "diverged", "-", "-", "-", "-"])
                     continue
-                rise = "not reached" if e["rise_s"] is None else num(*base, "rise_s", fmt=".3g")
-                settle = "not settled" if e["settling_s"] is None else num(*base, "settling_s", fmt=".3g")
-                rows.append([label, name.upper(), num(*base, "amplitude_um", fmt="g"), rise,
-                             num(*base, "overshoot_pct", fmt=".3g"), settle,
+                if not e["follows"]:
+                    rise = over = settle = "no step"
+                else:
+                    rise = "not reached" if e["rise_s"] is None else num(*base, "rise_s", fmt=".3g")
+                    over = num(*base, "overshoot_pct", fmt=".3g")
+                    settle = "not settled" if e["settling_s"] is None else num(*base, "settling_s", fmt=".3g")
+                rows.append([label, name.upper(), num(*base, "amplitude_um", fmt="g"), rise, over, settle,
                              num(*base, "final_error_um", fmt=".3g"), num(*base, "slew_limited_fraction", fmt=".1%")])
     page.table(["controller", "axis", "step (um)", "rise (s)", "overshoot (%)", "settling (s)", "final error (um)",
                 "slew"], rows, fontsize=6.6, align=["left", "left"] + ["right"] * 6)
@@ -199,7 +204,7 @@ def random_page(ctx, page):
               f"independent on X and Y, seed {num('unseen', 'random', 'seed', fmt='d')}; no design step saw it. The same "
               "draw runs about the operating point and about the centre of the paper's references, "
               f"{num('unseen', 'random', 'design_centre_um', fmt='.3g')} um. Measured after "
-              f"{num('unseen', 'random', 'settle_s', fmt='g')} s of {num('unseen', 'random', 'duration_s', fmt='g')} s "
+              f"{num('unseen', 'random', 'settle_s', fmt='g')} s of {num('unseen', 'random', 'duration_s', fmt='g')} s. "
               f"The traces: {', '.join(drawn)}; every controller is in the table.", size=8.3)
     rows = []
     for label in un["controllers"]:
@@ -255,7 +260,7 @@ def frequency_page(ctx, page):
                  fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="xx-small", ncol=3, loc="lower left")
-    page.text(f"{fr['method']}; {num('unseen', 'frequency_response', 'amplitude_um', fmt='g')} um about "
+    page.text(f"Method: {fr['method']}; {num('unseen', 'frequency_response', 'amplitude_um', fmt='g')} um about "
               f"{num('unseen', 'operating_point_um', fmt='.4g')} um. Linear: python-control on the identified axis "
               "(gain, natural frequency, damping) with the delay and ZOH; PD and PI P (1 + C F) / (1 + P C F) (feedforward "
               "of x_d through the inverse, C on the filtered error), SMC alone P eta F (j w + lambda) / (1 + L); SMC+RBF "
@@ -287,6 +292,10 @@ def frequency_page(ctx, page):
     page.table(["controller", "axis", "-3 dB simulated (Hz)", "-3 dB linear (Hz)", "peak (dB)",
                 "noise RMS (um)", "noise RMS linear (um)"], rows, fontsize=7.0,
                align=["left", "left"] + ["right"] * 5)
+    if "SMC+RBF" in un["controllers"]:
+        page.text(f"SMC+RBF's networks were fitted over the positions of the paper's references (centre "
+                  f"{num('unseen', 'random', 'design_centre_um', fmt='.3g')} um); these sines run about the operating point, "
+                  "outside them. The random-reference page runs the same draw about both.", size=8.0)
     page.text(f"Noise to position (the closed-loop resolution): RMS of the true position due to sensor noise of "
               f"{num('unseen', 'noise', 'sensor_noise_rms_um', fmt='.3g')} um RMS alone: {nz['method']}, measured after "
               f"{num('unseen', 'noise', 'settle_s', fmt='g')} s of {num('unseen', 'noise', 'duration_s', fmt='g')} s. "
