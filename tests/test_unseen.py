@@ -217,7 +217,7 @@ def test_sine_gain_reads_a_known_sine():
 
 # ---------------------------------------------------------------- in the report
 UNSEEN_PAGES = ("14. Margins at the corners of the uncertainty set",
-                "15. Runs the design has not seen: steps of 1, 10 and 100 um",
+                "15. Runs the design has not seen: steps of three sizes on each axis",
                 "16. Runs the design has not seen: a band-limited random reference",
                 "17. Runs the design has not seen: tracking frequency response and noise")
 
@@ -231,7 +231,7 @@ def test_the_pages_are_in_the_pdf_with_their_numbers(built):
                                              ("RMS", "random-phase multisine"), ("-3 dB", "noise RMS"))):
         k = r.pages.index(title)
         text = " ".join(reader.pages[k].extract_text().replace("\u2212", "-").split())
-        assert title.replace(" um", " \u00b5m") in text
+        assert title in text
         for w in words:
             assert w.replace("(um)", "(\u00b5m)") in text, (title, w)
         printed = [p for p in r.printed if p[0] == title]

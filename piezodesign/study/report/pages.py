@@ -654,7 +654,7 @@ PAGES = (
     PageSpec("14. Margins at the corners of the uncertainty set", corners_page, 0.42,
              subtitle="Every designed loop, linearised and discrete, at every corner (controllers.robust)",
              shown=lambda ctx: "corners" in ctx.metrics),
-    PageSpec("15. Runs the design has not seen: steps of 1, 10 and 100 um", steps_page, 0.3,
+    PageSpec("15. Runs the design has not seen: steps of three sizes on each axis", steps_page, 0.3,
              shown=lambda ctx: "unseen" in ctx.metrics),
     PageSpec("16. Runs the design has not seen: a band-limited random reference", random_page, 0.45,
              shown=lambda ctx: "unseen" in ctx.metrics),
