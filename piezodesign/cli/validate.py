@@ -20,8 +20,12 @@ every condition of its stability argument with its margin:
   sampling: the linearised discrete loop's poles inside the unit circle
   the smallest gain and phase margins and the largest sensitivity peak of the SMC+RBF,
   PD and PI loops over the corners of the [uncertainty] set
-  Lyapunov function (26) does not increase outside the boundary layer, along a
-  simulated run of --task (default circle)
+  Lyapunov function (26) does not increase outside the narrower of the boundary
+  layer and the certificate's quasi-sliding band, along a simulated run of --task
+  (default circle) and two scenarios that leave the band: a reaching phase from
+  rest to a held reference, and a disturbance step on it
+  the band check on those scenarios: |S| and |e| within what the certified loop
+  allows along the transient (its prediction plus the residual through the loop)
   the certificate of the sampled law (piezodesign.controllers.certificate), on every
   task (or --task): its conditions, the guaranteed ultimate bounds on |S| and |e|
   beside the largest measured, and |P|, delta_eps estimated from the records the
@@ -125,11 +129,34 @@ def _certificate_rows(v):
                 rows.append(f"      {e['bound_reason']}")
             for name in e["failed"]:
                 rows.append(f"      FAILS: {name}")
+    from piezodesign.study.experiments import boundary_layer_choice
     for n, a in zip("xy", v.study.axes):
-        layer = a.measured.get("layer") if a.measured else None
-        if layer:
-            rows.append(f"  {n}: boundary layer from the error specification {layer['error_spec_um']:.4g} um: "
-                        f"{layer['reason']}")
+        b = boundary_layer_choice(a)
+        spec = "" if b["error_spec_um"] is None else f" (error specification {b['error_spec_um']:.4g} um)"
+        rows.append(f"  {n}: boundary layer phi = {b['phi_um_per_s']:.4g} um/s, phi / lambda ="
+                    f" {_num(b['phi_over_lambda_um'], 0, '.4g').strip()} um of error, {b['source']}{spec}:"
+                    f" {b['reason']}")
+    return rows
+
+
+def _scenario_rows(v):
+    if not v.scenarios:
+        return []
+    rows = ["", "scenarios that make S leave the band (the certified loop's transient, plus the residual through the"
+            " loop, is what |S| and |e| may reach):",
+            f"  {'scenario':17s} {'axis':4s} {'|S| band':>9s} {'max |S|':>9s} {'outside':>7s} {'max |e|':>8s}"
+            f" {'judged':>7s} {'|S|/allowed':>11s} {'|e|/allowed':>11s}  band ok"]
+    for sc, per in v.scenarios.items():
+        for n, e in per.items():
+            b = e["band"]
+            ok = "not judged" if b["ok"] is None else ("yes" if b["ok"] else "NO")
+            rows.append(f"  {sc:17s} {n:4s} {_num(e.get('s_bound_um_per_s'), 9, '.4g')}"
+                        f" {_num(e.get('max_s_um_per_s'), 9, '.4g')} {e.get('n_outside_band', 0):7d}"
+                        f" {_num(e.get('max_error_um'), 8, '.4g')} {b['n_judged']:7d}"
+                        f" {_num(b.get('s_over_allowed'), 11, '.3f')} {_num(b.get('e_over_allowed'), 11, '.3f')}  {ok}")
+            for f in e["failed"]:
+                rows.append(f"      FAILS: {f}")
+        rows.append(f"      {sc}: {next(iter(per.values()))['description']}")
     return rows
 
 
@@ -149,16 +176,31 @@ def _validate_table(config, v):
         rows.append("")
     rows += _certificate_rows(v)
     rows.append("")
-    rows.append(f"Lyapunov function (26) along the '{v.task}' task:")
+    rows += _scenario_rows(v)
+    rows.append("")
+    rows.append("Lyapunov function (26): V must not increase while |S| is outside the narrower of the boundary"
+                " layer and the certificate's band, on every run:")
     for name, c in v.lyapunov:
         judged = (f"{c.n_increasing} of {c.n_outside} samples outside |S| <= "
                   f"{c.boundary_um_per_s:.4g} um/s increase V")
         if c.n_outside == 0:
-            judged = (f"|S| stayed inside {c.boundary_um_per_s:.4g} um/s (the boundary layer) on every"
-                      " sample: nothing outside to judge")
+            judged = (f"|S| stayed inside {c.boundary_um_per_s:.4g} um/s on every sample: nothing outside to judge")
         where = f", first at t = {c.first_failure_s:.4g} s" if c.first_failure_s is not None else ""
         verdict = "not judged" if c.ok is None else ("ok" if c.ok else "FAILS")
-        rows.append(f"  {name}: {verdict}: {judged}{where}")
+        rows.append(f"  {name} on task {v.task}: {verdict}: {judged}{where}")
+    for sc, per in v.scenarios.items():
+        for name, e in per.items():
+            ly = e["lyapunov"]
+            verdict = "not judged" if ly["ok"] is None else ("ok" if ly["ok"] else "FAILS")
+            if e.get("diverged"):
+                rows.append(f"  {name} on {sc}: FAILS: the run diverged")
+                continue
+            rows.append(f"  {name} on {sc}: {verdict}: {ly['n_increasing']} of {ly['n_judged']} samples outside"
+                        f" |S| <= {ly['boundary_um_per_s']:.4g} um/s increase V")
+    for name, lv in v.lyapunov_verdicts().items():
+        verdict = "not judged" if lv["ok"] is None else ("holds" if lv["ok"] else "FAILS")
+        rows.append(f"  {name}: {verdict}: {lv['n_increasing']} of {lv['n_judged']} samples judged increase V ("
+                    + ", ".join(f"{k} on {run}" for run, k in lv["runs"].items()) + ")")
     if v.ok is None:
         rows += ["", "no condition fails, but not judged: " + "; ".join(v.not_judged())
                  + " (exit 1 unless --allow-not-judged)"]

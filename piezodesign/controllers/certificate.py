@@ -58,7 +58,8 @@ from piezodesign.checks import number
 from piezodesign.controllers.stability import Check, combine_ok
 
 __all__ = ["NOISE_PEAK_SIGMAS", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
-           "certify_axis", "layer_from_error_spec", "finite_or_none", "json_parts", "json_check"]
+           "certify_axis", "layer_from_error_spec", "finite_or_none", "json_parts", "json_check",
+           "linear_transient", "residual_impulses"]
 
 #: The sensor noise's peak, in RMS: 5 sigma (exceeded on a Gaussian sample with probability 6e-7).
 NOISE_PEAK_SIGMAS = 5.0
@@ -476,3 +477,115 @@ def layer_from_error_spec(error_spec_um, *, lambda_per_s, eta_s, eta2_min_um, et
                         f" (eta2 >= |P| + delta_eps = {eta2_min_um:.4g} um), but the sampled loop leaves only"
                         f" {room:.4g} s of reaching gain; the smallest error specification it allows is"
                         f" {smallest:.4g} um")
+
+
+def _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain):
+    """The pieces of the certified loop in error coordinates: the delayed plant, the velocity
+    filter, the reaching-and-networks gain with the resonance filter, the loop."""
+    import control
+    from piezodesign.controllers.smc_design import SUM_SIGMA2
+    phi = gains.boundary_layer_um_per_s
+    eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
+    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    z = control.tf([1, 0], [1], dt_s)
+    plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
+    Pd = plant * z ** -int(delay_samples)
+    a = dt_s / (gains.velocity_filter_s + dt_s)
+    V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
+    filt = gains.resonance_filter
+    F = 1 if filt is None else control.tf(*filt.discrete(dt_s), dt_s)
+    C = (eta + K_I * dt_s / (z - 1)) * F
+    return plant, Pd, V, C, Pd * C * (V + gains.lambda_per_s), z
+
+
+def _response(sys, n, dt_s, impulse=False):
+    import control
+    u = np.zeros(int(n)) if impulse else np.ones(int(n))
+    if impulse:
+        u[0] = 1.0
+    sys = control.minreal(sys, verbose=False)
+    return np.asarray(control.forced_response(sys, T=np.arange(int(n)) * dt_s, U=u).outputs, float).ravel()
+
+
+def linear_transient(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n, offset_um=0.0,
+                     disturbance_um=0.0):
+    """What the certified sampled loop predicts after a reference offset or a disturbance step.
+
+    The loop of :func:`loop_norms` (the law linear inside its layer, the networks one
+    integrator, the delay, the velocity and resonance filters), in error coordinates:
+
+    * ``offset_um`` ``d``: the reference stands ``d`` from where the stage rests at sample 0
+      and holds there; the networks, fed by the reference, step the feedforward by ``d``
+      (their offline fit to ``G``), and ``S = (V + lambda) y - lambda r``, so
+      ``y = z^-d P (1 + C lambda) / (1 + L) d`` (the command delayed);
+    * ``disturbance_um`` ``D``: a step of ``D`` at the plant input at sample 0,
+      ``e = P / (1 + L) D``.
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The gains certified.
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    gain : float, optional
+        Compensated-plant static gain.
+    n : int
+        Samples predicted.
+    offset_um, disturbance_um : float, optional
+        The reference offset and the disturbance step (um); their responses add.
+
+    Returns
+    -------
+    e_um : ndarray, shape (n,)
+        The position error predicted (um).
+    s_um_per_s : ndarray, shape (n,)
+        The sliding variable predicted (um/s).
+    y_rate_um_per_s : ndarray, shape (n,)
+        The position's rate predicted (um/s), for the hysteresis model error's rate.
+    """
+    plant, Pd, V, C, L, _ = _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
+    lam = gains.lambda_per_s
+    d, D = float(offset_um), float(disturbance_um)
+    y_of = Pd * (1 + C * lam) / (1 + L)      # the feedforward and the command go through the delay
+    y_dis = plant / (1 + L)                  # the disturbance enters at the plant's input
+    y = _response(y_of, n, dt_s) * d + _response(y_dis, n, dt_s) * D
+    s = _response((V + lam) * y_of, n, dt_s) * d - lam * d + _response((V + lam) * y_dis, n, dt_s) * D
+    return y - d, s, np.gradient(y, dt_s)
+
+
+def residual_impulses(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n):
+    """Impulse responses of the certified loop from a change of the residual input in one period.
+
+    ``e = R (w_k - w_{k-1})``, ``S = (V + lambda) R (w_k - w_{k-1})`` (see the module
+    docstring): their absolute sums are the certificate's ``e_per_dw`` and ``s_per_dw``,
+    and their running convolutions with a time-varying bound on ``|w_k - w_{k-1}|`` bound
+    what a residual whose rate changes along a run does.
+
+    Parameters
+    ----------
+    gains : SMCGains
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    gain : float, optional
+        Compensated-plant static gain.
+    n : int
+        Samples.
+
+    Returns
+    -------
+    h_e : ndarray, shape (n,)
+        um of error per um of residual change.
+    h_s : ndarray, shape (n,)
+        um/s of ``S`` per um of residual change.
+    """
+    plant, _, V, C, L, z = _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
+    R = plant / (1 + L) / (1 - z ** -1)
+    return _response(R, n, dt_s, impulse=True), _response((V + gains.lambda_per_s) * R, n, dt_s, impulse=True)

@@ -325,6 +325,11 @@ class SMCDesign:
     corner_margins : CornerMargins or None
         The exact margins at every corner of the uncertainty set designed for
         (:class:`~piezodesign.controllers.robust.CornerMargins`; the nominal alone without a set).
+    layer : dict
+        How ``phi`` was chosen: ``source`` ("error specification" or "designed"), the
+        ``error_spec_um`` asked for (None: none), ``phi_um_per_s`` used,
+        ``phi_over_lambda_um`` (the error at which the switching term saturates on the
+        surface), ``smallest_error_spec_um`` the sampled loop allows, and ``reason``.
     """
 
     gains: SMCGains
@@ -336,6 +341,7 @@ class SMCDesign:
     mapping: dict = field(default_factory=dict)
     gain: float = 1.0
     corner_margins: object = None
+    layer: dict = field(default_factory=dict)
 
 
 def _k_i_max(loop, lam, eta, limits, start=1.0):
@@ -371,7 +377,8 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=0.05,
-               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False):
+               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False,
+               error_spec_um=None):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
     See the module docstring for the mapping.  The search runs ``lambda`` over
@@ -427,6 +434,11 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         uneven and the loop diverged after about 8 s at that resonance (held at the offline
         fit ``W*`` it runs at 0.05 um RMS there, and the nominal tasks stay within 15 %).
         Its bias adapts either way.
+    error_spec_um : float, optional
+        The position error asked for (um): ``phi = lambda error_spec_um`` where the sampled
+        loop allows it (:func:`~piezodesign.controllers.certificate.layer_from_error_spec`:
+        ``eta1 + eta2 / phi`` within the designed reaching gain with ``eta2`` at least
+        ``eta2_bound_um``); else the designed ``phi = 2 eta2 / eta``, and ``layer`` says why.
 
     Returns
     -------
@@ -537,6 +549,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                         f" ({grid[k]:g} w{gain_txt}): K_I lambda rises toward a pure integral loop")
     eta2 = eta2_factor * eta2_bound_um
     phi = 2.0 * eta2 / eta
+    layer = _layer(error_spec_um, lam, eta, eta2_bound_um, phi)
+    if layer["source"] == "error specification":
+        phi, eta2 = layer["phi_um_per_s"], layer["eta2_um"]
     ratios = np.asarray(PAPER_TABLE1["K"], float)
     if not adapt_coupling:
         ratios[3] = 0.0
@@ -553,7 +568,10 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "lambda_per_s": f"{lam / w_rad_s:.3g} w",
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
         "eta2_um": f"{eta2_factor:g} (|P| + delta_eps) = {eta2:.4g} um",
-        "boundary_layer_um_per_s": "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term",
+        "boundary_layer_um_per_s": (f"lambda e_spec: {layer['reason']}" if layer["source"] == "error specification"
+                                    else "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term"
+                                    + (f"; from the error specification {layer['reason']}"
+                                       if error_spec_um is not None else "")),
         "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)"
               + ("" if adapt_coupling else "; K_co = 0: the coupling sub-network stays at its offline fit")),
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
@@ -564,4 +582,24 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "search": "; ".join(ends) if ends else "inside its grid",
         "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
     }
-    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping, float(gain), cm)
+    return SMCDesign(gains, eta * w_rad_s ** 2, K_I, gm, pm, rho, mapping, float(gain), cm, layer)
+
+
+def _layer(error_spec_um, lam, eta, eta2_min_um, phi_designed):
+    """``phi`` from the error specification where the loop allows it (the reaching gain ``eta`` is
+    split half ``eta1``, half the switching term's ``eta2 / phi``), else the designed one."""
+    from piezodesign.controllers.certificate import layer_from_error_spec
+    room = eta - 0.5 * eta
+    smallest = eta2_min_um / room / lam
+    if error_spec_um is None:
+        return {"source": "designed", "error_spec_um": None, "phi_um_per_s": phi_designed,
+                "eta2_um": None, "phi_over_lambda_um": phi_designed / lam, "smallest_error_spec_um": smallest,
+                "reason": "no error specification given"}
+    phi, eta2, why = layer_from_error_spec(error_spec_um, lambda_per_s=lam, eta_s=eta, eta2_min_um=eta2_min_um,
+                                           eta1_s=0.5 * eta)
+    if phi is None:
+        return {"source": "designed", "error_spec_um": float(error_spec_um), "phi_um_per_s": phi_designed,
+                "eta2_um": None, "phi_over_lambda_um": phi_designed / lam, "smallest_error_spec_um": smallest,
+                "reason": why}
+    return {"source": "error specification", "error_spec_um": float(error_spec_um), "phi_um_per_s": phi,
+            "eta2_um": eta2, "phi_over_lambda_um": phi / lam, "smallest_error_spec_um": smallest, "reason": why}

@@ -335,17 +335,6 @@ def _visited(stage, models):
     return out
 
 
-def _layer_from_spec(d, spec, stage, eta2_min_um):
-    """phi from the error specification (default 1 % of travel) where the sampled loop allows it."""
-    from piezodesign.controllers.certificate import layer_from_error_spec
-    g = d.gains
-    e_spec = spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um
-    eta = g.eta1_s + g.eta2_um / g.boundary_layer_um_per_s
-    phi, eta2, why = layer_from_error_spec(e_spec, lambda_per_s=g.lambda_per_s, eta_s=eta,
-                                           eta2_min_um=eta2_min_um, eta1_s=g.eta1_s)
-    return {"error_spec_um": e_spec, "phi_um_per_s": phi, "eta2_um": eta2, "reason": why}
-
-
 def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto"):
     """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
 
@@ -453,13 +442,11 @@ def design_study(stage, spec=None):
                        eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
                        pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
                        uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
-                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt)
+                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt,
+                       error_spec_um=spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um)
         d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
             f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
-        layer = _layer_from_spec(d, spec, stage, P.total_um + fit.delta_eps_um)
-        if layer["phi_um_per_s"] is not None:
-            d = dataclasses.replace(d, gains=d.gains.with_options(boundary_layer_um_per_s=layer["phi_um_per_s"],
-                                                                  eta2_um=layer["eta2_um"]))
+        layer = d.layer
         overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
                      if getattr(spec, k) is not None}
         if overrides:   # the margins of the gains in use, not of those they replace
@@ -533,6 +520,9 @@ class Validation:
     certificate : dict, optional
         ``task -> axis name -> entry`` (:func:`~piezodesign.study.certify.judge_entry`):
         the certificate's bounds beside what each run measured and observed.
+    scenarios : dict, optional
+        ``scenario -> axis name -> entry`` (:func:`~piezodesign.study.scenarios.run_scenario`):
+        the band and Lyapunov checks on a reaching phase and a disturbance step.
     """
 
     study: StudyDesign
@@ -541,13 +531,42 @@ class Validation:
     metrics: dict
     certificate: dict = field(default_factory=dict)
 
+    scenarios: dict = field(default_factory=dict)
+
     @property
     def ok(self):
         """True when every condition and check holds, False when one fails, None when none
-        fails but one was not judged (a check with nothing to judge never counts as holding)."""
+        fails but one was not judged (a check with nothing to judge never counts as holding).
+        The Lyapunov check of an axis is judged on every run that has samples outside its
+        boundary (the task's and the scenarios'): it is not judged only when none has."""
         from piezodesign.controllers.stability import combine_ok
-        return combine_ok([a.bound.ok for a in self.study.axes] + [c.ok for _, c in self.lyapunov]
-                          + [e["ok"] for per in self.certificate.values() for e in per.values()])
+        return combine_ok([a.bound.ok for a in self.study.axes]
+                          + [v["ok"] for v in self.lyapunov_verdicts().values()]
+                          + [e["ok"] for per in self.certificate.values() for e in per.values()]
+                          + [e["band"]["ok"] for per in self.scenarios.values() for e in per.values()])
+
+    def lyapunov_verdicts(self):
+        """Per axis, the Lyapunov check over every run: samples judged on each, and the verdict.
+
+        Returns
+        -------
+        dict
+            ``axis -> {"ok", "n_judged", "n_increasing", "runs": {run: samples judged}}``;
+            ``ok`` is None when no run had a sample to judge.
+        """
+        from piezodesign.controllers.stability import combine_ok
+        runs = {}
+        for n, c in self.lyapunov:
+            runs.setdefault(n, {})[f"task {self.task}"] = (c.n_outside, c.n_increasing, c.ok)
+        for sc, per in self.scenarios.items():
+            for n, e in per.items():
+                ly = e["lyapunov"]
+                runs.setdefault(n, {})[sc] = (ly["n_judged"], ly.get("n_increasing") or 0, ly["ok"])
+        return {n: {"ok": combine_ok([ok for _, _, ok in r.values() if ok is not None]
+                                     if any(ok is not None for _, _, ok in r.values()) else []),
+                    "n_judged": int(sum(k for k, _, _ in r.values())),
+                    "n_increasing": int(sum(k for _, k, _ in r.values())),
+                    "runs": {run: k for run, (k, _, _) in r.items()}} for n, r in runs.items()}
 
     def certificate_by_axis(self):
         """Per axis: the entry of the task where the measured error comes closest to its bound,
@@ -565,8 +584,27 @@ class Validation:
                 continue
             worst = max(per.values(), key=_closest_to_bound)
             out[name] = {**{k: v for k, v in worst.items() if k not in ("conditions", "parts")},
-                         "ok": combine_ok(e["ok"] for e in per.values()), "tasks": per}
+                         "ok": combine_ok(e["ok"] for e in per.values()), "tasks": per,
+                         "samples_judged": self.samples_judged(name)}
         return out
+
+    def samples_judged(self, axis):
+        """How many samples each check judged on one axis, per run.
+
+        Parameters
+        ----------
+        axis : str
+            ``"x"`` or ``"y"``.
+
+        Returns
+        -------
+        dict
+            ``{"certificate": {task: n}, "lyapunov": {run: n}, "band": {scenario: n}}``.
+        """
+        lv = self.lyapunov_verdicts().get(axis, {"runs": {}})
+        return {"certificate": {t: e[axis]["n_judged"] for t, e in self.certificate.items() if axis in e},
+                "lyapunov": dict(lv["runs"]),
+                "band": {sc: per[axis]["band"]["n_judged"] for sc, per in self.scenarios.items() if axis in per}}
 
     def not_judged(self):
         """Names of the checks that had nothing to judge.
@@ -576,9 +614,11 @@ class Validation:
         list of str
         """
         return ([f"{n}: stability conditions" for n, a in zip("xy", self.study.axes) if a.bound.ok is None]
-                + [f"{n}: Lyapunov function (26)" for n, c in self.lyapunov if c.ok is None]
+                + [f"{n}: Lyapunov function (26)" for n, v in self.lyapunov_verdicts().items() if v["ok"] is None]
                 + [f"{n}: certificate on {t}" for t, per in self.certificate.items() for n, e in per.items()
-                   if e["ok"] is None])
+                   if e["ok"] is None]
+                + [f"{n}: band on {sc}" for sc, per in self.scenarios.items() for n, e in per.items()
+                   if e["band"]["ok"] is None])
 
     def to_dict(self):
         """The validation as plain JSON values.
@@ -604,15 +644,47 @@ class Validation:
                           "boundary_layer_um_per_s": a.smc.gains.boundary_layer_um_per_s},
                 "bound": a.bound.to_dict(),
                 "corner_margins": a.corner_margins(),
+                "boundary_layer": boundary_layer_choice(a),
             }
         return {"ok": self.ok, "task": self.task, "axes": axes,
                 "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics,
+                "lyapunov_judged": self.lyapunov_verdicts(), "scenarios": self.scenarios,
                 "certificate": self.certificate_by_axis()}
 
 
-def validate_study(study, task="circle", certify_tasks=None):
-    """Check the design's conditions, the Lyapunov function along one simulated task, and
-    the certificate on every task of ``certify_tasks`` beside what each run shows.
+def boundary_layer_choice(axis):
+    """How the boundary layer of an axis' validated gains was chosen, and what it means in um of error.
+
+    Parameters
+    ----------
+    axis : AxisDesign
+
+    Returns
+    -------
+    dict
+        ``phi_um_per_s`` and ``phi_over_lambda_um`` of the gains validated (the error at which
+        the switching term saturates on the surface), the design's ``source`` ("error
+        specification" or "designed"), ``error_spec_um``, ``smallest_error_spec_um`` the sampled
+        loop allows and ``reason``; ``source`` is "gains validated" when the validated gains
+        carry another layer than the design chose (an override or an artefact).
+    """
+    g = axis.smc.gains
+    phi = g.boundary_layer_um_per_s
+    layer = dict((axis.measured or {}).get("layer") or {})
+    out = {"phi_um_per_s": phi, "phi_over_lambda_um": phi / g.lambda_per_s if g.lambda_per_s > 0 else None,
+           "source": layer.get("source"), "error_spec_um": layer.get("error_spec_um"),
+           "smallest_error_spec_um": layer.get("smallest_error_spec_um"), "reason": layer.get("reason")}
+    designed = layer.get("phi_um_per_s")
+    if designed is not None and abs(designed - phi) > 1e-9 * max(abs(phi), 1.0):
+        out["source"] = "gains validated"
+        out["reason"] = (f"the gains validated carry phi = {phi:.4g} um/s, not the designed {designed:.4g} um/s;"
+                         f" the design's choice: {layer.get('reason')}")
+    return out
+
+
+def validate_study(study, task="circle", certify_tasks=None, scenarios=True):
+    """Check the design's conditions, the Lyapunov function along one simulated task and the
+    scenarios, and the certificate on every task of ``certify_tasks`` beside what each run shows.
 
     Parameters
     ----------
@@ -621,6 +693,9 @@ def validate_study(study, task="circle", certify_tasks=None):
         The task of the Lyapunov check.
     certify_tasks : sequence of str, optional
         Tasks the certificate is judged on (default: ``task`` alone; empty: none).
+    scenarios : bool, optional
+        Also run :data:`~piezodesign.study.scenarios.SCENARIOS` (a reaching phase from an
+        offset, a disturbance step): the Lyapunov and band checks judge samples there.
 
     Returns
     -------
@@ -628,6 +703,7 @@ def validate_study(study, task="circle", certify_tasks=None):
     """
     from piezodesign.controllers.stability import lyapunov_check
     from piezodesign.study.certify import certify_study, diverged_entry, judge_entry, observe
+    from piezodesign.study.scenarios import SCENARIOS, lyapunov_boundary, run_scenario
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
     certs = certify_study(study, certify_tasks)
@@ -641,13 +717,16 @@ def validate_study(study, task="circle", certify_tasks=None):
         certificate[t] = {n: judge_entry(ce, observe(study, runs[t][0], "xy".index(n), TASKS[t].settle_s))
                           for n, ce in certs[t].items()}
     res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed)
+    band = certs[task] if task in certs else certify_study(study, [task])[task]
     checks = []
     for i, name in enumerate("xy"):
         if res.controlled[i]:
             a = study.axes[i]
-            checks.append((name, lyapunov_check(res, i, gains=a.smc.gains,
-                                                w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz)))
-    return Validation(study, task, tuple(checks), metrics, certificate)
+            checks.append((name, lyapunov_check(res, i, boundary_um_per_s=lyapunov_boundary(a.smc.gains, band[name]),
+                                                gains=a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz)))
+    sc = {s.name: run_scenario(study, controllers_of(study, ["SMC+RBF"])["SMC+RBF"], s, seed=study.spec.seed)
+          for s in (SCENARIOS if scenarios else ())}
+    return Validation(study, task, tuple(checks), metrics, certificate, sc)
 
 
 @dataclass(frozen=True)

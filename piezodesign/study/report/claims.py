@@ -604,21 +604,36 @@ def stability(judge):
         did not run what the claim needs.
     """
     num, checked = judge.num, judge.metrics["stability"]
-    lyap = checked["lyapunov"]
     n_checks = sum(len(checked["axes"][a]["checks"]) for a in "xy")
     n_ok = sum(c["ok"] for a in "xy" for c in checked["axes"][a]["checks"])
-    judged = {a: v["n_outside"] for a, v in lyap.items()}
     text = (f"{judge.derived('conditions_holding', n_ok, 'd')} of {judge.derived('conditions', n_checks, 'd')} "
             f"conditions hold (X: eta2 = {num('stability', 'axes', 'x', 'eta2_um')} um, |P| + delta_eps = "
-            f"{num('stability', 'axes', 'x', 'bound_um')} um); the Lyapunov check on {checked['task']} judged "
-            + ", ".join(f"{num('stability', 'lyapunov', a, 'n_outside', fmt='d')} samples on {a.upper()}" for a in lyap))
+            f"{num('stability', 'axes', 'x', 'bound_um')} um)")
+    if "lyapunov_judged" in checked:     # over the task and the scenarios
+        lyap = checked["lyapunov_judged"]
+        key, runs = "n_judged", " (" + ", ".join(checked["lyapunov_judged"]["x"]["runs"]) + ")"
+        where, prefix = "outside the narrower of the layer and the quasi-sliding band", ("stability", "lyapunov_judged")
+    else:
+        lyap = checked["lyapunov"]
+        key, runs, where, prefix = "n_outside", f" on {checked['task']}", "outside the layer", ("stability", "lyapunov")
+    judged = {a: v[key] for a, v in lyap.items()}
+    text += (f"; the Lyapunov check{runs} judged "
+             + ", ".join(f"{num(*prefix, a, key, fmt='d')} samples on {a.upper()}" for a in lyap))
     if all(v["ok"] is None for v in lyap.values()):
         text += ": not judged, |S| never left the boundary layer."
     else:
-        text += (f": V {'does not increase' if all(v['ok'] is not False for v in lyap.values()) else 'increases'}"
-                 " outside the layer."
-                 + (" Unjudged: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
-                    if any(n == 0 for n in judged.values()) else ""))
+        increases = [a for a, v in lyap.items() if v["ok"] is False]
+        text += (": V does not increase " + where + "." if not increases else
+                 ": V increases " + where + " on " + ", ".join(
+                     f"{num(*prefix, a, 'n_increasing', fmt='d')} of them on {a.upper()}" for a in increases)
+                 + " (Eq. 26 is not a Lyapunov function of the law in use).")
+        if any(n == 0 for n in judged.values()):
+            text += " Unjudged: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
+    bands = [(sc, a, e["band"]) for sc, per in checked.get("scenarios", {}).items() for a, e in per.items()]
+    if bands:
+        held_b = sum(b["ok"] is True for _, _, b in bands)
+        text += (f" Band check on the scenarios: held on {judge.derived('scenario_band_held', held_b, 'd')} of "
+                 f"{judge.derived('scenario_band_entries', len(bands), 'd')} scenario-axes.")
     cert = [(t, a, e) for t, per in checked.get("certificate", {}).items() for a, e in per.items()]
     verdict = checked["ok"]
     if cert:
@@ -632,7 +647,7 @@ def stability(judge):
                  f"{judge.derived('certificate_entries', len(cert), 'd')} task-axes.")
         # the claim is about stability: the bound and the Lyapunov check, not the error specification
         verdict = combine_ok([checked["axes"][a]["ok"] for a in "xy"] + [v["ok"] for v in lyap.values()]
-                             + [e["bound_holds"] for _, _, e in cert])
+                             + [e["bound_holds"] for _, _, e in cert] + [b["ok"] for _, _, b in bands])
     return _statement(
         "stability", "Section 3.3: with eta2 > |P| + delta_eps the Lyapunov function decreases (Eq. 29).",
         verdict, text)

@@ -480,7 +480,13 @@ def stability_checks(study, stage, tasks):
            "certificate": {t: {n: {k: v for k, v in e.items() if k not in ("conditions", "parts")}
                                for n, e in per.items()} for t, per in validation.certificate.items()},
            "layer": {n: a.measured["layer"]["reason"] for n, a in zip("xy", study.axes)
-                     if a.measured and "layer" in a.measured}}
+                     if a.measured and "layer" in a.measured},
+           "boundary_layer": {n: experiments.boundary_layer_choice(a) for n, a in zip("xy", study.axes)},
+           "lyapunov_judged": as_dict["lyapunov_judged"],
+           "scenarios": {sc: {n: {k: v for k, v in e.items() if k != "description"} for n, e in per.items()}
+                         for sc, per in validation.scenarios.items()},
+           "scenario_descriptions": {sc: next(iter(per.values()))["description"]
+                                     for sc, per in validation.scenarios.items()}}
     for i, name in enumerate("xy"):
         axis = study.axes[i]
         bound = axis.bound.to_dict()

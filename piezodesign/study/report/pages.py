@@ -370,16 +370,53 @@ def _stability_page(ctx, page):
         page.table(["condition", "value", "", "limit", "margin", "holds"], rows,
                 highlight=[not c["ok"] for c in axis_checks["checks"]],
                 align=["left", "right", "center", "right", "right", "center"])
-    page.heading(f"Lyapunov function (26) along the {stability['task']} task (experiments.validate_study)")
-    rows = []
+    page.heading("Lyapunov function (26) on every run (experiments.validate_study): samples judged outside the boundary")
+    rows, bad = [], []
     for a, c in stability["lyapunov"].items():
-        rows.append([a.upper(), num("stability", "lyapunov", a, "boundary_um_per_s", fmt=".4g"),
+        rows.append([f"task {stability['task']}", a.upper(), num("stability", "lyapunov", a, "boundary_um_per_s", fmt=".4g"),
                      num("stability", "lyapunov", a, "n_outside", fmt="d"),
                      num("stability", "lyapunov", a, "n_increasing", fmt="d"),
                      num("stability", "lyapunov", a, "max_increase", fmt=".3g"),
                      "not judged" if c["ok"] is None else ("yes" if c["ok"] else "NO")])
-    page.table(["axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase", "ok"],
-            rows, highlight=[c["ok"] is not True for c in stability["lyapunov"].values()])
+        bad.append(c["ok"] is not True)
+    for sc, per in stability.get("scenarios", {}).items():
+        for a, e in per.items():
+            k = ("stability", "scenarios", sc, a, "lyapunov")
+            ly = e["lyapunov"]
+            rows.append([sc, a.upper(), "-" if ly.get("boundary_um_per_s") is None else num(*k, "boundary_um_per_s", fmt=".4g"),
+                         num(*k, "n_judged", fmt="d"), "-" if ly.get("n_increasing") is None else num(*k, "n_increasing", fmt="d"),
+                         "-" if ly.get("max_increase") is None else num(*k, "max_increase", fmt=".3g"),
+                         "not judged" if ly["ok"] is None else ("yes" if ly["ok"] else "NO")])
+            bad.append(ly["ok"] is not True)
+    page.table(["run", "axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase",
+                "ok"], rows, highlight=bad)
+    if stability.get("scenarios"):
+        page.heading("Scenarios that leave the band: |S| and |e| against what the certified loop allows")
+        rows, bad = [], []
+
+        def opt(*k, fmt):
+            """A number, or "-" where it does not exist (a diverged run has none)."""
+            v = stability
+            for part in k[1:]:
+                v = v.get(part) if isinstance(v, dict) else None
+            return "-" if v is None else num(*k, fmt=fmt)
+        for sc, per in stability["scenarios"].items():
+            for a, e in per.items():
+                k = ("stability", "scenarios", sc, a)
+                b = e["band"]
+                rows.append([sc, a.upper(), opt(*k, "s_bound_um_per_s", fmt=".4g"), opt(*k, "max_s_um_per_s", fmt=".4g"),
+                             opt(*k, "n_outside_band", fmt="d"), opt(*k, "max_error_um", fmt=".3g"),
+                             opt(*k, "band", "n_judged", fmt="d"), opt(*k, "band", "s_over_allowed", fmt=".3f"),
+                             opt(*k, "band", "e_over_allowed", fmt=".3f"),
+                             "not judged" if b["ok"] is None else ("yes" if b["ok"] else "NO")])
+                bad.append(b["ok"] is not True)
+        page.table(["scenario", "axis", "|S| band (um/s)", "max |S| (um/s)", "samples outside", "max |e| (um)",
+                    "samples judged", "|S| / allowed", "|e| / allowed", "holds"], rows, highlight=bad)
+        page.text("; ".join(f"{sc}: {d}" for sc, d in stability.get("scenario_descriptions", {}).items())
+                  + ". The band check judges every sample after the transient starts (after one natural period): |S| and "
+                  "|e| must stay within the certified loop's predicted transient (its tail) plus the residual input's "
+                  "changes through the loop (the perturbation's rate, kappa times the stage's measured rate, the noise).",
+                  size=7.5)
     if stability.get("certificate"):
         page.heading("Certificate of the sampled law (controllers.certificate): guaranteed ultimate |e| beside the measured")
         rows, bad = [], []
@@ -402,9 +439,13 @@ def _stability_page(ctx, page):
                   "stage. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
                   + " ".join(f"{a.upper()}: layer from the error specification {r}." for a, r in
                              stability.get("layer", {}).items()), size=7.5)
-    page.text("V must not increase while |S| is outside the boundary layer (one control period's reach for sgn). "
-           "When |S| never leaves the layer there is nothing outside to judge: the check is \"not judged\", "
-           "which never counts as holding.", size=8.3)
+    layer = stability.get("boundary_layer", {})
+    page.text("V must not increase while |S| is outside the narrower of the boundary layer (one control period's reach "
+              "for sgn) and the certificate's quasi-sliding band. "
+              + " ".join(f"{a.upper()}: phi = {num('stability', 'boundary_layer', a, 'phi_um_per_s', fmt='.4g')} um/s, "
+                         f"phi / lambda = {num('stability', 'boundary_layer', a, 'phi_over_lambda_um', fmt='.4g')} um of "
+                         f"error ({b['source']})." for a, b in layer.items() if b.get("phi_over_lambda_um") is not None)
+              + " A run with nothing outside to judge is \"not judged\", which never counts as holding.", size=8.3)
 
 # ---------------------------------------------------------------- 7. Fig. 3
 def _coupling_page(ctx, page):
