@@ -51,6 +51,16 @@ def test_certificate_holds_and_is_informative_on_every_default_task(validation, 
     for t, n, e in entries:
         assert e["error_bound_um"] < 0.01 * travel, (t, n)
     dumps_json(validation.to_dict())                               # strict JSON: every figure finite
+    # the scenarios leave the band (the Lyapunov and band checks judge samples there); the band check holds
+    # and is informative: |S| comes within 4x of what the certified loop allows
+    for sc, per in validation.scenarios.items():
+        for n, e in per.items():
+            print(f"{sc} {n}: max |S| {e['max_s_um_per_s']:.4g} vs band {e['s_bound_um_per_s']:.4g},"
+                  f" {e['band']['n_judged']} judged, |S| at {e['band']['s_over_allowed']:.3f},"
+                  f" |e| at {e['band']['e_over_allowed']:.3f} of the allowed; Lyapunov {e['lyapunov']['n_judged']} judged")
+            assert e["max_s_um_per_s"] > 10 * e["s_bound_um_per_s"] and e["n_outside_band"] > 100
+            assert e["band"]["n_judged"] > 1000 and e["lyapunov"]["n_judged"] > 100
+            assert e["band"]["ok"] is True and 0.25 < e["band"]["s_over_allowed"] <= 1.0
 
 
 @pytest.mark.slow
@@ -79,6 +89,10 @@ def test_unstable_sampled_loop_fails_and_the_run_oscillates_at_the_amplifier_lim
     # the resonance filter on S rolls the loop off: eta1 x 100 is still stable (below the margins), x 300 is not
     v = validate_study(_violate(study, eta1_s=300 * study.axes[0].smc.gains.eta1_s), "circle", ["circle"])
     assert v.ok is False
+    for n, e in v.scenarios["disturbance_step"].items():       # the same input step: the error grows far past it
+        designed = validation.scenarios["disturbance_step"][n]["max_error_um"]
+        assert e["band"]["ok"] is False
+        assert e["diverged"] is not None or e["max_error_um"] > 5 * designed
     f = _failed(v)
     assert "sampled loop poles, max |z|" in f and "measured error within the bound" in f
     for n, e in v.certificate["circle"].items():
@@ -95,11 +109,18 @@ def test_unstable_sampled_loop_fails_and_the_run_oscillates_at_the_amplifier_lim
 def test_thin_layer_fails_the_band_condition_and_the_run_leaves_the_band(study):
     g = study.axes[0].smc.gains
     eta2 = g.eta1_s * 50.0                      # keeps eta = eta1 + eta2 / phi as designed
-    v = validate_study(_violate(study, boundary_layer_um_per_s=50.0, eta2_um=eta2), "circle", ["circle"])
+    v = validate_study(_violate(study, boundary_layer_um_per_s=50.0, eta2_um=eta2), "circle", ["circle"],
+                       scenarios=False)
     assert v.ok is False
     f = _failed(v)
     assert "band inside the layer: s_bound < phi (um/s)" in f
     assert "reaching: eta2 > |P| + delta_eps (um)" in f
+    # the consequence: |S| leaves the layer on the task, so the linear bound's premise is gone, and outside
+    # it the switching term (eta2 below |P| + delta_eps) does not drive S back: V increases there
+    for n, e in v.certificate["circle"].items():
+        assert e["measured_max_s_um_per_s"] > 2 * 50.0
+    for n, c in v.lyapunov:
+        assert c.boundary_um_per_s == 50.0 and c.n_outside > 10000 and c.n_increasing > 0.2 * c.n_outside
 
 
 @pytest.mark.slow
@@ -108,6 +129,12 @@ def test_projection_without_room_fails_and_the_error_exceeds_the_bound(study):
     f = _failed(v)
     assert "projection leaves room: needed input < 4 w_max (um)" in f
     assert "measured error within the bound" in f
+    # the consequence: the biases cannot carry the input; the error exceeds the bound many times over
+    # on the task, and the disturbance step is not rejected (|e| past what the certified loop allows)
+    for n, e in v.certificate["circle"].items():
+        assert e["measured_max_error_um"] > 10 * e["error_bound_um"]
+    for n, e in v.scenarios["disturbance_step"].items():
+        assert e["band"]["ok"] is False and e["band"]["e_over_allowed"] > 10
 
 
 @pytest.mark.slow
@@ -115,23 +142,28 @@ def test_margins_are_recomputed_for_overridden_gains_and_fail_below_the_spec(stu
     g = study.axes[0].smc.gains
     hot = _violate(study, eta1_s=100 * g.eta1_s)      # stable, its gain margin below the 6 dB specified
     assert hot.axes[0].smc.phase_margin_deg != study.axes[0].smc.phase_margin_deg
-    v = validate_study(hot, "circle", ["circle"])
+    v = validate_study(hot, "circle", ["circle"], scenarios=False)
     f = _failed(v)
     assert "phase margin (deg)" in f or "gain margin (dB)" in f or "sampled loop poles, max |z|" in f
+    # the consequence: too little margin for the true stage; the error exceeds the recomputed bound
+    for n, e in v.certificate["circle"].items():
+        assert e["error_bound_um"] is not None and e["measured_max_error_um"] > 10 * e["error_bound_um"]
 
 
 @pytest.mark.slow
 def test_observed_perturbation_above_the_estimate_fails(study):
     axes = tuple(dataclasses.replace(a, bound=dataclasses.replace(a.bound, perturbation=PerturbationBound(0.1, 0.0, 0.0)))
                  for a in study.axes)
-    v = validate_study(dataclasses.replace(study, axes=axes), "circle", ["circle"])
+    v = validate_study(dataclasses.replace(study, axes=axes), "circle", ["circle"], scenarios=False)
     assert v.ok is False and "observed |P| within the estimate" in _failed(v)
+    for n, e in v.certificate["circle"].items():        # the simulation sees the |P| the estimate left out
+        assert e["p_observed_um"] > 10 * e["p_estimated_um"]
 
 
 @pytest.mark.slow
 def test_a_tight_error_spec_fails_and_the_measured_error_exceeds_it(study):
     v = validate_study(dataclasses.replace(study, spec=dataclasses.replace(study.spec, error_spec_um=0.05)),
-                       "circle", ["circle"])
+                       "circle", ["circle"], scenarios=False)
     assert "error bound within the specification (um)" in _failed(v)
     assert all(e["measured_max_error_um"] > 0.05 for _, _, e in _entries(v))
 
@@ -158,3 +190,25 @@ def test_validate_json_carries_the_certificate_and_a_controller_file(tmp_path, c
                     "p_observed_um", "delta_eps_estimated_um", "delta_eps_observed_um", "ok"):
             assert key in c, key
         assert c["measured_max_error_um"] <= c["error_bound_um"]
+
+
+def test_design_smc_takes_phi_from_the_error_spec_where_the_loop_allows_it_and_says_why_not():
+    from piezodesign.controllers.smc_design import OperatingSet, design_smc
+    w = 2 * 3.141592653589793 * 450.0
+    op = OperatingSet(((-2e4, 2e4), (-400.0, 400.0), (-10.0, 110.0), (-10.0, 110.0)))
+    kw = dict(n_centres=10, uncertainty=None)
+    tight = design_smc(w, 0.05, 1e-4, 1, op, 20.0, error_spec_um=4.2, **kw)
+    assert tight.layer["source"] == "designed" and "not allowed" in tight.layer["reason"]
+    g = tight.gains
+    assert g.boundary_layer_um_per_s == pytest.approx(2 * g.eta2_um / (g.eta1_s * 2))     # phi = 2 eta2 / eta
+    assert tight.layer["phi_over_lambda_um"] == pytest.approx(g.boundary_layer_um_per_s / g.lambda_per_s)
+    smallest = tight.layer["smallest_error_spec_um"]
+    assert smallest > 4.2 and "smallest error specification it allows" in tight.mapping["boundary_layer_um_per_s"]
+    wide = design_smc(w, 0.05, 1e-4, 1, op, 20.0, error_spec_um=1.5 * smallest, **kw)
+    gw = wide.gains
+    assert wide.layer["source"] == "error specification"
+    assert gw.boundary_layer_um_per_s == pytest.approx(gw.lambda_per_s * 1.5 * smallest)
+    assert gw.eta2_um >= 20.0                                       # the reaching condition kept
+    # the linear reaching gain the loop was designed for is kept: eta1 + eta2 / phi unchanged
+    assert gw.eta1_s + gw.eta2_um / gw.boundary_layer_um_per_s == pytest.approx(g.eta1_s + g.eta2_um / g.boundary_layer_um_per_s)
+    assert (gw.lambda_per_s, gw.K) == (g.lambda_per_s, g.K)

@@ -54,24 +54,88 @@ def monkeypatch_module():
     mp.undo()
 
 
+@pytest.fixture(scope="module")
+def recorded(monkeypatch_module):
+    """Every Validation the validate runs of this module produced, in order."""
+    from piezodesign.study import experiments
+    real = experiments.validate_study
+    seen = []
+
+    def record(*a, **kw):
+        seen.append(real(*a, **kw))
+        return seen[-1]
+    monkeypatch_module.setattr(experiments, "validate_study", record)
+    return seen
+
+
 @pytest.mark.slow
-def test_validate_default_config_prints_the_table_and_exits_1_when_not_judged(default_study, capsys):
+def test_validate_default_config_judges_every_check_and_exits_1_on_what_fails(default_study, recorded, capsys):
     assert main(["validate", str(DEFAULT)]) == 1
     out = capsys.readouterr().out
     assert "x: eta2 > |P| + delta_eps (um)" in out and "y: sampling" in out
-    assert "certificate of the sampled law" in out
-    # every task's guaranteed bound is within 1 % of travel (the multisine's too, with the resonance filter
-    # on S): no certificate condition fails, the exit 1 is the Lyapunov check's nothing judged
-    assert "FAILS:" not in out and "no condition fails, but not judged" in out
-    assert main(["validate", str(DEFAULT), "--task", "circle"]) == 1   # the Lyapunov check judges nothing
-    out = capsys.readouterr().out
-    assert "not judged: x: Lyapunov function (26)" in out and "all conditions hold" not in out
-    assert main(["validate", str(DEFAULT), "--task", "circle", "--allow-not-judged"]) == 0
+    assert "certificate of the sampled law" in out and "scenarios that make S leave the band" in out
+    assert "boundary layer phi = " in out and "phi / lambda = " in out
+    v = recorded[-1]
+    # every check judged something: the Lyapunov check on the scenarios, the band check there, the certificate
+    # on every task; nothing is "not judged"
+    assert v.not_judged() == [] and "not judged" not in out.splitlines()[-1]
+    for n in "xy":
+        judged = v.samples_judged(n)
+        assert judged["lyapunov"]["reaching"] > 0 and judged["lyapunov"]["disturbance_step"] > 0
+        assert judged["band"]["reaching"] > 0 and judged["band"]["disturbance_step"] > 0
+        assert all(k > 100000 for k in judged["certificate"].values())
+    # what fails on the default stage is Eq. (26) outside the band (not a Lyapunov function of the law in use):
+    # the certificate's conditions, its bounds and the scenarios' band all hold
+    fails = [line for line in out.splitlines() if "FAILS: " in line]
+    assert fails and all("Lyapunov function (26) increases" in line for line in fails)
+    assert all(e["band"]["ok"] is True for per in v.scenarios.values() for e in per.values())
+    assert all(e["ok"] is True for per in v.certificate.values() for e in per.values())
+    assert v.ok is False and "a condition FAILS (exit 1)" in out
     capsys.readouterr()
-    assert main(["validate", str(DEFAULT), "--task", "circle", "--json", "--allow-not-judged"]) == 0
+    assert main(["validate", str(DEFAULT), "--task", "circle", "--json"]) == 1
     doc = json.loads(capsys.readouterr().out)
-    assert doc["ok"] is None and doc["lyapunov"]["x"]["ok"] is None and doc["lyapunov"]["x"]["n_outside"] == 0
-    assert doc["certificate"]["x"]["ok"] is True and doc["certificate"]["x"]["n_judged"] > 0
+    assert doc["ok"] is False
+    for n in "xy":
+        c = doc["certificate"][n]
+        for key in ("error_bound_um", "s_bound_um_per_s", "measured_max_error_um", "n_judged", "p_estimated_um",
+                    "p_observed_um", "delta_eps_estimated_um", "delta_eps_observed_um", "ok"):
+            assert key in c, key
+        assert c["ok"] is True and c["n_judged"] > 0
+        assert c["samples_judged"]["lyapunov"]["reaching"] > 0 and c["samples_judged"]["band"]["disturbance_step"] > 0
+        assert doc["lyapunov_judged"][n]["ok"] is False and doc["lyapunov_judged"][n]["n_judged"] > 0
+        assert doc["scenarios"]["reaching"][n]["band"]["n_judged"] > 0
+        layer = doc["axes"][n]["boundary_layer"]
+        assert layer["source"] == "designed" and "not allowed" in layer["reason"]
+        assert layer["phi_over_lambda_um"] > layer["smallest_error_spec_um"] > 4.2    # wider than the travel
+
+
+@pytest.mark.slow
+def test_validate_exit_codes_follow_ok_true_false_and_null(default_study, recorded, capsys):
+    """0 when every check holds, 1 when one fails, 1 when one was not judged unless --allow-not-judged."""
+    import dataclasses
+    from piezodesign.controllers.stability import LyapunovCheck
+    from piezodesign.study import experiments
+    if not recorded:
+        main(["validate", str(DEFAULT), "--task", "circle", "--json"])
+    capsys.readouterr()
+    base = recorded[-1]
+    holds = LyapunovCheck(100.0, 0.0, 50, 0, 0.0, None, True)
+    empty = LyapunovCheck(100.0, 0.0, 0, 0, 0.0, None, None)
+    variants = {"holds": dataclasses.replace(base, lyapunov=(("x", holds), ("y", holds)), scenarios={}),
+                "empty": dataclasses.replace(base, lyapunov=(("x", empty), ("y", holds)), scenarios={})}
+    mp = pytest.MonkeyPatch()
+    try:
+        for name, expect, flags in (("holds", 0, []), ("empty", 1, []), ("empty", 0, ["--allow-not-judged"])):
+            mp.setattr(experiments, "validate_study", lambda *a, _v=variants[name], **kw: _v)
+            assert main(["validate", str(DEFAULT), "--task", "circle", "--json", *flags]) == expect, (name, flags)
+            doc = json.loads(capsys.readouterr().out)
+            assert doc["ok"] is (True if name == "holds" else None)
+        mp.setattr(experiments, "validate_study", lambda *a, **kw: variants["empty"])
+        assert main(["validate", str(DEFAULT), "--task", "circle"]) == 1
+        out = capsys.readouterr().out
+        assert "not judged: x: Lyapunov function (26)" in out and "all conditions hold" not in out
+    finally:
+        mp.undo()
 
 
 @pytest.mark.slow

@@ -567,7 +567,8 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     mapping = {
         "lambda_per_s": f"{lam / w_rad_s:.3g} w",
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
-        "eta2_um": f"{eta2_factor:g} (|P| + delta_eps) = {eta2:.4g} um",
+        "eta2_um": (f"{eta2_factor:g} (|P| + delta_eps) = {eta2:.4g} um" if layer["source"] == "designed"
+                    else f"(eta - eta1) phi = {eta2:.4g} um, at least |P| + delta_eps = {eta2_bound_um:.4g} um"),
         "boundary_layer_um_per_s": (f"lambda e_spec: {layer['reason']}" if layer["source"] == "error specification"
                                     else "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term"
                                     + (f"; from the error specification {layer['reason']}"

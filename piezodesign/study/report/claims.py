@@ -611,7 +611,8 @@ def stability(judge):
             f"{num('stability', 'axes', 'x', 'bound_um')} um)")
     if "lyapunov_judged" in checked:     # over the task and the scenarios
         lyap = checked["lyapunov_judged"]
-        key, runs = "n_judged", " (" + ", ".join(checked["lyapunov_judged"]["x"]["runs"]) + ")"
+        key = "n_judged"
+        runs = " (" + ", ".join(next(iter(lyap.values()))["runs"]) + ")" if lyap else ""
         where, prefix = "outside the narrower of the layer and the quasi-sliding band", ("stability", "lyapunov_judged")
     else:
         lyap = checked["lyapunov"]

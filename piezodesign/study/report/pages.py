@@ -370,6 +370,33 @@ def _stability_page(ctx, page):
         page.table(["condition", "value", "", "limit", "margin", "holds"], rows,
                 highlight=[not c["ok"] for c in axis_checks["checks"]],
                 align=["left", "right", "center", "right", "right", "center"])
+    if stability.get("certificate"):
+        page.heading("Certificate of the sampled law (controllers.certificate): guaranteed ultimate |e| beside the measured")
+        rows, bad = [], []
+        for t, per in stability["certificate"].items():
+            for a, e in per.items():
+                k = ("stability", "certificate", t, a)
+                bounded = e["error_bound_um"] is not None
+                rows.append([t, a.upper(), num(*k, "error_bound_um", fmt=".3g") if bounded else "none",
+                             num(*k, "measured_max_error_um", fmt=".3g"),
+                             num(*k, "bound_over_measured", fmt=".2f") if bounded else "-", num(*k, "n_judged", fmt="d"),
+                             f"{num(*k, 'p_estimated_um', fmt='.3g')} / {num(*k, 'p_observed_um', fmt='.3g')}",
+                             f"{num(*k, 'delta_eps_estimated_um', fmt='.3g')} / {num(*k, 'delta_eps_observed_um', fmt='.3g')}",
+                             "not judged" if e["ok"] is None else ("yes" if e["ok"] else "NO")])
+                bad.append(e["ok"] is not True)
+        page.table(["task", "axis", "|e| bound (um)", "measured (um)", "ratio", "samples judged",
+                    "|P| est. / obs. (um)", "delta_eps est. / obs. (um)", "holds"], rows, highlight=bad)
+        failed = sorted({f for per in stability["certificate"].values() for e in per.values() for f in e["failed"]})
+        page.text("The bound follows from the sampled loop's peak gains and the residual input's rate (reference and "
+                  "|P| estimated from the stage's records); |P| and delta_eps observed along each run from the true "
+                  "stage. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
+                  + " ".join(f"{a.upper()}: layer from the error specification {r}." for a, r in
+                             stability.get("layer", {}).items()), size=7.5)
+
+
+def _stability_runs_page(ctx, page):
+    metrics, num = ctx.metrics, ctx.numbers
+    stability = metrics["stability"]
     page.heading("Lyapunov function (26) on every run (experiments.validate_study): samples judged outside the boundary")
     rows, bad = [], []
     for a, c in stability["lyapunov"].items():
@@ -417,28 +444,6 @@ def _stability_page(ctx, page):
                   "|e| must stay within the certified loop's predicted transient (its tail) plus the residual input's "
                   "changes through the loop (the perturbation's rate, kappa times the stage's measured rate, the noise).",
                   size=7.5)
-    if stability.get("certificate"):
-        page.heading("Certificate of the sampled law (controllers.certificate): guaranteed ultimate |e| beside the measured")
-        rows, bad = [], []
-        for t, per in stability["certificate"].items():
-            for a, e in per.items():
-                k = ("stability", "certificate", t, a)
-                bounded = e["error_bound_um"] is not None
-                rows.append([t, a.upper(), num(*k, "error_bound_um", fmt=".3g") if bounded else "none",
-                             num(*k, "measured_max_error_um", fmt=".3g"),
-                             num(*k, "bound_over_measured", fmt=".2f") if bounded else "-", num(*k, "n_judged", fmt="d"),
-                             f"{num(*k, 'p_estimated_um', fmt='.3g')} / {num(*k, 'p_observed_um', fmt='.3g')}",
-                             f"{num(*k, 'delta_eps_estimated_um', fmt='.3g')} / {num(*k, 'delta_eps_observed_um', fmt='.3g')}",
-                             "not judged" if e["ok"] is None else ("yes" if e["ok"] else "NO")])
-                bad.append(e["ok"] is not True)
-        page.table(["task", "axis", "|e| bound (um)", "measured (um)", "ratio", "samples judged",
-                    "|P| est. / obs. (um)", "delta_eps est. / obs. (um)", "holds"], rows, highlight=bad)
-        failed = sorted({f for per in stability["certificate"].values() for e in per.values() for f in e["failed"]})
-        page.text("The bound follows from the sampled loop's peak gains and the residual input's rate (reference and "
-                  "|P| estimated from the stage's records); |P| and delta_eps observed along each run from the true "
-                  "stage. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
-                  + " ".join(f"{a.upper()}: layer from the error specification {r}." for a, r in
-                             stability.get("layer", {}).items()), size=7.5)
     layer = stability.get("boundary_layer", {})
     page.text("V must not increase while |S| is outside the narrower of the boundary layer (one control period's reach "
               "for sgn) and the certificate's quasi-sliding band. "
@@ -656,7 +661,8 @@ PAGES = (
     PageSpec("5. Designed gains beside the paper's Tables 1 and 2", _gains_page, 0.0),
     PageSpec("5. The paper's gains as written, on this stage", _paper_gains_page,
              lambda ctx: 0.5 if ("SMC+RBF paper gains", ctx.paper_gains_task) in ctx.runs else 0.0),
-    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the Lyapunov check", _stability_page, 0.0),
+    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the certificate", _stability_page, 0.0),
+    PageSpec("6. Stability: the Lyapunov and band checks on runs that leave the band", _stability_runs_page, 0.0),
     PageSpec("7. The effect of axis coupling (Fig. 3)", _coupling_page, 0.5),
     PageSpec("8. Experiment 4.1: SMC+RBF, x_d = 40 + 30 sin t with Y driven (Fig. 11)",
              _tracking("SMC+RBF", "sine_y_driven", "Y is driven open loop by V_y = 50 + 30 sin 10t while SMC+RBF "
