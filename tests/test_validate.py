@@ -86,8 +86,8 @@ def test_validate_default_config_judges_every_check_and_exits_1_on_what_fails(de
         assert all(k > 100000 for k in judged["certificate"].values())
     # what fails on the default stage is Eq. (26) outside the band (not a Lyapunov function of the law in use):
     # the certificate's conditions, its bounds and the scenarios' band all hold
-    fails = [line for line in out.splitlines() if "FAILS: " in line]
-    assert fails and all("Lyapunov function (26) increases" in line for line in fails)
+    fails = [line for line in out.splitlines() if "FAILS" in line and "exit 1" not in line]
+    assert fails and all("Lyapunov function (26) increases" in line or "increase V" in line for line in fails)
     assert all(e["band"]["ok"] is True for per in v.scenarios.values() for e in per.values())
     assert all(e["ok"] is True for per in v.certificate.values() for e in per.values())
     assert v.ok is False and "a condition FAILS (exit 1)" in out
