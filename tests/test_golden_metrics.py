@@ -152,6 +152,10 @@ def test_comparison_names_a_moved_figure_and_keys_added_or_removed():
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
+    # one BLAS thread, as the test suite runs (tests/conftest.py, piezodesign.threads): a record made with
+    # the default threads differs from what the test computes by about 1 % in the identified models
+    from piezodesign.threads import pin_blas_threads
+    assert pin_blas_threads(), "numpy was imported before the record could pin its BLAS threads"
     import os
     os.environ["SOURCE_DATE_EPOCH"] = "1700000000"
     from piezodesign.study.report import build_report
