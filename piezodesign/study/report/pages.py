@@ -371,16 +371,6 @@ def _stability_page(ctx, page):
         page.table(["condition", "value", "", "limit", "margin", "holds"], rows,
                 highlight=[not c["ok"] for c in axis_checks["checks"]],
                 align=["left", "right", "center", "right", "right", "center"])
-    page.heading(f"Lyapunov function (26) along the {stability['task']} task (experiments.validate_study)")
-    rows = []
-    for a, c in stability["lyapunov"].items():
-        rows.append([a.upper(), num("stability", "lyapunov", a, "boundary_um_per_s", fmt=".4g"),
-                     num("stability", "lyapunov", a, "n_outside", fmt="d"),
-                     num("stability", "lyapunov", a, "n_increasing", fmt="d"),
-                     num("stability", "lyapunov", a, "max_increase", fmt=".3g"),
-                     "not judged" if c["ok"] is None else ("yes" if c["ok"] else "NO")])
-    page.table(["axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase", "ok"],
-            rows, highlight=[c["ok"] is not True for c in stability["lyapunov"].values()])
     if stability.get("certificate"):
         page.heading("Certificate of the sampled law (controllers.certificate): guaranteed ultimate |e| beside the measured")
         rows, bad = [], []
@@ -403,9 +393,65 @@ def _stability_page(ctx, page):
                   "stage. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
                   + " ".join(f"{a.upper()}: layer from the error specification {r}." for a, r in
                              stability.get("layer", {}).items()), size=7.5)
-    page.text("V must not increase while |S| is outside the boundary layer (one control period's reach for sgn). "
-           "When |S| never leaves the layer there is nothing outside to judge: the check is \"not judged\", "
-           "which never counts as holding.", size=8.3)
+
+
+def _stability_runs_page(ctx, page):
+    metrics, num = ctx.metrics, ctx.numbers
+    stability = metrics["stability"]
+    page.heading("Lyapunov function (26) on every run (experiments.validate_study): samples judged outside the boundary")
+    rows, bad = [], []
+    for a, c in stability["lyapunov"].items():
+        rows.append([f"task {stability['task']}", a.upper(), num("stability", "lyapunov", a, "boundary_um_per_s", fmt=".4g"),
+                     num("stability", "lyapunov", a, "n_outside", fmt="d"),
+                     num("stability", "lyapunov", a, "n_increasing", fmt="d"),
+                     num("stability", "lyapunov", a, "max_increase", fmt=".3g"),
+                     "not judged" if c["ok"] is None else ("yes" if c["ok"] else "NO")])
+        bad.append(c["ok"] is not True)
+    for sc, per in stability.get("scenarios", {}).items():
+        for a, e in per.items():
+            k = ("stability", "scenarios", sc, a, "lyapunov")
+            ly = e["lyapunov"]
+            rows.append([sc, a.upper(), "-" if ly.get("boundary_um_per_s") is None else num(*k, "boundary_um_per_s", fmt=".4g"),
+                         num(*k, "n_judged", fmt="d"), "-" if ly.get("n_increasing") is None else num(*k, "n_increasing", fmt="d"),
+                         "-" if ly.get("max_increase") is None else num(*k, "max_increase", fmt=".3g"),
+                         "not judged" if ly["ok"] is None else ("yes" if ly["ok"] else "NO")])
+            bad.append(ly["ok"] is not True)
+    page.table(["run", "axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase",
+                "ok"], rows, highlight=bad)
+    if stability.get("scenarios"):
+        page.heading("Scenarios that leave the band: |S| and |e| against what the certified loop allows")
+        rows, bad = [], []
+
+        def opt(*k, fmt):
+            """A number, or "-" where it does not exist (a diverged run has none)."""
+            v = stability
+            for part in k[1:]:
+                v = v.get(part) if isinstance(v, dict) else None
+            return "-" if v is None else num(*k, fmt=fmt)
+        for sc, per in stability["scenarios"].items():
+            for a, e in per.items():
+                k = ("stability", "scenarios", sc, a)
+                b = e["band"]
+                rows.append([sc, a.upper(), opt(*k, "s_bound_um_per_s", fmt=".4g"), opt(*k, "max_s_um_per_s", fmt=".4g"),
+                             opt(*k, "n_outside_band", fmt="d"), opt(*k, "max_error_um", fmt=".3g"),
+                             opt(*k, "band", "n_judged", fmt="d"), opt(*k, "band", "s_over_allowed", fmt=".3f"),
+                             opt(*k, "band", "e_over_allowed", fmt=".3f"),
+                             "not judged" if b["ok"] is None else ("yes" if b["ok"] else "NO")])
+                bad.append(b["ok"] is not True)
+        page.table(["scenario", "axis", "|S| band (um/s)", "max |S| (um/s)", "samples outside", "max |e| (um)",
+                    "samples judged", "|S| / allowed", "|e| / allowed", "holds"], rows, highlight=bad)
+        page.text("; ".join(f"{sc}: {d}" for sc, d in stability.get("scenario_descriptions", {}).items())
+                  + ". The band check judges every sample after the transient starts (after one natural period): |S| and "
+                  "|e| must stay within the certified loop's predicted transient (its tail) plus the residual input's "
+                  "changes through the loop (the perturbation's rate, kappa times the stage's measured rate, the noise).",
+                  size=7.5)
+    layer = stability.get("boundary_layer", {})
+    page.text("V must not increase while |S| is outside the narrower of the boundary layer (one control period's reach "
+              "for sgn) and the certificate's quasi-sliding band. "
+              + " ".join(f"{a.upper()}: phi = {num('stability', 'boundary_layer', a, 'phi_um_per_s', fmt='.4g')} um/s, "
+                         f"phi / lambda = {num('stability', 'boundary_layer', a, 'phi_over_lambda_um', fmt='.4g')} um of "
+                         f"error ({b['source']})." for a, b in layer.items() if b.get("phi_over_lambda_um") is not None)
+              + " A run with nothing outside to judge is \"not judged\", which never counts as holding.", size=8.3)
 
 # ---------------------------------------------------------------- 7. Fig. 3
 def _coupling_page(ctx, page):
@@ -616,7 +662,8 @@ PAGES = (
     PageSpec("5. Designed gains beside the paper's Tables 1 and 2", _gains_page, 0.0),
     PageSpec("5. The paper's gains as written, on this stage", _paper_gains_page,
              lambda ctx: 0.5 if ("SMC+RBF paper gains", ctx.paper_gains_task) in ctx.runs else 0.0),
-    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the Lyapunov check", _stability_page, 0.0),
+    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the certificate", _stability_page, 0.0),
+    PageSpec("6. Stability: the Lyapunov and band checks on runs that leave the band", _stability_runs_page, 0.0),
     PageSpec("7. The effect of axis coupling (Fig. 3)", _coupling_page, 0.5),
     PageSpec("8. Experiment 4.1: SMC+RBF, x_d = 40 + 30 sin t with Y driven (Fig. 11)",
              _tracking("SMC+RBF", "sine_y_driven", "Y is driven open loop by V_y = 50 + 30 sin 10t while SMC+RBF "
