@@ -33,10 +33,6 @@ from pathlib import Path
 
 import pytest
 
-from piezodesign.threads import pin_blas_threads
-
-pin_blas_threads()  # run as a script (--record) too: the numbers depend on the BLAS thread count
-
 GOLDEN = Path(__file__).resolve().parent / "golden" / "paper_report_metrics.json"
 
 #: (dotted key prefix, relative tolerance, absolute tolerance); the first matching prefix wins
