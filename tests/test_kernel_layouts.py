@@ -85,17 +85,17 @@ def test_pack_then_unpack_by_name_gives_the_inputs(which):
 
 def test_a_layout_refuses_missing_unknown_and_misshapen_fields():
     layout = lay.pid_layouts((6, 8)).axis
-    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0, filter=[1.0, 0.0, 0.0, 0.0, 0.0])
+    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0, c1=0.0, c2=0.0, filter=[1.0, 0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ModelError, match="missing field 'b'"):
         layout.pack(**{k: v for k, v in good.items() if k != "b"})
     with pytest.raises(ModelError, match="unknown field 'kd'"):
         layout.pack(**good, kd=1.0)
     with pytest.raises(ModelError, match="'filter' needs 5 values, got 4"):
         layout.pack(**{**good, "filter": [1.0, 0.0, 0.0, 0.0]})
-    with pytest.raises(ModelError, match="'axis_x' needs 9 values, got 3"):
-        lay.pid_layouts((6, 8)).params.pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, axis_x=[1, 2, 3],
-                              axis_y=list(range(9)))
-    with pytest.raises(ModelError, match="expected 9 values"):
+    with pytest.raises(ModelError, match="'axis_x' needs 11 values, got 3"):
+        lay.pid_layouts((6, 8)).params.pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, travel_um=1,
+                                            axis_x=[1, 2, 3], axis_y=list(range(11)))
+    with pytest.raises(ModelError, match="expected 11 values"):
         layout.unpack(np.zeros(5))
     with pytest.raises(ModelError, match="starts at 2, expected 1"):
         lay.Layout("broken", [("a", 0, None), ("b", 2, None)])
@@ -164,7 +164,8 @@ def _smc(rng):
 def _pid():
     gx = PIDGains(kp=0.3, ki=400.0, kd=2e-4, tf_s=5e-5, name="PID_x")
     gy = PIDGains(kp=0.1, ki=900.0, name="PI_y")
-    return PID(_models(), 1e-4, (gx, gy), -20.0, 120.0, slew_V_per_s=2e4, anti_windup=True, name="PID test")
+    return PID(_models(), 1e-4, (gx, gy), -20.0, 120.0, slew_V_per_s=2e4, anti_windup=True, name="PID test",
+               coupling=((0.012, 0.008), (-0.01,)), travel_um=420.0)
 
 
 def _split(controller, p, s):
@@ -218,9 +219,11 @@ def test_the_pid_controller_packs_what_the_layout_names():
     own = layout.params.unpack(own_p)
     assert (own["v_min_V"], own["v_max_V"], own["anti_windup"]) == (-20.0, 120.0, 1.0)
     assert own["dv_max_V"] == 2e4 * 1e-4
-    for a, g in zip("xy", c.gains):
+    assert own["travel_um"] == 420.0
+    for a, g, cc in zip("xy", c.gains, ((0.012, 0.008), (-0.01, 0.0))):
         blk = layout.axis.unpack(own[f"axis_{a}"])
         assert (blk["kp"], blk["kiT"], blk["a"], blk["b"]) == discrete_coefficients(g, 1e-4)
+        assert (blk["c1"], blk["c2"]) == cc
     st = layout.state.unpack(own_s)
     assert st["started"] == 0.0 and not np.any(st["scratch_x"]) and not np.any(st["axis_y"])
 
@@ -267,6 +270,37 @@ def test_the_pid_kernel_reads_each_axis_gain_from_its_named_slot():
     _, log = _one_step(pid_step, p, s, (40.0, 60.0), ref, len(c.log_names))
     assert log[c.log_names.index("u_x_um")] == 41.0 + 0.25 * 1.0
     assert log[c.log_names.index("u_y_um")] == 58.0 + 2.0 * -2.0
+
+
+def test_the_pid_kernel_subtracts_the_coupling_of_the_other_axis_measured():
+    # P only, coupling x <- y: u_x = x_d - L (c1 s + c2 s^2), s = y_meas / L; y uncompensated
+    c = PID(_models(), 1e-4, (PIDGains(kp=0.25), PIDGains(kp=2.0)), -20.0, 120.0,
+            coupling=((0.02, 0.01), ()), travel_um=200.0)
+    p, s = c.setup((40.0, 60.0))
+    ref = [[41.0, 0.0, 0.0], [58.0, 0.0, 0.0]]
+    _, log = _one_step(pid_step, p, s, (40.0, 60.0), ref, len(c.log_names))
+    so = 60.0 / 200.0
+    assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - 200.0 * (0.02 * so + 0.01 * so * so) + 0.25,
+                                                             rel=1e-14)
+    assert log[c.log_names.index("u_y_um")] == 58.0 + 2.0 * -2.0
+
+
+def test_a_pid_artefact_written_before_the_coupling_compensation_loads_without_it(tmp_path):
+    import json
+    from piezodesign.io.artefacts import HASH_KEY, content_hash
+    path = tmp_path / "old.json"
+    save_controller(_pid(), path)
+    d = json.loads(path.read_text())
+    for k in ("coupling", "travel_um", HASH_KEY):
+        d.pop(k)
+    d[HASH_KEY] = content_hash(d)
+    path.write_text(json.dumps(d))
+    old = load_controller(path)
+    assert old.coupling is None and old.travel_um is None
+    own = lay.pid_layouts([mm.initial_state(0.0).size for mm in old.models]).params
+    p, _ = old.setup((40.0, 70.0))
+    blk = own.unpack(_split(old, p, _)[0])
+    assert blk["travel_um"] == 1.0 and blk["axis_x"][lay.PID_C1] == 0.0 and blk["axis_y"][lay.PID_C2] == 0.0
 
 
 # ---------------------------------------------------------------- the artefact loader

@@ -183,3 +183,39 @@ def test_derivative_filter_reduces_voltage_activity_under_noise():
         r = simulate(stage, PID.for_stage(stage, _models(stage), g), step_reference((30.0, 30.0)), 0.2)
         tv[key] = np.abs(np.diff(r.v_cmd_V[:, 0])).sum()
     assert tv["filtered"] < 0.7 * tv["raw"]
+
+
+# ---------------------------------------------------------------- coupling feedforward
+def test_coupling_compensation_cancels_the_coupling_of_the_other_axis():
+    """Feedforward only (no feedback gains) on a stage whose one effect is the axes coupling:
+    compensated with the coupling's coefficients, each axis settles at its reference; without,
+    it settles off by the coupling ``C_i(x_j)`` (and a wrong-signed compensation doubles it)."""
+    stage = _keep("coupling")
+    ref = step_reference((30.0, 60.0), t_step_s=0.0)
+    zero = PIDGains(name="none")
+    tail = slice(-500, None)
+
+    def settled(coupling):
+        c = PID.for_stage(stage, _models(stage), zero, coupling=coupling)
+        return np.mean(simulate(stage, c, ref, 0.3).error_um[tail], axis=0)
+
+    off = settled(None)
+    on = settled(stage.coupling)
+    flipped = settled(tuple(tuple(-a for a in row) for row in stage.coupling))
+    expected = stage.rest_positions((30.0, 60.0)) - (30.0, 60.0)   # x = u + C(y), y = u + C(x)
+    assert np.all(expected > 0.3)
+    np.testing.assert_allclose(np.abs(off), expected, rtol=1e-3)
+    assert np.all((np.abs(flipped) > 1.9 * expected) & (np.abs(flipped) < 2.1 * expected))
+    assert np.all(np.abs(on) < 1e-6 * expected)
+
+
+def test_coupling_compensation_rejects_bad_coefficients():
+    m = (HYST, HYST)
+    with pytest.raises(ConfigError, match="travel_um is required"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,), (0.01,)))
+    with pytest.raises(ConfigError, match=r"coupling\[1\] has 3 coefficients"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,), (0.01, 0.0, 0.1)), travel_um=100.0)
+    with pytest.raises(ConfigError, match=r"coupling\[0\]\[1\]"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01, np.nan), ()), travel_um=100.0)
+    with pytest.raises(ConfigError, match="one row per axis"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,),), travel_um=100.0)

@@ -1,4 +1,4 @@
-"""PD and PI comparator controllers with inverse-hysteresis feedforward (Fig. 15).
+"""PD and PI comparator controllers with inverse-hysteresis and coupling feedforward (Fig. 15).
 
 Naming: in this project "PI" is only ever the Proportional–Integral *controller*; the
 Prandtl–Ishlinskii model is called *hysteresis* (the paper uses "PI" for both).
@@ -7,11 +7,15 @@ Per axis the controller computes the compensated command (um) and turns it into 
 voltage through the inverse hysteresis model::
 
     e_k = x_d,k - y_k                                   (um)
-    u_k = x_d,k + kp e_k + I_k + D_k                    (feedforward of x_d plus C(z) e)
+    u_k = x_d,k - C_i(y_j,k) + kp e_k + I_k + D_k       (feedforward plus C(z) e)
     v_k = clip(H^{-1}(u_k), v_min_V, v_max_V)           (V)
 
-so that, with an exact inverse, the plant seen by the feedback is Eq. (10),
-``G(s) = w^2 / (s^2 + 2 zeta w s + w^2)`` from ``u`` to the position.
+so that, with an exact inverse and coupling model, the plant seen by the feedback is
+Eq. (10), ``G(s) = w^2 / (s^2 + 2 zeta w s + w^2)`` from ``u`` to the position.  The
+feedforward is the one SMC+RBF's model-based ``G`` carries: the inverse hysteresis and
+the identified axes coupling ``C_i(x_j) = L (c1 s + c2 s^2)``, ``s = x_j / L``, of the
+other axis' *measured* position (its reference need not exist: in the paper's first task
+the other axis is driven by a voltage); none by default.
 
 Discretisation: **backward Euler** for both dynamic terms of
 ``C(s) = kp + ki/s + kd s/(tf_s s + 1)``:
@@ -183,19 +187,26 @@ class PID(Controller):
         Clamp the integrator while the voltage saturates (default on).
     name : str, optional
         Default ``"<kind> + inverse feedforward"``.
+    coupling : ((float, ...), (float, ...)) or None, optional
+        The identified coupling ``a_1, a_2`` of each axis (x, y), as
+        :func:`~piezodesign.study.experiments.identify_coupling_on_stage` returns them (at
+        most two coefficients; missing ones are 0); None (default): no coupling compensation.
+    travel_um : float, optional
+        The coupling's length scale ``L`` (um); required with ``coupling``.
 
     Raises
     ------
     ConfigError
         For gains that are not :class:`PIDGains`, a range with ``v_min_V >= v_max_V``, a
-        non-positive slew-rate limit, or a bad control period.
+        non-positive slew-rate limit, a bad control period, or a coupling that is not two
+        rows of at most two finite numbers with a positive travel.
     """
 
     kernel = staticmethod(pid_step)
     log_names = ("err_x_um", "err_y_um", "int_x_um", "int_y_um", "u_x_um", "u_y_um")
 
     def __init__(self, models, dt_s, gains, v_min_V, v_max_V, *, slew_V_per_s=None,
-                 anti_windup=True, name=None):
+                 anti_windup=True, name=None, coupling=None, travel_um=None):
         super().__init__(models, dt_s)
         if isinstance(gains, PIDGains):
             gains = (gains, gains)
@@ -218,6 +229,7 @@ class PID(Controller):
             kinds = {g.kind for g in gains}
             name = f"{'/'.join(sorted(kinds))} + inverse feedforward"
         self.name = str(name)
+        self.coupling, self.travel_um = _coupling(coupling, travel_um)
 
     @classmethod
     def for_stage(cls, stage, models, gains, **kw):
@@ -232,13 +244,16 @@ class PID(Controller):
         gains : PIDGains or (PIDGains, PIDGains)
             One set for both axes, or one per axis.
         **kw
-            Further keyword arguments of :class:`PID` (``slew_V_per_s`` defaults to the stage's).
+            Further keyword arguments of :class:`PID` (``slew_V_per_s`` defaults to the stage's,
+            ``travel_um`` to the stage's when ``coupling`` is given).
 
         Returns
         -------
         PID
         """
         kw.setdefault("slew_V_per_s", stage.slew_V_per_s)
+        if kw.get("coupling") is not None:
+            kw.setdefault("travel_um", stage.travel_um)
         return cls(models, stage.control_period_s, gains, stage.v_min_V, stage.v_max_V, **kw)
 
     def _own(self):
@@ -246,8 +261,38 @@ class PID(Controller):
         layout = pid_layouts([m.initial_state(0.0).size for m in self.models])
         p = layout.params.pack(
             v_min_V=self.v_min_V, v_max_V=self.v_max_V, anti_windup=1.0 if self.anti_windup else 0.0,
-            dv_max_V=dv, **{f"axis_{a}": layout.axis.pack(
-                filter=filter_coefficients(g.resonance_filter, self.dt_s),
+            dv_max_V=dv, travel_um=1.0 if self.travel_um is None else self.travel_um,
+            **{f"axis_{a}": layout.axis.pack(
+                filter=filter_coefficients(g.resonance_filter, self.dt_s), c1=c[0], c2=c[1],
                 **dict(zip(("kp", "kiT", "a", "b"), discrete_coefficients(g, self.dt_s))))
-                for a, g in zip("xy", self.gains)})
+                for a, g, c in zip("xy", self.gains, self._coefficients())})
         return p, np.zeros(layout.state.size)
+
+    def _coefficients(self):
+        """``(c1, c2)`` per axis; zeros without coupling compensation."""
+        if self.coupling is None:
+            return ((0.0, 0.0), (0.0, 0.0))
+        return tuple(tuple(row) + (0.0,) * (2 - len(row)) for row in self.coupling)
+
+
+def _coupling(coupling, travel_um):
+    """The checked coupling rows and travel (both None without compensation)."""
+    if coupling is None:
+        if travel_um is not None:
+            number("PID.travel_um", travel_um, positive=True)
+        return None, None if travel_um is None else float(travel_um)
+    try:
+        rows = [list(r) for r in coupling]
+    except TypeError:
+        raise ConfigError(f"PID.coupling must be two rows (x, y) of coefficients, got {coupling!r}") from None
+    if len(rows) != 2:
+        raise ConfigError(f"PID.coupling must have one row per axis (2), got {len(rows)}")
+    out = []
+    for i, row in enumerate(rows):
+        if len(row) > 2:
+            raise ConfigError(f"PID.coupling[{i}] has {len(row)} coefficients; the compensation takes at"
+                              f" most 2 (a_1, a_2)")
+        out.append(tuple(number(f"PID.coupling[{i}][{p}]", c) for p, c in enumerate(row)))
+    if travel_um is None:
+        raise ConfigError("PID.travel_um is required with a coupling (its length scale L)")
+    return tuple(out), number("PID.travel_um", travel_um, positive=True)

@@ -133,7 +133,9 @@ def controller_to_dict(controller):
         d = {**base, "kind": "pid", "gains": [g.to_dict() for g in controller.gains],
                 "v_min_V": controller.v_min_V, "v_max_V": controller.v_max_V,
                 "slew_V_per_s": None if not np.isfinite(controller.slew_V_per_s) else controller.slew_V_per_s,
-                "anti_windup": controller.anti_windup}
+                "anti_windup": controller.anti_windup,
+                "coupling": None if controller.coupling is None else [list(r) for r in controller.coupling],
+                "travel_um": controller.travel_um}
     else:
         raise ConfigError(f"cannot describe a {type(controller).__name__} as an artefact")
     d = json.loads(dumps_json(d))   # plain values, as a reader sees them
@@ -180,15 +182,19 @@ def controller_from_dict(d, source="<artefact>"):
            "pid": ("gains", "v_min_V", "v_max_V", "slew_V_per_s", "anti_windup")}
     if kind not in own:
         raise ConfigError(f"{source}: kind must be 'smc' or 'pid', got {kind!r}")
-    _keys(d, common + own[kind], source)
+    # written before the comparators compensated the coupling: none
+    optional = {"pid": {"coupling": None, "travel_um": None}}.get(kind, {})
+    _keys({**optional, **d}, common + own[kind] + tuple(optional), source)
     check_artefact(d, source)
+    d = {**optional, **d}
     try:
         models = tuple(PrandtlIshlinskii.from_dict(m, f"{source}: models[{i}]")
                        for i, m in enumerate(d["models"]))
         if kind == "pid":
             gains = tuple(PIDGains(**g) for g in d["gains"])
             return PID(models, d["dt_s"], gains, d["v_min_V"], d["v_max_V"],
-                       slew_V_per_s=d["slew_V_per_s"], anti_windup=d["anti_windup"], name=d["name"])
+                       slew_V_per_s=d["slew_V_per_s"], anti_windup=d["anti_windup"], name=d["name"],
+                       coupling=d["coupling"], travel_um=d["travel_um"])
         gains = []
         for i, g in enumerate(d["gains"]):
             _keys(g, _SMC_FIELDS + ("nets",), f"{source}: gains[{i}]")

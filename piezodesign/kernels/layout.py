@@ -33,8 +33,8 @@ sliding-mode own part
     an axis holding last position, velocity estimate, started flag, the weights
     ``(4 (L + 1))`` and the resonance filter's state (4).
 PD/PI own part
-    ``[v_min, v_max, anti_windup, dv_max, axis x, axis y]``, an axis ``[kp, ki T, a, b,
-    filter (5)]``; its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``,
+    ``[v_min, v_max, anti_windup, dv_max, travel, axis x, axis y]``, an axis ``[kp, ki T, a, b,
+    c1, c2, filter (5)]`` (``c1, c2``: the identified coupling the feedforward compensates); its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``,
     an axis ``[I, D, e_prev, v_prev, filter state (4)]``.
 resonance filter
     ``[b0, b1, b2, a1, a2]`` (the identity is ``[1, 0, 0, 0, 0]``); its state ``[x1, x2, y1, y2]``.
@@ -273,13 +273,16 @@ PID_V_MIN = 0         # amplifier range (V)
 PID_V_MAX = 1
 PID_ANTI_WINDUP = 2   # 1: clamp the integrator while the voltage saturates
 PID_DV_MAX = 3        # largest voltage change per period (V)
-PID_AXES = 4          # the block of axis x starts here; the block of axis y follows
+PID_TRAVEL = 4        # travel (um), the coupling's length scale
+PID_AXES = 5          # the block of axis x starts here; the block of axis y follows
 PID_KP = 0            # relative to an axis block: kp
 PID_KIT = 1           # ki T
 PID_A = 2             # derivative filter pole a
 PID_B = 3             # derivative gain b
-PID_FILTER = 4        # the resonance filter's coefficients (FILT_SIZE), on the error
-PID_AXIS_SIZE = 4 + FILT_SIZE
+PID_C1 = 4            # coupling compensation: C(x_j) = travel (c1 s + c2 s^2), s = x_j / travel
+PID_C2 = 5
+PID_FILTER = 6        # the resonance filter's coefficients (FILT_SIZE), on the error
+PID_AXIS_SIZE = 6 + FILT_SIZE
 PID_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
 PID_S_INTEGRAL = 0    # relative to an axis' state: integrator I (um)
 PID_S_DERIVATIVE = 1  # filtered derivative D (um)
@@ -559,10 +562,12 @@ def pid_layouts(state_sizes):
     return AxisLayouts(
         Layout("PD/PI parameters", [
             ("v_min_V", PID_V_MIN, None), ("v_max_V", PID_V_MAX, None),
-            ("anti_windup", PID_ANTI_WINDUP, None), ("dv_max_V", PID_DV_MAX, None)]
+            ("anti_windup", PID_ANTI_WINDUP, None), ("dv_max_V", PID_DV_MAX, None),
+            ("travel_um", PID_TRAVEL, None)]
             + _two_axes(PID_AXES, PID_AXIS_SIZE)),
         Layout("PD/PI axis parameters", [("kp", PID_KP, None), ("kiT", PID_KIT, None),
                                          ("a", PID_A, None), ("b", PID_B, None),
+                                         ("c1", PID_C1, None), ("c2", PID_C2, None),
                                          ("filter", PID_FILTER, FILT_SIZE)]),
         Layout("PD/PI state", _two_axes(PID_S_AXES, PID_S_AXIS_SIZE) + [
             ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_sizes[0]),

@@ -1,4 +1,4 @@
-"""The PD/PI/PID step kernel with inverse-hysteresis feedforward; the law and its
+"""The PD/PI/PID step kernel with inverse-hysteresis and coupling feedforward; the law and its
 discretisation are described in :mod:`piezodesign.controllers.pid`, the parameter layout
 in :mod:`piezodesign.kernels.layout`."""
 
@@ -9,9 +9,9 @@ from numba import njit
 from piezodesign.kernels.controller import hysteresis_views
 from piezodesign.kernels.hysteresis import hyst_inverse_step, hyst_step
 from piezodesign.kernels.layout import (
-    CTRL_DT, CTRL_OWN, PID_A, PID_ANTI_WINDUP, PID_AXES, PID_AXIS_SIZE, PID_B, PID_DV_MAX, PID_KIT,
-    PID_KP, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_DERIVATIVE, PID_S_ERROR, PID_S_INTEGRAL,
-    PID_S_SCRATCH, PID_S_STARTED, PID_S_VOLTAGE, PID_V_MAX, PID_V_MIN,
+    CTRL_DT, CTRL_OWN, PID_A, PID_ANTI_WINDUP, PID_AXES, PID_AXIS_SIZE, PID_B, PID_C1, PID_C2,
+    PID_DV_MAX, PID_KIT, PID_KP, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_DERIVATIVE, PID_S_ERROR, PID_S_INTEGRAL,
+    PID_S_SCRATCH, PID_S_STARTED, PID_S_VOLTAGE, PID_TRAVEL, PID_V_MAX, PID_V_MIN,
 )
 from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.layout import PID_FILTER, PID_S_FILTER
@@ -20,7 +20,7 @@ __all__ = ["pid_step"]
 
 
 @njit(cache=True)
-def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, dv_max):
+def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, y_other, travel, dt, v_lo, v_hi, aw, dv_max):
     """One axis (gains at ``p[pb:]``, state at ``s[sb:]``): returns ``(v, e, I, u)``, updates the state."""
     kp = p[pb + PID_KP]
     kiT = p[pb + PID_KIT]
@@ -36,7 +36,9 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, 
         v_hi = min(v_hi, s[sb + PID_S_VOLTAGE] + dv_max)
     d = a * s[sb + PID_S_DERIVATIVE] + b * (e - s[sb + PID_S_ERROR])
     i_new = s[sb + PID_S_INTEGRAL] + kiT * e
-    u = ref + kp * e + i_new + d
+    # the feedforward: the reference less the identified coupling of the other axis, C_i(x_j)
+    xo = y_other / travel
+    u = ref - travel * (p[pb + PID_C1] * xo + p[pb + PID_C2] * xo * xo) + kp * e + i_new + d
     m = hs.shape[0]
     for j in range(m):
         scratch[j] = hs[j]
@@ -59,13 +61,13 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, dt, v_lo, v_hi, aw, 
 
 @njit(cache=True)
 def pid_step(p, s, t, y_meas, ref, v_out, log):
-    """PD/PI/PID feedback plus inverse-hysteresis feedforward, both axes, one period.
+    """PD/PI/PID feedback plus inverse-hysteresis and coupling feedforward, both axes, one period.
 
     Parameters
     ----------
     p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels` (only the reference position is
-        used); the own parts of ``p`` and ``s`` as :func:`piezodesign.kernels.layout.pid_layouts`
+        used; the other axis' measured position feeds the coupling compensation); the own parts of ``p`` and ``s`` as :func:`piezodesign.kernels.layout.pid_layouts`
         lays them out.  ``log`` (6,) receives the error, the integrator and the compensated
         command (um), per axis.
     """
@@ -76,6 +78,7 @@ def pid_step(p, s, t, y_meas, ref, v_out, log):
     v_hi = p[own + PID_V_MAX]
     aw = p[own + PID_ANTI_WINDUP] != 0.0
     dv_max = p[own + PID_DV_MAX]
+    travel = p[own + PID_TRAVEL]
     pb = own + PID_AXES
     first = s[so + PID_S_STARTED] == 0.0
     m0 = hs0.shape[0]
@@ -84,9 +87,9 @@ def pid_step(p, s, t, y_meas, ref, v_out, log):
     sc1 = s[so + PID_S_SCRATCH + m0:so + PID_S_SCRATCH + m0 + m1]
     sb = so + PID_S_AXES
     v0, e0, i0, u0 = _pid_axis(hp0, hs0, sc0, p, pb, s, sb, first,
-                               ref[0, 0], y_meas[0], dt, v_lo, v_hi, aw, dv_max)
+                               ref[0, 0], y_meas[0], y_meas[1], travel, dt, v_lo, v_hi, aw, dv_max)
     v1, e1, i1, u1 = _pid_axis(hp1, hs1, sc1, p, pb + PID_AXIS_SIZE, s, sb + PID_S_AXIS_SIZE, first,
-                               ref[1, 0], y_meas[1], dt, v_lo, v_hi, aw, dv_max)
+                               ref[1, 0], y_meas[1], y_meas[0], travel, dt, v_lo, v_hi, aw, dv_max)
     s[so + PID_S_STARTED] = 1.0
     v_out[0] = v0
     v_out[1] = v1

@@ -111,14 +111,16 @@ def smc_rbf_paper_gains(study):
                                  "SMC+RBF paper gains", lyapunov_mass_s2=_lyapunov_mass(study))
 
 
-def _tuned_pid(study, label):
-    """The study's tuned PD or PI (``label``) with inverse feedforward, both axes."""
+def _tuned_pid(study, label, coupling=True):
+    """The study's tuned PD or PI (``label``) with the feedforward SMC+RBF gets (inverse
+    hysteresis and the identified coupling; ``coupling=False``: inverse hysteresis only), both axes."""
     gains = tuple(getattr(a, label.lower()).gains for a in study.axes)
-    return PID.for_stage(study.stage, study.models, gains, name=label)
+    comp = tuple(tuple(a.coupling) for a in study.axes) if coupling else None
+    return PID.for_stage(study.stage, study.models, gains, name=label, coupling=comp)
 
 
 def pd(study):
-    """PD with inverse feedforward (the paper's comparator), the largest ``kp``
+    """PD with inverse-hysteresis and coupling feedforward (the paper's comparator), the largest ``kp``
     (:func:`~piezodesign.controllers.tuning.best_pd`) meeting the design's margins and
     sensitivity peak at every corner of its uncertainty set.
 
@@ -134,7 +136,7 @@ def pd(study):
 
 
 def pi(study):
-    """PI with inverse feedforward, the largest ``ki``
+    """PI with inverse-hysteresis and coupling feedforward, the largest ``ki``
     (:func:`~piezodesign.controllers.tuning.tune_pi`) meeting the same margins, sensitivity
     peak and set as the PD.
 
