@@ -22,6 +22,7 @@ import piezodesign.kernels as kernels_package
 from piezodesign.controllers.base import InverseFeedforward
 from piezodesign.controllers.pid import PID, PIDGains, discrete_coefficients
 from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.controllers.resonance import ResonanceFilter
 from piezodesign.controllers.smc import SMCGains, SlidingModeController
 from piezodesign.errors import ModelError
 from piezodesign.hysteresis.model import PrandtlIshlinskii
@@ -85,17 +86,18 @@ def test_pack_then_unpack_by_name_gives_the_inputs(which):
 
 def test_a_layout_refuses_missing_unknown_and_misshapen_fields():
     layout = lay.pid_layouts((6, 8)).axis
-    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0, c1=0.0, c2=0.0, filter=[1.0, 0.0, 0.0, 0.0, 0.0])
+    good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0, c1=0.0, c2=0.0, filter=[1.0, 0.0, 0.0, 0.0, 0.0],
+                coupling_filter=[1.0, 0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ModelError, match="missing field 'b'"):
         layout.pack(**{k: v for k, v in good.items() if k != "b"})
     with pytest.raises(ModelError, match="unknown field 'kd'"):
         layout.pack(**good, kd=1.0)
     with pytest.raises(ModelError, match="'filter' needs 5 values, got 4"):
         layout.pack(**{**good, "filter": [1.0, 0.0, 0.0, 0.0]})
-    with pytest.raises(ModelError, match="'axis_x' needs 11 values, got 3"):
+    with pytest.raises(ModelError, match="'axis_x' needs 16 values, got 3"):
         lay.pid_layouts((6, 8)).params.pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, travel_um=1,
-                                            axis_x=[1, 2, 3], axis_y=list(range(11)))
-    with pytest.raises(ModelError, match="expected 11 values"):
+                                            axis_x=[1, 2, 3], axis_y=list(range(16)))
+    with pytest.raises(ModelError, match="expected 16 values"):
         layout.unpack(np.zeros(5))
     with pytest.raises(ModelError, match="starts at 2, expected 1"):
         lay.Layout("broken", [("a", 0, None), ("b", 2, None)])
@@ -165,7 +167,8 @@ def _pid():
     gx = PIDGains(kp=0.3, ki=400.0, kd=2e-4, tf_s=5e-5, name="PID_x")
     gy = PIDGains(kp=0.1, ki=900.0, name="PI_y")
     return PID(_models(), 1e-4, (gx, gy), -20.0, 120.0, slew_V_per_s=2e4, anti_windup=True, name="PID test",
-               coupling=((0.012, 0.008), (-0.01,)), travel_um=420.0)
+               coupling=((0.012, 0.008), (-0.01,)), travel_um=420.0,
+               coupling_filter=ResonanceFilter("lowpass", 120.0))
 
 
 def _split(controller, p, s):
@@ -224,6 +227,7 @@ def test_the_pid_controller_packs_what_the_layout_names():
         blk = layout.axis.unpack(own[f"axis_{a}"])
         assert (blk["kp"], blk["kiT"], blk["a"], blk["b"]) == discrete_coefficients(g, 1e-4)
         assert (blk["c1"], blk["c2"]) == cc
+        assert tuple(blk["coupling_filter"]) == ResonanceFilter("lowpass", 120.0).coefficients(1e-4)
     st = layout.state.unpack(own_s)
     assert st["started"] == 0.0 and not np.any(st["scratch_x"]) and not np.any(st["axis_y"])
 
@@ -291,16 +295,18 @@ def test_a_pid_artefact_written_before_the_coupling_compensation_loads_without_i
     path = tmp_path / "old.json"
     save_controller(_pid(), path)
     d = json.loads(path.read_text())
-    for k in ("coupling", "travel_um", HASH_KEY):
+    for k in ("coupling", "travel_um", "coupling_filter", HASH_KEY):
         d.pop(k)
     d[HASH_KEY] = content_hash(d)
     path.write_text(json.dumps(d))
     old = load_controller(path)
-    assert old.coupling is None and old.travel_um is None
+    assert old.coupling is None and old.travel_um is None and old.coupling_filter is None
     own = lay.pid_layouts([mm.initial_state(0.0).size for mm in old.models]).params
     p, _ = old.setup((40.0, 70.0))
     blk = own.unpack(_split(old, p, _)[0])
     assert blk["travel_um"] == 1.0 and blk["axis_x"][lay.PID_C1] == 0.0 and blk["axis_y"][lay.PID_C2] == 0.0
+    f = lay.PID_COUPLING_FILTER
+    assert tuple(blk["axis_x"][f:f + lay.FILT_SIZE]) == (1.0, 0.0, 0.0, 0.0, 0.0)
 
 
 # ---------------------------------------------------------------- the artefact loader

@@ -110,3 +110,15 @@ def test_summary_counts_every_verdict():
     assert [s["id"] for s in statements] == ["network", "identification_dbo"]
     assert set(claims.VERDICTS) == {True, False, None}
     assert [claims.VERDICTS[v].short for v in (True, False, None)] == ["agrees ", "differs", "n/j    "]
+
+
+# ---------------------------------------------------------------- Fig. 18: the comparison, whichever way it falls
+def test_proposed_best_states_the_closest_rival_whichever_way_it_falls():
+    s = claims.judge(claims.proposed_best, _metrics({"SMC+RBF": 0.040, "PD": 2.2, "PI": 0.041}))
+    assert s["agrees"] is True
+    assert "1 of 1 task axes" in s["finding"] and "the closest other is PI on sine_y_driven (X), at 1.02 times" in s[
+        "finding"]
+    s = claims.judge(claims.proposed_best, _metrics({"SMC+RBF": 0.040, "PD": 2.2, "PI": 0.020}))
+    assert s["agrees"] is False
+    assert "0 of 1 task axes; best elsewhere: PI on sine_y_driven (X)" in s["finding"]
+    assert "the closest other is PI on sine_y_driven (X), at 0.5 times SMC+RBF's RMS" in s["finding"]

@@ -141,3 +141,18 @@ def test_a_filter_round_trips_through_the_artefacts(tmp_path):
     np.testing.assert_array_equal(p0, p1)
     with pytest.raises(ConfigError, match="kind"):
         ResonanceFilter("bandpass", 100.0)
+
+
+def test_the_coupling_filter_sits_below_the_lowest_resonance_of_every_axis():
+    from piezodesign.controllers.resonance import COUPLING_FILTER_FRACTION, coupling_filter
+    cx = corner_axes(W, 0.05, 1.05, 1, UncertaintySet())
+    cy = corner_axes(0.8 * W, 0.05, 1.05, 1, UncertaintySet())
+    F = coupling_filter(cx + cy)
+    f_low = min(c.w_rad_s for c in cx + cy) / 2 / np.pi
+    assert F.kind == "lowpass" and F.freq_Hz == pytest.approx(COUPLING_FILTER_FRACTION * f_low, rel=1e-12)
+    assert f_low < min(c.w_rad_s for c in cx) / 2 / np.pi   # the slower axis sets it
+    assert coupling_filter(cx, 0.2).freq_Hz == pytest.approx(0.2 * min(c.w_rad_s for c in cx) / 2 / np.pi)
+    with pytest.raises(ConfigError, match="fraction must be below 1"):
+        coupling_filter(cx, 1.0)
+    with pytest.raises(ConfigError, match="at least one corner"):
+        coupling_filter([])

@@ -5,17 +5,27 @@ on the default stage (identification included) and run, unchanged, on stages per
 the corners of :class:`~piezodesign.stage.uncertainty.UncertaintySet` (resonance ±30 %,
 damping down to 0.01, moving mass ±50 %, hysteresis gain ±20 %, one more sample of delay)
 in the nonlinear simulation.  SMC+RBF and PI must stay within 2x their nominal RMS; no run
-of any controller may diverge (a diverging run fails, it is not a table entry).  The PD
-(the paper's comparator) is held to not diverging only: its largest gain meeting the
-margins over the set is about 0.01, so its error is the feedforward's, which scales with
-the hysteresis gain error (about 5x its nominal at a -20 % corner).
+of any controller may diverge (a diverging run fails, it is not a table entry).
+
+The PD (the paper's comparator) is held to 2x against its run on the nominal stage with the
+corner's hysteresis gain (every other figure nominal), not against the nominal stage itself:
+a PD has no integral action, so its error is the feedforward's error times
+``1/(1 + kp g)``, and a hysteresis gain ``g`` = 0.8 or 1.2 adds ``(1 - g) x_d`` to that
+error (0.2 x 45 um RMS of the circle's reference), which no PD gain takes out: the ratio to
+nominal is set by the gain error alone.  Measured on the default stage with the coupling
+compensated (the PD's margins over the set cap ``kp`` near 0.009): 3.5x (sine), 4.2x
+(circle) at the gain-1.2 corners, identical to four digits at all 16 of them; a P with a
+second-order low-pass on its error at 0.15 or 0.05 times the lowest resonance of the set
+reaches ``kp`` 0.86 or 3.9 at every corner (Ms <= 2), cuts the nominal RMS from 2.5 to 1.4 or
+0.54 um (circle X), and still shows 3.8x.  What the PD's loop must do is hold against
+the rest of the set (resonance, damping, mass, delay), and that is what is tested.
 
 Which runs, to stay near a minute on two cores:
 
 * every one of the 32 corners on a short task: the first three seconds of the circle (from
   rest), measured after the first second, against the nominal's same window;
-* the circle task at full length (three periods, the first not measured) for SMC+RBF and
-  PI on the corners hardest for the loops: the lowest and the highest resonance, each least
+* the circle task at full length (three periods, the first not measured) for every
+  controller on the corners hardest for the loops: the lowest and the highest resonance, each least
   damped, with the larger hysteresis gain and the extra delay, and the lowest resonance
   with the smaller gain and no extra delay (where an adapted coupling sub-network made
   SMC+RBF diverge: :func:`~piezodesign.controllers.smc_design.design_smc` ``adapt_coupling``).
@@ -26,7 +36,7 @@ import pytest
 
 from piezodesign.stage.plant import p615_like
 from piezodesign.stage.simulate import circle, simulate
-from piezodesign.stage.uncertainty import UncertaintySet
+from piezodesign.stage.uncertainty import Perturbation, UncertaintySet
 from piezodesign.study.experiments import TASKS, controllers_of, design_study
 
 LABELS = ("SMC+RBF", "PD", "PI")
@@ -49,6 +59,18 @@ def _rms(stage, study, label, duration_s, settle_s):
     m = res.metrics(settle_s)
     assert np.all(np.isfinite(res.v_applied_V)), f"{label}: non-finite command"
     return np.array([v["rms_um"] for v in m.values()]), float(np.max(np.abs(np.diff(res.v_applied_V, axis=0))))
+
+
+def _nominal_rms(stage, study, label, corner, nominal, duration_s, settle_s, cache):
+    """What a corner's RMS is held against: the nominal run; for the PD, its run on the nominal
+    stage with the corner's hysteresis gain (see the module docstring)."""
+    if label != "PD":
+        return nominal[label]
+    g = corner.hysteresis_gain_factor
+    if g not in cache:
+        st = Perturbation(hysteresis_gain_factor=g, label=f"gain {g:g}").apply(stage)
+        cache[g] = _rms(st, study, label, duration_s, settle_s)[0]
+    return cache[g]
 
 
 def _hard_corners():
@@ -77,19 +99,21 @@ def test_the_hard_corners_are_picked():
 
 
 @pytest.mark.slow
-def test_smc_rbf_and_pi_hold_on_the_hard_corners_circle_full_length(designed):
+def test_every_controller_holds_on_the_hard_corners_circle_full_length(designed):
     stage, study = designed
     task = TASKS["circle"]
-    nominal = {lab: _rms(stage, study, lab, task.duration_s, task.settle_s)[0] for lab in ("SMC+RBF", "PI")}
-    worst = {}
+    nominal = {lab: _rms(stage, study, lab, task.duration_s, task.settle_s)[0] for lab in LABELS}
+    worst, same_gain = {}, {}
     for corner in _hard_corners():
         st = corner.apply(stage)
-        for lab in ("SMC+RBF", "PI"):
+        for lab in LABELS:
             rms, _ = _rms(st, study, lab, task.duration_s, task.settle_s)
-            ratio = float(np.max(rms / nominal[lab]))
+            ref = _nominal_rms(stage, study, lab, corner, nominal, task.duration_s, task.settle_s, same_gain)
+            ratio = float(np.max(rms / ref))
             worst[lab] = max(worst.get(lab, 0.0), ratio)
+            assert np.max(rms) < BOUNDED * 60.0, f"{lab} diverges on {corner.label}: RMS {rms} um"
             assert ratio <= RATIO, (f"{lab} on {corner.label} ({corner.to_dict()}): RMS {rms} um,"
-                                    f" {ratio:.2f}x its nominal {nominal[lab]} um")
+                                    f" {ratio:.2f}x its nominal {ref} um")
     print("worst corner RMS ratio, circle:", worst)
 
 
@@ -97,15 +121,16 @@ def test_smc_rbf_and_pi_hold_on_the_hard_corners_circle_full_length(designed):
 def test_every_controller_holds_on_every_corner_short_run(designed):
     stage, study = designed
     nominal = {lab: _rms(stage, study, lab, 3.0, 1.0)[0] for lab in LABELS}
-    worst = {}
+    worst, same_gain = {}, {}
     for corner in UncertaintySet().corners()[1:]:
         st = corner.apply(stage)
         for lab in LABELS:
             rms, _ = _rms(st, study, lab, 3.0, 1.0)
-            ratio = float(np.max(rms / nominal[lab]))
+            ref = _nominal_rms(stage, study, lab, corner, nominal, 3.0, 1.0, same_gain)
+            ratio = float(np.max(rms / ref))
             worst[lab] = max(worst.get(lab, 0.0), ratio)
             assert np.max(rms) < BOUNDED * 60.0, f"{lab} diverges on {corner.label}: RMS {rms} um"
-            if lab != "PD":
-                assert ratio <= RATIO, (f"{lab} on {corner.label} ({corner.to_dict()}): RMS {rms} um,"
-                                        f" {ratio:.2f}x its nominal {nominal[lab]} um")
-    print("worst corner RMS ratio, 3 s:", worst)
+            assert ratio <= RATIO, (f"{lab} on {corner.label} ({corner.to_dict()}): RMS {rms} um,"
+                                    f" {ratio:.2f}x its nominal {ref} um")
+    print("worst corner RMS ratio, 3 s:", worst,
+          "; PD against the nominal stage itself:", {g: float(np.max(r / nominal["PD"])) for g, r in same_gain.items()})

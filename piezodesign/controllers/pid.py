@@ -15,7 +15,11 @@ Eq. (10), ``G(s) = w^2 / (s^2 + 2 zeta w s + w^2)`` from ``u`` to the position. 
 feedforward is the one SMC+RBF's model-based ``G`` carries: the inverse hysteresis and
 the identified axes coupling ``C_i(x_j) = L (c1 s + c2 s^2)``, ``s = x_j / L``, of the
 other axis' *measured* position (its reference need not exist: in the paper's first task
-the other axis is driven by a voltage); none by default.
+the other axis is driven by a voltage); none by default.  That position is read through an
+optional low-pass (``coupling_filter``, below the lowest resonance of the uncertainty set):
+compensating a measurement one or two periods old closes a loop x -> y -> x through both
+axes' resonances, which a PD tuned to Ms = 2 at the resonance lets oscillate at the slew
+limit on the least damped, fastest corner.
 
 Discretisation: **backward Euler** for both dynamic terms of
 ``C(s) = kp + ki/s + kd s/(tf_s s + 1)``:
@@ -193,6 +197,9 @@ class PID(Controller):
         most two coefficients; missing ones are 0); None (default): no coupling compensation.
     travel_um : float, optional
         The coupling's length scale ``L`` (um); required with ``coupling``.
+    coupling_filter : ResonanceFilter, dict or None, optional
+        A filter on the other axis' measured position the compensation reads
+        (:func:`~piezodesign.controllers.resonance.coupling_filter`); None: read as measured.
 
     Raises
     ------
@@ -206,7 +213,7 @@ class PID(Controller):
     log_names = ("err_x_um", "err_y_um", "int_x_um", "int_y_um", "u_x_um", "u_y_um")
 
     def __init__(self, models, dt_s, gains, v_min_V, v_max_V, *, slew_V_per_s=None,
-                 anti_windup=True, name=None, coupling=None, travel_um=None):
+                 anti_windup=True, name=None, coupling=None, travel_um=None, coupling_filter=None):
         super().__init__(models, dt_s)
         if isinstance(gains, PIDGains):
             gains = (gains, gains)
@@ -230,6 +237,7 @@ class PID(Controller):
             name = f"{'/'.join(sorted(kinds))} + inverse feedforward"
         self.name = str(name)
         self.coupling, self.travel_um = _coupling(coupling, travel_um)
+        self.coupling_filter = ResonanceFilter.coerce(coupling_filter, "PID.coupling_filter")
 
     @classmethod
     def for_stage(cls, stage, models, gains, **kw):
@@ -264,6 +272,7 @@ class PID(Controller):
             dv_max_V=dv, travel_um=1.0 if self.travel_um is None else self.travel_um,
             **{f"axis_{a}": layout.axis.pack(
                 filter=filter_coefficients(g.resonance_filter, self.dt_s), c1=c[0], c2=c[1],
+                coupling_filter=filter_coefficients(self.coupling_filter, self.dt_s),
                 **dict(zip(("kp", "kiT", "a", "b"), discrete_coefficients(g, self.dt_s))))
                 for a, g, c in zip("xy", self.gains, self._coefficients())})
         return p, np.zeros(layout.state.size)

@@ -31,7 +31,8 @@ import numpy as np
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
-__all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "design_resonance_filter"]
+__all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "design_resonance_filter", "coupling_filter",
+           "COUPLING_FILTER_FRACTION"]
 
 #: The biquad coefficients ``(b0, b1, b2, a1, a2)`` of no filter.
 IDENTITY = (1.0, 0.0, 0.0, 0.0, 0.0)
@@ -256,3 +257,40 @@ def design_resonance_filter(corners, dt_s, *, gain_margin_dB=6.0, phase_margin_d
         if k > best[0] * 1.05 or (best[1] is None and F is None):
             best = (k, F)
     return best[1], measured
+
+
+#: Corner of the coupling input's low-pass, as a fraction of the lowest resonance over the corners.
+COUPLING_FILTER_FRACTION = 0.45
+
+
+def coupling_filter(corners, fraction=COUPLING_FILTER_FRACTION):
+    """The low-pass on the other axis' measured position that a comparator's coupling compensation reads.
+
+    A second-order low-pass (damping 0.7) at ``fraction`` of the lowest resonance over the
+    corners: the coupling acts at the reference's frequencies, far below, while compensating
+    a measurement a period or two old at the resonance closes a loop through both axes'
+    resonances (:mod:`piezodesign.controllers.pid`).
+
+    Parameters
+    ----------
+    corners : sequence of CornerAxis
+        The corners of every axis (:func:`piezodesign.controllers.robust.corner_axes`).
+    fraction : float, optional
+        The corner frequency over the lowest resonance, in ``(0, 1)``.
+
+    Returns
+    -------
+    ResonanceFilter
+
+    Raises
+    ------
+    ConfigError
+        For no corners or a fraction outside ``(0, 1)``.
+    """
+    f = number("fraction", fraction, positive=True)
+    if not f < 1.0:
+        raise ConfigError(f"fraction must be below 1, got {fraction!r}")
+    corners = list(corners)
+    if not corners:
+        raise ConfigError("coupling_filter needs at least one corner")
+    return ResonanceFilter("lowpass", f * min(c.w_rad_s for c in corners) / (2 * np.pi))

@@ -135,7 +135,8 @@ def controller_to_dict(controller):
                 "slew_V_per_s": None if not np.isfinite(controller.slew_V_per_s) else controller.slew_V_per_s,
                 "anti_windup": controller.anti_windup,
                 "coupling": None if controller.coupling is None else [list(r) for r in controller.coupling],
-                "travel_um": controller.travel_um}
+                "travel_um": controller.travel_um,
+                "coupling_filter": None if controller.coupling_filter is None else controller.coupling_filter.to_dict()}
     else:
         raise ConfigError(f"cannot describe a {type(controller).__name__} as an artefact")
     d = json.loads(dumps_json(d))   # plain values, as a reader sees them
@@ -183,7 +184,7 @@ def controller_from_dict(d, source="<artefact>"):
     if kind not in own:
         raise ConfigError(f"{source}: kind must be 'smc' or 'pid', got {kind!r}")
     # written before the comparators compensated the coupling: none
-    optional = {"pid": {"coupling": None, "travel_um": None}}.get(kind, {})
+    optional = {"pid": {"coupling": None, "travel_um": None, "coupling_filter": None}}.get(kind, {})
     _keys({**optional, **d}, common + own[kind] + tuple(optional), source)
     check_artefact(d, source)
     d = {**optional, **d}
@@ -194,7 +195,7 @@ def controller_from_dict(d, source="<artefact>"):
             gains = tuple(PIDGains(**g) for g in d["gains"])
             return PID(models, d["dt_s"], gains, d["v_min_V"], d["v_max_V"],
                        slew_V_per_s=d["slew_V_per_s"], anti_windup=d["anti_windup"], name=d["name"],
-                       coupling=d["coupling"], travel_um=d["travel_um"])
+                       coupling=d["coupling"], travel_um=d["travel_um"], coupling_filter=d["coupling_filter"])
         gains = []
         for i, g in enumerate(d["gains"]):
             _keys(g, _SMC_FIELDS + ("nets",), f"{source}: gains[{i}]")

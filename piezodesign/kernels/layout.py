@@ -34,8 +34,9 @@ sliding-mode own part
     ``(4 (L + 1))`` and the resonance filter's state (4).
 PD/PI own part
     ``[v_min, v_max, anti_windup, dv_max, travel, axis x, axis y]``, an axis ``[kp, ki T, a, b,
-    c1, c2, filter (5)]`` (``c1, c2``: the identified coupling the feedforward compensates); its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``,
-    an axis ``[I, D, e_prev, v_prev, filter state (4)]``.
+    c1, c2, filter (5), coupling filter (5)]`` (``c1, c2``: the identified coupling the
+    feedforward compensates, of the other axis' position through the coupling filter); its state ``[axis x, axis y, started, scratch x (m_x), scratch y (m_y)]``,
+    an axis ``[I, D, e_prev, v_prev, filter state (4), coupling filter state (4)]``.
 resonance filter
     ``[b0, b1, b2, a1, a2]`` (the identity is ``[1, 0, 0, 0, 0]``); its state ``[x1, x2, y1, y2]``.
 guard (the runtime's safety layer, :mod:`piezodesign.kernels.guard`)
@@ -282,14 +283,16 @@ PID_B = 3             # derivative gain b
 PID_C1 = 4            # coupling compensation: C(x_j) = travel (c1 s + c2 s^2), s = x_j / travel
 PID_C2 = 5
 PID_FILTER = 6        # the resonance filter's coefficients (FILT_SIZE), on the error
-PID_AXIS_SIZE = 6 + FILT_SIZE
+PID_COUPLING_FILTER = 6 + FILT_SIZE   # a low-pass (FILT_SIZE) on the other axis' position the coupling reads
+PID_AXIS_SIZE = 6 + 2 * FILT_SIZE
 PID_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
 PID_S_INTEGRAL = 0    # relative to an axis' state: integrator I (um)
 PID_S_DERIVATIVE = 1  # filtered derivative D (um)
 PID_S_ERROR = 2       # previous error (um)
 PID_S_VOLTAGE = 3     # previous voltage (V)
 PID_S_FILTER = 4      # the resonance filter's state (FILT_S_SIZE)
-PID_S_AXIS_SIZE = 4 + FILT_S_SIZE
+PID_S_COUPLING_FILTER = 4 + FILT_S_SIZE   # the coupling input's low-pass state (FILT_S_SIZE)
+PID_S_AXIS_SIZE = 4 + 2 * FILT_S_SIZE
 PID_S_STARTED = PID_S_AXES + 2 * PID_S_AXIS_SIZE   # after both axes: 0 before the first sample, then 1
 PID_S_SCRATCH = PID_S_STARTED + 1     # copies of the x then y model states (m_x + m_y)
 
@@ -568,14 +571,16 @@ def pid_layouts(state_sizes):
         Layout("PD/PI axis parameters", [("kp", PID_KP, None), ("kiT", PID_KIT, None),
                                          ("a", PID_A, None), ("b", PID_B, None),
                                          ("c1", PID_C1, None), ("c2", PID_C2, None),
-                                         ("filter", PID_FILTER, FILT_SIZE)]),
+                                         ("filter", PID_FILTER, FILT_SIZE),
+                                         ("coupling_filter", PID_COUPLING_FILTER, FILT_SIZE)]),
         Layout("PD/PI state", _two_axes(PID_S_AXES, PID_S_AXIS_SIZE) + [
             ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_sizes[0]),
             ("scratch_y", PID_S_SCRATCH + state_sizes[0], state_sizes[1])]),
         Layout("PD/PI axis state", [
             ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
             ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None),
-            ("filter", PID_S_FILTER, FILT_S_SIZE)]))
+            ("filter", PID_S_FILTER, FILT_S_SIZE),
+            ("coupling_filter", PID_S_COUPLING_FILTER, FILT_S_SIZE)]))
 
 
 # ---- the guard around a controller step (kernels/guard.py): its parameters, then the controller's

@@ -14,7 +14,7 @@ from piezodesign.kernels.layout import (
     PID_S_SCRATCH, PID_S_STARTED, PID_S_VOLTAGE, PID_TRAVEL, PID_V_MAX, PID_V_MIN,
 )
 from piezodesign.kernels.filters import biquad_step
-from piezodesign.kernels.layout import PID_FILTER, PID_S_FILTER
+from piezodesign.kernels.layout import PID_COUPLING_FILTER, PID_FILTER, PID_S_COUPLING_FILTER, PID_S_FILTER
 
 __all__ = ["pid_step"]
 
@@ -36,8 +36,10 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, y_other, travel, dt,
         v_hi = min(v_hi, s[sb + PID_S_VOLTAGE] + dv_max)
     d = a * s[sb + PID_S_DERIVATIVE] + b * (e - s[sb + PID_S_ERROR])
     i_new = s[sb + PID_S_INTEGRAL] + kiT * e
-    # the feedforward: the reference less the identified coupling of the other axis, C_i(x_j)
-    xo = y_other / travel
+    # the feedforward: the reference less the identified coupling of the other axis, C_i(x_j),
+    # read through a low-pass (the identity when none): the compensation of a delayed
+    # measurement must not close a loop through the two axes' resonances
+    xo = biquad_step(p, pb + PID_COUPLING_FILTER, s, sb + PID_S_COUPLING_FILTER, y_other, first) / travel
     u = ref - travel * (p[pb + PID_C1] * xo + p[pb + PID_C2] * xo * xo) + kp * e + i_new + d
     m = hs.shape[0]
     for j in range(m):

@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from piezodesign.controllers.pid import PID
+from piezodesign.controllers.resonance import coupling_filter
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.controllers.smc_design import paper_gains
 from piezodesign.errors import ConfigError
@@ -115,8 +116,13 @@ def _tuned_pid(study, label, coupling=True):
     """The study's tuned PD or PI (``label``) with the feedforward SMC+RBF gets (inverse
     hysteresis and the identified coupling; ``coupling=False``: inverse hysteresis only), both axes."""
     gains = tuple(getattr(a, label.lower()).gains for a in study.axes)
-    comp = tuple(tuple(a.coupling) for a in study.axes) if coupling else None
-    return PID.for_stage(study.stage, study.models, gains, name=label, coupling=comp)
+    if not coupling:
+        return PID.for_stage(study.stage, study.models, gains, name=label)
+    # the corners the comparators were tuned on, both axes (the nominal alone without a set)
+    corners = [c for a in study.axes for c, _ in a.pi.corner_margins.corners]
+    return PID.for_stage(study.stage, study.models, gains, name=label,
+                         coupling=tuple(tuple(a.coupling) for a in study.axes),
+                         coupling_filter=coupling_filter(corners))
 
 
 def pd(study):

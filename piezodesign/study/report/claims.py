@@ -530,11 +530,19 @@ def proposed_best(judge):
         best[t, a] = min(candidates, key=candidates.get)
     n_best = sum(1 for v in best.values() if v == "SMC+RBF")
     others = sorted({f"{v} on {t} ({a.upper()})" for (t, a), v in best.items() if v != "SMC+RBF"})
+    # the closest any other controller comes, whichever way the comparison falls
+    rivals = [(f, c, t, a) for c in CONTROLLERS + (FEEDFORWARD,) if c != "SMC+RBF"
+              for (t, a), f in judge.rms_factors(c).items() if (t, a) in best]
+    closest = ""
+    if rivals:
+        f, c, t, a = min(rivals)
+        closest = (f"; the closest other is {c} on {t} ({a.upper()}), at "
+                   f"{judge.derived('closest_to_smc_factor', f)} times SMC+RBF's RMS")
     return _statement(
         "proposed_best", "Fig. 18: the proposed SMC+RBF controller tracks best.", n_best == len(trio),
         f"SMC+RBF has the lowest RMS error of all controllers on {judge.derived('smc_best_count', n_best, 'd')} of "
         f"{judge.derived('smc_best_of', len(trio), 'd')} task axes"
-        + (f"; best elsewhere: {', '.join(others)}." if others else "."))
+        + (f"; best elsewhere: {', '.join(others)}" if others else "") + closest + ".")
 
 
 def pi_bursts(judge):

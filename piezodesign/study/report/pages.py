@@ -505,6 +505,10 @@ def _comparison_page(ctx, page):
             fontsize=7.5, align=["left", "left", "left", "right", "right", "right", "right"])
     page.text("Chattering: total variation of the commanded voltage per second; largest step: its largest change in "
            "one control period (experiments.compare, plus inverse feedforward alone).", size=8.0)
+    page.text("PD is the paper's comparator, kept as the paper has it (no integral action). PI is the fair "
+           "comparator: tuned for the largest bandwidth under the same margins over the same uncertainty set as "
+           "SMC+RBF, with the same feedforward (inverse hysteresis and the identified axes coupling) and a "
+           "resonance filter.", size=8.0)
     if not metrics["ablation"].get("run"):
         page.text(f"The rate-dependence ablation was not run: {metrics['ablation']['skipped']}.", size=8.0)
 
@@ -630,14 +634,17 @@ PAGES = (
              shown=_has_run("SMC+RBF", "multisine")),
     PageSpec("8. Experiment 4.1: the bounded control input (Fig. 14)", _bounded_input_page, 0.55,
              shown=lambda ctx: "multisine" in ctx.tasks),
-    PageSpec("9. Experiment 4.2: PD with inverse feedforward (Fig. 16)",
-             _tracking("PD", "sine_y_driven", "PD tuned with python-control on the identified dynamics "
-                       "(tuning.best_pd), with the same inverse feedforward as every controller (Fig. 15)."),
+    PageSpec("9. Experiment 4.2: PD with inverse feedforward, the paper's comparator (Fig. 16)",
+             _tracking("PD", "sine_y_driven", "The paper's comparator, kept as the paper has it: a PD (no integral "
+                       "action, no resonance filter), its largest kp meeting the design's margins at every corner of "
+                       "the uncertainty set (tuning.best_pd), with the feedforward every controller gets (the inverse "
+                       "hysteresis and the identified axes coupling, Fig. 15)."),
              shown=_has_run("PD", "sine_y_driven")),
     PageSpec("9. Experiment 4.2: PI with inverse feedforward (Fig. 17)",
-             _tracking("PI", "sine_y_driven", "PI tuned by crossover and gain margin / peak sensitivity "
-                       "(tuning.tune_pi): below a lightly damped resonance a PI loop cannot reach a large phase "
-                       "margin."),
+             _tracking("PI", "sine_y_driven", "The fair comparator: a PI with the largest integral gain meeting "
+                       "the same margins over the same uncertainty set (tuning.tune_pi), with the measured-best "
+                       "resonance filter on its error and the same feedforward as SMC+RBF (the inverse hysteresis and "
+                       "the identified axes coupling)."),
              shown=_has_run("PI", "sine_y_driven")),
     PageSpec("9. Experiment 4.2: the proposed controller on the same task (Fig. 18)", _pd_pi_smc_page, 0.5,
              shown=_has_runs(("PD", "PI", "SMC+RBF"), "sine_y_driven")),
