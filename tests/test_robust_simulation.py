@@ -13,11 +13,12 @@ a PD has no integral action, so its error is the feedforward's error times
 ``1/(1 + kp g)``, and a hysteresis gain ``g`` = 0.8 or 1.2 adds ``(1 - g) x_d`` to that
 error (0.2 x 45 um RMS of the circle's reference), which no PD gain takes out: the ratio to
 nominal is set by the gain error alone.  Measured on the default stage with the coupling
-compensated (the PD's margins over the set cap ``kp`` near 0.009): 3.5x (sine), 4.2x
-(circle) at the gain-1.2 corners, identical to four digits at all 16 of them; a P with a
+compensated (the PD's margins over the set cap ``kp`` near 0.009): 4.5x (sine), 4.0x
+(multisine), 4.2x (circle) at the gain-1.2 corners, the same (to 0.01x) at all 16 of them
+whatever their resonance, damping, mass and delay; a P with a
 second-order low-pass on its error at 0.15 or 0.05 times the lowest resonance of the set
 reaches ``kp`` 0.86 or 3.9 at every corner (Ms <= 2), cuts the nominal RMS from 2.5 to 1.4 or
-0.54 um (circle X), and still shows 3.8x.  What the PD's loop must do is hold against
+0.54 um (circle X), and still shows 3.8x (3.9x, 3.5x on the sine).  What the PD's loop must do is hold against
 the rest of the set (resonance, damping, mass, delay), and that is what is tested.
 
 Which runs, to stay near a minute on two cores:
