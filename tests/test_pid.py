@@ -219,3 +219,19 @@ def test_coupling_compensation_rejects_bad_coefficients():
         PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01, np.nan), ()), travel_um=100.0)
     with pytest.raises(ConfigError, match="one row per axis"):
         PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,),), travel_um=100.0)
+
+
+def test_a_guarded_start_at_a_voltage_is_bumpless_with_the_coupling_compensated():
+    """``GuardedController.setup(y0, v0)``: the integrator takes up the model's output at v0 less
+    the reference, plus the coupling the feedforward subtracts, so the first command is v0."""
+    from piezodesign.controllers.guard import GuardedController
+    from piezodesign.kernels.guard import guarded_step
+    stage = p615_like(hysteresis=HYST)
+    y0, v0 = (30.0, 60.0), (12.0, 25.0)
+    for coupling in (None, stage.coupling):
+        c = PID.for_stage(stage, _models(stage), PIDGains(ki=200.0, name="PI"), coupling=coupling)
+        g = GuardedController(c)
+        p, s = g.setup(y0, v0_V=v0)
+        v, log = np.empty(2), np.zeros(len(g.log_names))
+        guarded_step(p, s, 0.0, np.array(y0), np.array([[y0[0], 0.0, 0.0], [y0[1], 0.0, 0.0]]), v, log)
+        np.testing.assert_allclose(v, v0, rtol=0, atol=1e-9)

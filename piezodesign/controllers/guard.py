@@ -253,7 +253,8 @@ class GuardedController:
                 ostate = own.state.unpack(cstate["own"])
                 for i, a in enumerate("xy"):
                     ax = own.axis_state.unpack(ostate[f"axis_{a}"])
-                    ax["integral_um"] = y_model[i] - float(y0_um[i])
+                    # u = x_d - C(y_j) + I is the model's output at v0 when x_d = y0
+                    ax["integral_um"] = y_model[i] - float(y0_um[i]) + ctrl.coupling_um(i, float(y0_um[1 - i]))
                     ostate[f"axis_{a}"] = own.axis_state.pack(**ax)
                 cstate["own"] = own.state.pack(**ostate)
         cs = clay.state.pack(**cstate)

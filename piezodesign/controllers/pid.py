@@ -277,6 +277,27 @@ class PID(Controller):
                 for a, g, c in zip("xy", self.gains, self._coefficients())})
         return p, np.zeros(layout.state.size)
 
+    def coupling_um(self, axis, x_other_um):
+        """The coupling this controller compensates on ``axis``, ``L (c1 s + c2 s^2)``, ``s = x_j / L``.
+
+        Parameters
+        ----------
+        axis : int
+            The axis it acts on (0 X, 1 Y).
+        x_other_um : float
+            The other axis' position (um).
+
+        Returns
+        -------
+        float
+            In um; 0 without coupling compensation.
+        """
+        if self.coupling is None:
+            return 0.0
+        c1, c2 = self._coefficients()[axis]
+        xo = float(x_other_um) / self.travel_um
+        return self.travel_um * (c1 * xo + c2 * xo * xo)
+
     def _coefficients(self):
         """``(c1, c2)`` per axis; zeros without coupling compensation."""
         if self.coupling is None:
