@@ -235,3 +235,17 @@ def test_a_guarded_start_at_a_voltage_is_bumpless_with_the_coupling_compensated(
         v, log = np.empty(2), np.zeros(len(g.log_names))
         guarded_step(p, s, 0.0, np.array(y0), np.array([[y0[0], 0.0, 0.0], [y0[1], 0.0, 0.0]]), v, log)
         np.testing.assert_allclose(v, v0, rtol=0, atol=1e-9)
+
+
+def test_the_coupling_compensation_holds_a_reading_beyond_the_travel_at_the_travel():
+    """A reading of the other axis beyond the travel (a sensor fault, absurd noise) moves the
+    compensation no further than the travel does: finite, not the quadratic's extrapolation."""
+    from piezodesign.kernels.pid import pid_step
+    c = PID((HYST, HYST), 1e-4, PIDGains(kp=0.25), -20.0, 120.0, coupling=((0.02, 0.01), (0.02, 0.01)),
+            travel_um=200.0)
+    for far in (200.0, 1e3, 1e306):
+        p, s = c.setup((40.0, 60.0))
+        v, log = np.empty(2), np.zeros(len(c.log_names))
+        pid_step(p, s, 0.0, np.array([40.0, far]), np.array([[41.0, 0.0, 0.0], [58.0, 0.0, 0.0]]), v, log)
+        assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - 200.0 * 0.03 + 0.25, rel=1e-14)
+        assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - c.coupling_um(0, far) + 0.25, rel=1e-14)

@@ -19,7 +19,8 @@ the other axis is driven by a voltage); none by default.  That position is read 
 optional low-pass (``coupling_filter``, below the lowest resonance of the uncertainty set):
 compensating a measurement one or two periods old closes a loop x -> y -> x through both
 axes' resonances, which a PD tuned to Ms = 2 at the resonance lets oscillate at the slew
-limit on the least damped, fastest corner.
+limit on the least damped, fastest corner.  A reading beyond the travel (``|x_j| > L``) is
+held at it: no position the coupling was identified on.
 
 Discretisation: **backward Euler** for both dynamic terms of
 ``C(s) = kp + ki/s + kd s/(tf_s s + 1)``:
@@ -278,7 +279,8 @@ class PID(Controller):
         return p, np.zeros(layout.state.size)
 
     def coupling_um(self, axis, x_other_um):
-        """The coupling this controller compensates on ``axis``, ``L (c1 s + c2 s^2)``, ``s = x_j / L``.
+        """The coupling this controller compensates on ``axis``, ``L (c1 s + c2 s^2)``, ``s = x_j / L``
+        held within ``[-1, 1]``.
 
         Parameters
         ----------
@@ -295,7 +297,7 @@ class PID(Controller):
         if self.coupling is None:
             return 0.0
         c1, c2 = self._coefficients()[axis]
-        xo = float(x_other_um) / self.travel_um
+        xo = min(1.0, max(-1.0, float(x_other_um) / self.travel_um))   # held at the travel, as the kernel does
         return self.travel_um * (c1 * xo + c2 * xo * xo)
 
     def _coefficients(self):

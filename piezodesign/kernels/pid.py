@@ -38,8 +38,10 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, y_other, travel, dt,
     i_new = s[sb + PID_S_INTEGRAL] + kiT * e
     # the feedforward: the reference less the identified coupling of the other axis, C_i(x_j),
     # read through a low-pass (the identity when none): the compensation of a delayed
-    # measurement must not close a loop through the two axes' resonances
+    # measurement must not close a loop through the two axes' resonances; beyond the travel
+    # a reading is no position the coupling was identified on: held at the travel
     xo = biquad_step(p, pb + PID_COUPLING_FILTER, s, sb + PID_S_COUPLING_FILTER, y_other, first) / travel
+    xo = min(1.0, max(-1.0, xo))
     u = ref - travel * (p[pb + PID_C1] * xo + p[pb + PID_C2] * xo * xo) + kp * e + i_new + d
     m = hs.shape[0]
     for j in range(m):
