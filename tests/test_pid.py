@@ -183,3 +183,69 @@ def test_derivative_filter_reduces_voltage_activity_under_noise():
         r = simulate(stage, PID.for_stage(stage, _models(stage), g), step_reference((30.0, 30.0)), 0.2)
         tv[key] = np.abs(np.diff(r.v_cmd_V[:, 0])).sum()
     assert tv["filtered"] < 0.7 * tv["raw"]
+
+
+# ---------------------------------------------------------------- coupling feedforward
+def test_coupling_compensation_cancels_the_coupling_of_the_other_axis():
+    """Feedforward only (no feedback gains) on a stage whose one effect is the axes coupling:
+    compensated with the coupling's coefficients, each axis settles at its reference; without,
+    it settles off by the coupling ``C_i(x_j)`` (and a wrong-signed compensation doubles it)."""
+    stage = _keep("coupling")
+    ref = step_reference((30.0, 60.0), t_step_s=0.0)
+    zero = PIDGains(name="none")
+    tail = slice(-500, None)
+
+    def settled(coupling):
+        c = PID.for_stage(stage, _models(stage), zero, coupling=coupling)
+        return np.mean(simulate(stage, c, ref, 0.3).error_um[tail], axis=0)
+
+    off = settled(None)
+    on = settled(stage.coupling)
+    flipped = settled(tuple(tuple(-a for a in row) for row in stage.coupling))
+    expected = stage.rest_positions((30.0, 60.0)) - (30.0, 60.0)   # x = u + C(y), y = u + C(x)
+    assert np.all(expected > 0.3)
+    np.testing.assert_allclose(np.abs(off), expected, rtol=1e-3)
+    assert np.all((np.abs(flipped) > 1.9 * expected) & (np.abs(flipped) < 2.1 * expected))
+    assert np.all(np.abs(on) < 1e-6 * expected)
+
+
+def test_coupling_compensation_rejects_bad_coefficients():
+    m = (HYST, HYST)
+    with pytest.raises(ConfigError, match="travel_um is required"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,), (0.01,)))
+    with pytest.raises(ConfigError, match=r"coupling\[1\] has 3 coefficients"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,), (0.01, 0.0, 0.1)), travel_um=100.0)
+    with pytest.raises(ConfigError, match=r"coupling\[0\]\[1\]"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01, np.nan), ()), travel_um=100.0)
+    with pytest.raises(ConfigError, match="one row per axis"):
+        PID(m, 1e-4, PIDGains(kp=0.1), -20.0, 120.0, coupling=((0.01,),), travel_um=100.0)
+
+
+def test_a_guarded_start_at_a_voltage_is_bumpless_with_the_coupling_compensated():
+    """``GuardedController.setup(y0, v0)``: the integrator takes up the model's output at v0 less
+    the reference, plus the coupling the feedforward subtracts, so the first command is v0."""
+    from piezodesign.controllers.guard import GuardedController
+    from piezodesign.kernels.guard import guarded_step
+    stage = p615_like(hysteresis=HYST)
+    y0, v0 = (30.0, 60.0), (12.0, 25.0)
+    for coupling in (None, stage.coupling):
+        c = PID.for_stage(stage, _models(stage), PIDGains(ki=200.0, name="PI"), coupling=coupling)
+        g = GuardedController(c)
+        p, s = g.setup(y0, v0_V=v0)
+        v, log = np.empty(2), np.zeros(len(g.log_names))
+        guarded_step(p, s, 0.0, np.array(y0), np.array([[y0[0], 0.0, 0.0], [y0[1], 0.0, 0.0]]), v, log)
+        np.testing.assert_allclose(v, v0, rtol=0, atol=1e-9)
+
+
+def test_the_coupling_compensation_holds_a_reading_beyond_the_travel_at_the_travel():
+    """A reading of the other axis beyond the travel (a sensor fault, absurd noise) moves the
+    compensation no further than the travel does: finite, not the quadratic's extrapolation."""
+    from piezodesign.kernels.pid import pid_step
+    c = PID((HYST, HYST), 1e-4, PIDGains(kp=0.25), -20.0, 120.0, coupling=((0.02, 0.01), (0.02, 0.01)),
+            travel_um=200.0)
+    for far in (200.0, 1e3, 1e306):
+        p, s = c.setup((40.0, 60.0))
+        v, log = np.empty(2), np.zeros(len(c.log_names))
+        pid_step(p, s, 0.0, np.array([40.0, far]), np.array([[41.0, 0.0, 0.0], [58.0, 0.0, 0.0]]), v, log)
+        assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - 200.0 * 0.03 + 0.25, rel=1e-14)
+        assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - c.coupling_um(0, far) + 0.25, rel=1e-14)
