@@ -8,7 +8,7 @@ or key at fault.
 __all__ = [
     "PiezoDesignError", "DataError", "ConfigError", "ModelError",
     "NotInvertibleError", "IdentificationError", "DesignError",
-    "StabilityConditionError", "SimulationError", "ArtefactError",
+    "StabilityConditionError", "SimulationError", "ArtefactError", "UnreachableReferenceError",
 ]
 
 
@@ -87,3 +87,8 @@ class SimulationError(PiezoDesignError, RuntimeError):
 class ArtefactError(ConfigError):
     """An artefact that cannot be trusted: another format version, or a content hash that does
     not match (a file changed after it was written)."""
+
+
+class UnreachableReferenceError(ConfigError):
+    """A reference that leaves the positions the stage can reach (the message names the axis
+    and the range): refused rather than run into the amplifier's limits."""

@@ -41,6 +41,10 @@ def configure(p):
                      help="controller designed for the stage (default: %(default)s)")
     who.add_argument("--controller-file", metavar="FILE",
                      help="a controller artefact written by 'piezodesign design' (no design run)")
+    p.add_argument("--reference", choices=("fitted", "paper"), default="fitted",
+                   help="fitted (default): the paper's reference where the stage reaches it, else the same"
+                        " shape scaled into its reachable range; paper: as written, refused (exit 2) when"
+                        " the stage cannot reach it")
     p.add_argument("-o", "--out", metavar="OUT.json|OUT.csv",
                    help="write the metrics and the time series (JSON) or the time series (CSV)")
     p.add_argument("--every", type=int, default=10, metavar="N",
@@ -55,18 +59,23 @@ def run(args):
     """
     import numpy as np
     from piezodesign.io.artefacts import load_controller
-    from piezodesign.study.experiments import design_study, run_task
+    from piezodesign.study.experiments import design_study, run_task, task_fits
     from piezodesign.study.registry import entry
     if args.every < 1:
         raise DataError(f"--every must be a positive integer, got {args.every}")
     stage, spec, _ = stage_and_spec(args.config)
+    as_written = getattr(args, "reference", "fitted") == "paper"
     if args.controller_file:
         controller = load_controller(args.controller_file)
+        models = controller.models
     else:
-        controller = entry(args.controller).factory(design_study(stage, spec))
-    res, metrics = run_task(stage, controller, args.task, seed=spec.seed)
+        study = design_study(stage, spec)
+        controller = entry(args.controller).factory(study)
+        models = study.models
+    fit = task_fits(stage, models, [args.task], as_written=as_written)[args.task]
+    res, metrics = run_task(stage, controller, args.task, seed=spec.seed, reference=fit.reference)
     summary = {"command": "simulate", "config": args.config, "task": args.task,
-               "controller": controller.name, "metrics": metrics}
+               "controller": controller.name, "reference": fit.to_dict(), "metrics": metrics}
     if args.out:
         k = slice(None, None, args.every)
         cols = {"t_s": res.t_s[k], "x_um": res.x_um[k, 0], "y_um": res.x_um[k, 1],
@@ -84,7 +93,8 @@ def run(args):
     if args.json:
         print(fileio.dumps_json(summary))
     else:
-        rows = [f"{controller.name} on {args.task} ({TASKS[args.task].title}), after the first period:"]
+        rows = [f"{controller.name} on {args.task} ({TASKS[args.task].title}), after the first period:",
+                f"  reference: {fit.describe()}"]
         for ax, m in metrics.items():
             rows.append(f"  {ax}: RMS {m['rms_um']:.4g} um, max {m['max_um']:.4g} um, chattering"
                         f" {m['chatter_v_per_s']:.4g} V/s, largest step {m['max_dv_V']:.4g} V")

@@ -60,6 +60,10 @@ def configure(p):
                         " (default: the certificate on every task, the Lyapunov check on circle)")
     p.add_argument("--controller-file", default=None, metavar="F",
                    help="validate the SMC+RBF gains of this artefact (from `piezodesign design`)")
+    p.add_argument("--reference", choices=("fitted", "paper"), default="fitted",
+                   help="fitted (default): the paper's references where the stage reaches them, else the same"
+                        " shapes scaled into its reachable range; paper: as written, refused (exit 2) when"
+                        " the stage cannot reach one")
     p.add_argument("--allow-not-judged", action="store_true",
                    help="exit 0 when nothing fails but a check had nothing to judge")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -72,9 +76,12 @@ def run(args):
     ``--allow-not-judged``), 1 when one fails or was not judged.
     """
     from piezodesign.io.config import load_config
-    from piezodesign.study.experiments import design_study, validate_study
+    import dataclasses
+    from piezodesign.study.experiments import design_study, task_fits, validate_study
     stage, spec = load_config(args.config)
     study = design_study(stage, spec)
+    if getattr(args, "reference", "fitted") == "paper":
+        study = dataclasses.replace(study, tasks=task_fits(stage, study.models, as_written=True))
     if getattr(args, "controller_file", None):
         study = _with_artefact(study, args.controller_file)
     task = args.task or "circle"
@@ -144,6 +151,7 @@ def _validate_table(config, v):
                     f" {ident.holdout_max_pct:.2f} % max")
         rows += corner_rows(a.corner_margins())
     rows.append("")
+    rows += [f"task {fit.describe()}" for fit in v.study.tasks.values()] + [""]
     for a in v.study.axes:
         rows.append(a.bound.table())
         rows.append("")

@@ -342,10 +342,16 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
     """Largest ``K_I`` meeting the limits at every corner on the grid for this ``(lambda, eta)``; None if none.
 
     From ``start``: doubled until it fails (the bound is found, never assumed) or halved
-    until it holds, then bisected geometrically to 0.3 %.
+    until it holds, then bisected geometrically to 0.3 %.  None when even the least useful
+    gain (``K_I lambda`` = :data:`MIN_INTEGRAL_GAIN_PER_S`) fails: a smaller one is no design,
+    and its integrator pole sits so close to 1 that the roots of the characteristic
+    polynomial cannot tell it from 1 (with a low-pass on ``S`` at 5 kHz they came out at
+    1 + 1e-9 for ``K_I`` = 1e-9, and every grid point was refused).
     """
-    if not loop.check(lam, eta, 1e-9, *limits):
+    floor = MIN_INTEGRAL_GAIN_PER_S / lam
+    if not loop.check(lam, eta, floor, *limits):
         return None
+    start = max(start, floor)
     k = start
     if loop.check(lam, eta, k, *limits):
         lo, hi = k, 2.0 * k
@@ -357,8 +363,8 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
         lo, hi = 0.5 * k, k
         while not loop.check(lam, eta, lo, *limits):
             lo, hi = 0.5 * lo, lo
-            if lo < 1e-9:
-                return 1e-9
+            if lo < floor:
+                return floor
     for _ in range(8):
         mid = np.sqrt(lo * hi)
         if loop.check(lam, eta, mid, *limits):

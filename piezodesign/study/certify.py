@@ -142,7 +142,7 @@ def _task_signals(study, task, dt_s):
     from piezodesign.study.experiments import TASKS
     tk = TASKS[task]
     t = np.arange(0.0, tk.duration_s, dt_s)
-    ref, vo = tk.reference().sample(t)
+    ref, vo = study.reference(task).sample(t)
     out = {}
     for i in range(2):
         if not np.all(np.isnan(vo[:, i])):

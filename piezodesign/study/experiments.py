@@ -25,7 +25,7 @@ import numpy as np
 from piezodesign.io.data import Measurement
 from piezodesign.controllers.spec import DesignSpec
 from piezodesign.stage.dynamics_fit import excite_stage, fit_dynamics
-from piezodesign.errors import ConfigError, SimulationError
+from piezodesign.errors import ConfigError, DesignError, SimulationError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
@@ -36,7 +36,8 @@ from piezodesign.controllers.stability import check_design, estimate_delta_eps, 
 from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
-           "identify_coupling_on_stage", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
+           "identify_coupling_on_stage", "identification_span_V", "HEADROOM_SHARE", "paper_reference",
+           "fit_study_tasks", "task_fits", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
            "controllers_of", "run_task", "CONTROLLERS", "stage_and_spec", "DEFAULT_STAGE_SOURCE", "Validation", "validate_study",
            "Comparison", "compare"]
 
@@ -114,6 +115,37 @@ def stage_and_spec(config=None):
 IDENT_TRAIN_V = (0, 100, 0, 100, 0, 100, 20, 80, 35, 65, 45, 55, 50, 100, 0)
 IDENT_HOLDOUT_V = (60, 40, 70, 30, 90, 10, 100, 0)
 
+#: Share of the amplifier range kept free at each end as headroom for the feedback.  The design
+#: identifies the stage, and fits the tasks, over the remaining central 5/7 of the range: the
+#: identification voltages above (written in percent of that span) are the paper's 0-100 V on the
+#: default -20..120 V amplifier.
+HEADROOM_SHARE = 1.0 / 7.0
+
+
+def identification_span_V(stage):
+    """The voltages the design identifies the stage over and fits the tasks into.
+
+    The amplifier range less :data:`HEADROOM_SHARE` of it at each end (the default stage's
+    -20..120 V gives Fig. 9's 0-100 V).  Only the amplifier range is read, which a user knows.
+
+    Parameters
+    ----------
+    stage : Stage
+
+    Returns
+    -------
+    (float, float)
+        Low and high voltage (V).
+    """
+    lo, hi = float(stage.v_min_V), float(stage.v_max_V)
+    m = HEADROOM_SHARE * (hi - lo)
+    return lo + m, hi - m
+
+
+def _in_span(span, pct):
+    """Voltages of the identification span from percentages of it (0: its low end, 100: its high end)."""
+    return span[0] + (span[1] - span[0]) * np.asarray(pct, float) / 100.0
+
 
 def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operators=20, decimate=10,
                                  seed=1, min_slope_fraction=0.05):
@@ -146,7 +178,9 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
     IdentificationResult
         What :func:`piezodesign.hysteresis.identification.fit_hysteresis` returns.
     """
-    ref, knots = voltage_path(IDENT_TRAIN_V + IDENT_HOLDOUT_V, 25.0, axes=(axis == 0, axis == 1))
+    span = identification_span_V(stage)
+    ref, knots = voltage_path(tuple(_in_span(span, IDENT_TRAIN_V + IDENT_HOLDOUT_V)),
+                              25.0 * (span[1] - span[0]) / 100.0, axes=(axis == 0, axis == 1))
     res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
     v = res.v_applied_V[::decimate, axis]
     y = res.y_meas_um[::decimate, axis]
@@ -160,7 +194,7 @@ def identify_hysteresis_on_stage(stage, axis=0, *, kind="asymmetric", n_operator
                           initial_history="auto", min_slope=min_slope_fraction * mean_slope)
 
 
-def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 50.0, 80.0)):
+def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=None):
     """Chirps at several operating voltages, input mapped through the identified model.
 
     ``u = H(v)`` is what the inverse would have to produce; the model's state follows the
@@ -175,7 +209,8 @@ def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 
         The identified hysteresis model of this axis.
     axis : int
     seed : int
-    operating_V : sequence of float
+    operating_V : sequence of float, optional
+        Default 20, 50 and 80 % of the identification span (:func:`identification_span_V`).
 
     Returns
     -------
@@ -184,9 +219,12 @@ def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=(20.0, 
     """
     hp = model.pack()
     fits = []
+    span = identification_span_V(stage)
+    operating_V = _in_span(span, (20.0, 50.0, 80.0)) if operating_V is None else operating_V
+    f1 = min(CHIRP_BAND_HZ[1], 0.4 / stage.control_period_s)
     for k, v_op in enumerate(operating_V):
-        t, v, y = excite_stage(stage, "chirp", amplitude_V=0.5, duration_s=0.5, f0_Hz=10.0,
-                               f1_Hz=2000.0, seed=seed + k, axis=axis, operating_V=v_op)
+        t, v, y = excite_stage(stage, "chirp", amplitude_V=CHIRP_AMPLITUDE_V, duration_s=0.5,
+                               f0_Hz=10.0, f1_Hz=f1, seed=seed + k, axis=axis, operating_V=float(v_op))
         state = model.initial_state(0.0, "falling")
         hyst_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
         u = hyst_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
@@ -217,9 +255,12 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
         RMS of the fit residual.
     """
     j = 1 - axis
-    ref, knots = voltage_path((0, 100, 0), 25.0, axes=(j == 0, j == 1))
+    span = identification_span_V(stage)
+    ref, knots = voltage_path(tuple(_in_span(span, (0, 100, 0))), 25.0 * (span[1] - span[0]) / 100.0,
+                              axes=(j == 0, j == 1))
     hold = ref.voltage
-    volt = lambda t: np.where(np.arange(2)[None, :] == axis, 50.0, hold(t))  # noqa: E731
+    v_hold = float(_in_span(span, 50.0))
+    volt = lambda t: np.where(np.arange(2)[None, :] == axis, v_hold, hold(t))  # noqa: E731
     ref = Reference("coupling", ref.position, ref.velocity, ref.acceleration, volt)
     res = simulate(stage, None, ref, float(knots[-1]), seed=seed)
     L = stage.travel_um
@@ -305,11 +346,36 @@ class StudyDesign:
     stage : Stage
     axes : tuple of AxisDesign
     spec : DesignSpec
+    tasks : dict
+        Task id -> :class:`~piezodesign.study.task_fit.TaskFit`: the paper's tasks as run on this
+        stage (as written, or scaled into its reachable range); empty: the paper's as written.
     """
 
     stage: object
     axes: tuple
     spec: DesignSpec = field(default_factory=DesignSpec)
+    tasks: dict = field(default_factory=dict)
+
+    def reference(self, task):
+        """The reference of ``task`` as run on this stage (:attr:`tasks`, else the paper's).
+
+        Parameters
+        ----------
+        task : str
+            An id of :data:`TASKS`.
+
+        Returns
+        -------
+        Reference
+        """
+        if task in self.tasks:
+            return self.tasks[task].reference
+        return paper_reference(task)
+
+    @property
+    def reach_um(self):
+        """Each axis' reachable range (um) the tasks were fitted into, or None without fitted tasks."""
+        return next(iter(self.tasks.values())).reach_um if self.tasks else None
 
     @property
     def models(self):
@@ -317,13 +383,116 @@ class StudyDesign:
         return tuple(a.identification.model for a in self.axes)
 
 
-def _visited(stage, models):
+def paper_reference(task, span_V=(0.0, 100.0)):
+    """The paper's reference of ``task``, its open-loop voltages placed in the identification span.
+
+    The Y drive of ``sine_y_driven`` (50 + 30 sin 10t V) and the Y hold of ``multisine`` (0 V)
+    are written for 0-100 V; they are placed at the same share of ``span_V``
+    (:func:`identification_span_V`), unchanged on the default stage.
+
+    Parameters
+    ----------
+    task : str
+        An id of :data:`TASKS`.
+    span_V : (float, float), optional
+        The identification span (V).
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ConfigError
+        For an unknown task.
+    """
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
+    if task == "sine_y_driven":
+        return sine_with_y_drive(y_drive=(float(_in_span(span_V, 50.0)), 0.3 * (span_V[1] - span_V[0]), 10.0))
+    if task == "multisine":
+        return multisine(y_voltage_V=float(_in_span(span_V, 0.0)))
+    return TASKS[task].reference()
+
+
+def fit_study_tasks(stage, models):
+    """The paper's tasks as they run on ``stage``: as written where its identified models reach them.
+
+    Parameters
+    ----------
+    stage : Stage
+        Only its amplifier range is read (:func:`identification_span_V`).
+    models : tuple of two PrandtlIshlinskii
+        The identified hysteresis models.
+
+    Returns
+    -------
+    dict
+        Task id -> :class:`~piezodesign.study.task_fit.TaskFit`.
+
+    Raises
+    ------
+    DesignError
+        When an axis reaches no range.
+    """
+    from piezodesign.study.task_fit import fit_tasks, reachable_range_um
+    span = identification_span_V(stage)
+    reach = reachable_range_um(models, span)
+    return fit_tasks({t: (paper_reference(t, span), TASKS[t].duration_s) for t in TASKS}, reach)
+
+
+def task_fits(stage, models, tasks=None, *, as_written=False):
+    """The tasks as they run on ``stage`` for controllers with these identified ``models``.
+
+    Parameters
+    ----------
+    stage : Stage
+        Only its amplifier range is read.
+    models : tuple of two PrandtlIshlinskii
+        The identified hysteresis models (a study's, or a controller artefact's).
+    tasks : sequence of str, optional
+        Task ids (default all of :data:`TASKS`).
+    as_written : bool, optional
+        The paper's references as written (each checked against the reachable range) instead
+        of fitted to it.
+
+    Returns
+    -------
+    dict
+        Task id -> :class:`~piezodesign.study.task_fit.TaskFit`.
+
+    Raises
+    ------
+    UnreachableReferenceError
+        With ``as_written``, for a reference the stage cannot reach (naming the task, the axis
+        and the range).
+    ConfigError
+        For an unknown task.
+    """
+    from piezodesign.study.task_fit import TaskFit, check_reachable, reference_extent_um
+    tasks = list(TASKS) if tasks is None else list(tasks)
+    for t in tasks:
+        paper_reference(t)   # an unknown task fails here, naming it
+    fits = fit_study_tasks(stage, models)
+    if not as_written:
+        return {t: fits[t] for t in tasks}
+    out = {}
+    for t in tasks:
+        ref = paper_reference(t, identification_span_V(stage))
+        reach = fits[t].reach_um
+        check_reachable(ref, TASKS[t].duration_s, reach, f"the paper's reference of task {t}")
+        ext = reference_extent_um(ref, TASKS[t].duration_s)
+        out[t] = TaskFit(t, ref, 1.0, (0.0, 0.0), ext, ext, reach)
+    return out
+
+
+def _visited(tasks, models):
     """Network inputs over every task: (x_d, xd_dot, xd_ddot, x_other) per axis; a
     voltage-driven other axis' position through its identified model."""
     t = np.arange(0.0, 2 * np.pi, 1e-3)
     out = [[], []]
-    for task in TASKS.values():
-        ref = task.reference()
+    for fitted in tasks.values():
+        ref = fitted.reference
         r, vo = ref.sample(t)
         for i in range(2):
             j = 1 - i
@@ -400,6 +569,35 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
     return pd, pi
 
 
+#: The band of the identification chirps (Hz): 10 Hz to this, or 0.4 of the sample rate below 5 kHz.
+CHIRP_BAND_HZ = (10.0, 2000.0)
+#: Their amplitude (V): within a 1e4 V/s slew limit up to 2 kHz.
+CHIRP_AMPLITUDE_V = 0.5
+
+
+def _check_dynamics_fits(fits, stage, model, hold, axis):
+    """Refuse dynamics fits with a resonance below the chirp's band, or a gain that is not positive.
+
+    (Above the band is not a failure: a 2 kHz resonance chirped up to 2 kHz fits to 0.1 %.)
+    """
+    f1 = min(CHIRP_BAND_HZ[1], 0.4 / stage.control_period_s)
+    bad = [f for f in fits if not (f.gain > 0 and f.natural_freq_Hz >= CHIRP_BAND_HZ[0])]
+    if not bad:
+        return
+    span = identification_span_V(stage)
+    loop = _in_span(span, np.r_[np.linspace(0, 100, 200), np.linspace(100, 0, 200)])
+    slope = float(np.ptp(model.evaluate(loop, state=model.initial_state(span[0], "falling")))) / (span[1] - span[0])
+    amp_V = CHIRP_AMPLITUDE_V
+    f = bad[0]
+    raise DesignError(
+        f"axis {axis}: the dynamics identification failed: the chirps ({amp_V:.3g} V, {CHIRP_BAND_HZ[0]:g}-{f1:g} Hz)"
+        f" fitted f_n {f.natural_freq_Hz:.4g} Hz, gain {f.gain:.3g} (output error {f.fit_rms_pct:.2f} %);"
+        f" the chirp's response is about {amp_V * slope:.3g} um against a disturbance of"
+        f" {hold.perturbation_um:.3g} um and noise {hold.noise_rms_um:.3g} um RMS on the hold record: the design"
+        f" needs a resonance inside the chirp's band and a disturbance well below the chirp's response"
+        f" (a tenth of it or less)")
+
+
 def design_study(stage, spec=None):
     """Identify and design both axes of ``stage`` (the paper's pipeline, steps 1-3).
 
@@ -424,11 +622,15 @@ def design_study(stage, spec=None):
     from piezodesign.study.certify import hold_record_estimates, model_error_rate
     idents = [identify_hysteresis_on_stage(stage, i, n_operators=spec.n_operators, seed=spec.seed + 1 + i)
               for i in range(2)]
-    vis_all = _visited(stage, [d.model for d in idents])
+    tasks = fit_study_tasks(stage, tuple(d.model for d in idents))
+    vis_all = _visited(tasks, [d.model for d in idents])
+    span = identification_span_V(stage)
     for i in range(2):
         ident = idents[i]
-        hold = hold_record_estimates(stage, i, seed=spec.seed + 40 + i)
+        hold = hold_record_estimates(stage, i, hold_V=float(_in_span(span, 50.0)) if span[0] >= 0 else 0.5 * span[1],
+                                     seed=spec.seed + 40 + i)
         fits = identify_dynamics_on_stage(stage, ident.model, i, seed=spec.seed + 3 + 10 * i)
+        _check_dynamics_fits(fits, stage, ident.model, hold, "xy"[i])
         dyn = fits[len(fits) // 2]
         gain = max([1.0] + [f.gain for f in fits])   # the largest small-signal gain through the inverse
         coup, coup_rms = identify_coupling_on_stage(stage, i, seed=spec.seed + 30 + i)
@@ -440,7 +642,7 @@ def design_study(stage, spec=None):
         L = stage.travel_um
         coupling = lambda x, c=coup: L * sum(a * (np.asarray(x) / L) ** (p + 1) for p, a in enumerate(c))  # noqa: E731
         fit = estimate_delta_eps(nets, identified_G(w, zeta, coupling))
-        loop = np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)]
+        loop = _in_span(span, np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)])
         out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
         creep_um = hold.creep_per_decade * out_range
         P = estimate_perturbation(ident.holdout_max_pct, out_range, hold.perturbation_um, creep_um)
@@ -475,7 +677,7 @@ def design_study(stage, spec=None):
                                   resonance_filter=filt)
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
-    return StudyDesign(stage, tuple(axes), spec)
+    return StudyDesign(stage, tuple(axes), spec, tasks)
 
 
 #: New controllers of the comparison for a study, by label (:data:`CONTROLLERS`): the
@@ -483,7 +685,7 @@ def design_study(stage, spec=None):
 controllers_of = registry.build
 
 
-def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None):
+def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None, reference=None):
     """Run one task on ``stage``.
 
     Parameters
@@ -495,6 +697,8 @@ def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None)
     seed : int
     duration_s, settle_s : float, optional
         Run length and unmeasured start (default the task's own).
+    reference : Reference, optional
+        The reference to run (a study's :meth:`StudyDesign.reference`); default the paper's.
 
     Returns
     -------
@@ -510,7 +714,8 @@ def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None)
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
     t = TASKS[task]
-    res = simulate(stage, controller, t.reference(), t.duration_s if duration_s is None else duration_s, seed=seed)
+    ref = paper_reference(task) if reference is None else reference
+    res = simulate(stage, controller, ref, t.duration_s if duration_s is None else duration_s, seed=seed)
     return res, res.metrics(t.settle_s if settle_s is None else settle_s)
 
 
@@ -607,7 +812,8 @@ class Validation:
             }
         return {"ok": self.ok, "task": self.task, "axes": axes,
                 "lyapunov": {n: c.to_dict() for n, c in self.lyapunov}, "metrics": self.metrics,
-                "certificate": self.certificate_by_axis()}
+                "certificate": self.certificate_by_axis(),
+                "references": {t: f.to_dict() for t, f in self.study.tasks.items()}}
 
 
 def validate_study(study, task="circle", certify_tasks=None):
@@ -634,13 +840,14 @@ def validate_study(study, task="circle", certify_tasks=None):
     certificate, runs = {}, {}
     for t in certify_tasks:
         try:
-            runs[t] = run_task(study.stage, c, t, seed=study.spec.seed)
+            runs[t] = run_task(study.stage, c, t, seed=study.spec.seed, reference=study.reference(t))
         except SimulationError as err:     # divergence: the consequence of a failed condition
             certificate[t] = {n: diverged_entry(ce, str(err)) for n, ce in certs[t].items()}
             continue
         certificate[t] = {n: judge_entry(ce, observe(study, runs[t][0], "xy".index(n), TASKS[t].settle_s))
                           for n, ce in certs[t].items()}
-    res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed)
+    res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed,
+                                                            reference=study.reference(task))
     checks = []
     for i, name in enumerate("xy"):
         if res.controlled[i]:
@@ -722,7 +929,7 @@ def compare(study, tasks=None, names=CONTROLLERS, seed=0):
     rows, results = [], {}
     for name in names:
         for task in tasks:
-            res, metrics = run_task(study.stage, ctrls[name], task, seed=seed)
+            res, metrics = run_task(study.stage, ctrls[name], task, seed=seed, reference=study.reference(task))
             results[name, task] = res
             rows.extend((name, task, ax, m) for ax, m in metrics.items())
     return Comparison(tuple(rows), results)

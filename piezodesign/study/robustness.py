@@ -503,7 +503,8 @@ def run_cases(context, cases, gain_names=()):
             if duration is not None:
                 t = TASKS[case.task]
                 settle = t.settle_s * duration / t.duration_s
-            _, metrics = run_task(stage, ctrl, case.task, seed=case.seed, duration_s=duration, settle_s=settle)
+            _, metrics = run_task(stage, ctrl, case.task, seed=case.seed, duration_s=duration, settle_s=settle,
+                                  reference=design.reference(case.task))
         except Exception as exc:   # a diverging run or a bad member is a row with its reason
             row.update(status=_status_of(exc) if isinstance(exc, PiezoDesignError) else "error",
                        reason=f"{type(exc).__name__}: {exc}")

@@ -408,11 +408,12 @@ def feedforward_alone(stage, study, tasks, seed):
     feedforward = InverseFeedforward(study.models, stage.control_period_s)
     results, metrics = {}, {}
     for task in tasks:
-        results[FEEDFORWARD, task], metrics[task] = experiments.run_task(stage, feedforward, task, seed=seed)
+        results[FEEDFORWARD, task], metrics[task] = experiments.run_task(stage, feedforward, task, seed=seed,
+                                                                                  reference=study.reference(task))
     return results, metrics
 
 
-def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics):
+def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics, task_fits=None):
     """The ``experiments`` section: per task, per controller, its status and per-axis metrics.
 
     Parameters
@@ -426,6 +427,9 @@ def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics
         ``(label, task) -> error message``.
     feedforward_metrics : dict
         ``task -> per-axis metrics`` of inverse feedforward alone.
+    task_fits : dict, optional
+        ``task -> TaskFit`` (the study's :attr:`~piezodesign.study.experiments.StudyDesign.tasks`):
+        each entry's ``reference`` says whether the paper's reference ran as written or scaled, by how much.
 
     Returns
     -------
@@ -438,6 +442,8 @@ def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics
         spec = TASKS[task]
         entry = {"title": spec.title, "duration_s": float(spec.duration_s), "settle_s": float(spec.settle_s),
                  "controllers": {}}
+        if task_fits and task in task_fits:
+            entry["reference"] = task_fits[task].to_dict()
         for label in CONTROLLERS + (FEEDFORWARD,):
             if (label, task) in failed:
                 entry["controllers"][label] = {"status": "diverged", "error": failed[label, task], "axes": {}}
@@ -531,7 +537,7 @@ def coupling_effect(stage, study, seed):
     return metrics, (held, moved)
 
 
-def rate_independent_ablation(stage, controllers, tasks, seed):
+def rate_independent_ablation(stage, controllers, tasks, seed, study=None):
     """PI and SMC+RBF on a copy of the stage whose hysteresis is rate-independent.
 
     Parameters
@@ -564,7 +570,8 @@ def rate_independent_ablation(stage, controllers, tasks, seed):
         out["tasks"][task] = {}
         for label in ("PI", "SMC+RBF"):
             try:
-                res, run_metrics = run_task(rate_free, controllers[label], task, seed=seed)
+                res, run_metrics = run_task(rate_free, controllers[label], task, seed=seed,
+                                            reference=None if study is None else study.reference(task))
             except SimulationError as exc:
                 out["tasks"][task][label] = {"status": "diverged", "error": str(exc), "axes": {}}
                 continue
@@ -675,7 +682,8 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     with progress.step("inverse feedforward alone"):
         feedforward_results, feedforward_metrics = feedforward_alone(stage, study, tasks, spec.seed)
         results.update(feedforward_results)
-    metrics["experiments"] = experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics)
+    metrics["experiments"] = experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics,
+                                                 study.tasks)
 
     with progress.step("stability bound and Lyapunov check (validate_study)"):
         metrics["stability"], extra["bound_tables"] = stability_checks(study, stage, tasks)
@@ -683,7 +691,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
         metrics["coupling_effect"], extra["fig3"] = coupling_effect(stage, study, spec.seed)
     if ablation:
         with progress.step("ablation: rate-independent stage hysteresis"):
-            metrics["ablation"], ablation_results = rate_independent_ablation(stage, controllers, tasks, spec.seed)
+            metrics["ablation"], ablation_results = rate_independent_ablation(stage, controllers, tasks, spec.seed, study)
             results.update(ablation_results)
     else:
         metrics["ablation"] = {"run": False, "skipped": "not requested"}
