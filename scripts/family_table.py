@@ -11,14 +11,12 @@ stage's reachable range and by how much, and the RMS error of each controller on
 """
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # small matrices: threads only contend
 
-from piezodesign.io import files as fileio  # noqa: E402
-from piezodesign.study.family import family_table, run_stage  # noqa: E402
+from piezodesign.io import files as fileio
+from piezodesign.study.family import family_table, run_stage
 
 
 def main():

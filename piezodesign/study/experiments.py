@@ -223,13 +223,30 @@ def identify_dynamics_on_stage(stage, model, axis=0, seed=2, operating_V=None):
     operating_V = _in_span(span, (20.0, 50.0, 80.0)) if operating_V is None else operating_V
     f1 = min(CHIRP_BAND_HZ[1], 0.4 / stage.control_period_s)
     for k, v_op in enumerate(operating_V):
-        t, v, y = excite_stage(stage, "chirp", amplitude_V=CHIRP_AMPLITUDE_V, duration_s=0.5,
-                               f0_Hz=10.0, f1_Hz=f1, seed=seed + k, axis=axis, operating_V=float(v_op))
-        state = model.initial_state(0.0, "falling")
-        hyst_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
-        u = hyst_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
-        fits.append(fit_dynamics(u, y, stage.control_period_s, delay_samples="auto"))
+        for settle_s in SETTLE_S:
+            t, v, y = excite_stage(stage, "chirp", amplitude_V=CHIRP_AMPLITUDE_V, duration_s=0.5,
+                                   f0_Hz=10.0, f1_Hz=f1, seed=seed + k, axis=axis, operating_V=float(v_op),
+                                   settle_s=settle_s)
+            state = model.initial_state(0.0, "falling")
+            hyst_evaluate(hp, state, np.linspace(0.0, v[0], 2000), 1e-3)
+            u = hyst_evaluate(hp, state, np.ascontiguousarray(v), stage.control_period_s)
+            fit = fit_dynamics(u, y, stage.control_period_s, delay_samples="auto")
+            if _plausible(fit):
+                break
+        fits.append(fit)
     return tuple(fits)
+
+
+#: Time at the operating voltage before a chirp (s): the first, and the one a fit that is not
+#: plausible (:func:`_plausible`) is repeated with.  A 100 Hz resonance of damping ratio 0.005
+#: still rings after 0.1 s from the step to the operating voltage (decay time 0.32 s), tens of
+#: um against the chirp's fraction of a um: the fit came out at 1.1 kHz, damping ratio 6.4.
+SETTLE_S = (0.1, 2.0)
+
+
+def _plausible(fit):
+    """A fit of an underdamped resonance above the chirp's lowest frequency, with a positive gain."""
+    return bool(fit.gain > 0 and fit.natural_freq_Hz >= CHIRP_BAND_HZ[0] and fit.damping_ratio <= 1.0)
 
 
 def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
@@ -576,14 +593,15 @@ CHIRP_AMPLITUDE_V = 0.5
 
 
 def _check_dynamics_fits(fits, stage, model, hold, axis):
-    """Refuse dynamics fits with a resonance below the chirp's band, or a gain that is not positive.
+    """The plausible dynamics fits (:func:`_plausible`, after the longer settle of :data:`SETTLE_S`) when they
+    are most of them; else refuse, naming the chirp, the fit and the disturbance.
 
     (Above the band is not a failure: a 2 kHz resonance chirped up to 2 kHz fits to 0.1 %.)
     """
     f1 = min(CHIRP_BAND_HZ[1], 0.4 / stage.control_period_s)
-    bad = [f for f in fits if not (f.gain > 0 and f.natural_freq_Hz >= CHIRP_BAND_HZ[0])]
-    if not bad:
-        return
+    bad = [f for f in fits if not _plausible(f)]
+    if len(bad) < len(fits) / 2:      # most operating points identified the resonance: keep those
+        return tuple(f for f in fits if _plausible(f))
     span = identification_span_V(stage)
     loop = _in_span(span, np.r_[np.linspace(0, 100, 200), np.linspace(100, 0, 200)])
     slope = float(np.ptp(model.evaluate(loop, state=model.initial_state(span[0], "falling")))) / (span[1] - span[0])
@@ -591,11 +609,12 @@ def _check_dynamics_fits(fits, stage, model, hold, axis):
     f = bad[0]
     raise DesignError(
         f"axis {axis}: the dynamics identification failed: the chirps ({amp_V:.3g} V, {CHIRP_BAND_HZ[0]:g}-{f1:g} Hz)"
-        f" fitted f_n {f.natural_freq_Hz:.4g} Hz, gain {f.gain:.3g} (output error {f.fit_rms_pct:.2f} %);"
+        f" fitted f_n {f.natural_freq_Hz:.4g} Hz, damping ratio {f.damping_ratio:.3g}, gain {f.gain:.3g}"
+        f" (output error {f.fit_rms_pct:.2f} %);"
         f" the chirp's response is about {amp_V * slope:.3g} um against a disturbance of"
         f" {hold.perturbation_um:.3g} um and noise {hold.noise_rms_um:.3g} um RMS on the hold record: the design"
-        f" needs a resonance inside the chirp's band and a disturbance well below the chirp's response"
-        f" (a tenth of it or less)")
+        f" needs an underdamped resonance above {CHIRP_BAND_HZ[0]:g} Hz and a disturbance well below the"
+        f" chirp's response (a tenth of it or less)")
 
 
 def design_study(stage, spec=None):
@@ -630,7 +649,7 @@ def design_study(stage, spec=None):
         hold = hold_record_estimates(stage, i, hold_V=float(_in_span(span, 50.0)) if span[0] >= 0 else 0.5 * span[1],
                                      seed=spec.seed + 40 + i)
         fits = identify_dynamics_on_stage(stage, ident.model, i, seed=spec.seed + 3 + 10 * i)
-        _check_dynamics_fits(fits, stage, ident.model, hold, "xy"[i])
+        fits = _check_dynamics_fits(fits, stage, ident.model, hold, "xy"[i])
         dyn = fits[len(fits) // 2]
         gain = max([1.0] + [f.gain for f in fits])   # the largest small-signal gain through the inverse
         coup, coup_rms = identify_coupling_on_stage(stage, i, seed=spec.seed + 30 + i)
