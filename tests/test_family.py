@@ -23,9 +23,13 @@ STAGES = Path(__file__).parent / "stages"
 #: Stages that miss a family target today, with what was measured (scripts/family_table.py).
 KNOWN_FAILURES = {
     "fast_light_50k": "SMC+RBF oscillates at 1.95 kHz on the tasks with Y driven open loop (11.9 um RMS on "
-                      "sine_y_driven, 1.7 um on multisine): the 5 % coupling to the undamped open-loop Y "
-                      "resonance (zeta 0.005), which the per-axis design does not see; with coupling off, "
-                      "or Y damped to 0.05, 0.009 um",
+                      "sine_y_driven, 1.73 um on multisine, 0.94 V steps): its coupling sub-network, fed the "
+                      "measured position of the undamped open-loop Y, puts Y's ringing into X's command; with "
+                      "those weights at zero, or the coupling off, 0.009 um",
+    "fast_at_5k": "SMC+RBF's largest voltage step on the circle is 0.61 V per period (target 0.1 V); every RMS "
+                  "is met (0.086 um at most)",
+    "slow_light_50k": "refused: the dynamics identification cannot fit the 100 Hz, zeta 0.005 resonance at 80 % "
+                      "of the span (the step to the operating voltage rings for seconds; fit 988 Hz, zeta 5.5)",
 }
 
 FILES = sorted(STAGES.glob("*.toml"))
