@@ -19,7 +19,7 @@ import numpy as np
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
-__all__ = ["SubNetwork", "fit_offline", "SUBNETS", "SUBNET_INPUTS"]
+__all__ = ["SubNetwork", "fit_offline", "weight_set_radius", "SUBNETS", "SUBNET_INPUTS"]
 
 #: The four sub-networks of Eq. (30) and the input each one takes.
 SUBNETS = ("m", "c", "k", "co")
@@ -161,3 +161,35 @@ def fit_offline(nets, inputs, target, ridge=1e-9):
     residual = target - Phi @ w
     sizes = np.cumsum([n.centres.size + 1 for n in nets])[:-1]
     return np.split(w, sizes), residual
+
+
+def weight_set_radius(nets, gains, bound_um):
+    """Radius of the ball around ``W*`` within which the networks' estimate stays within ``bound_um``.
+
+    On the ball ``|W - W*| <= r`` the estimate differs from the offline fit's by at most
+    ``r max_z |sigma_a(z)|`` (Cauchy-Schwarz), ``sigma_a`` the activations of the adapted
+    weights (the biases if ``gains[0] > 0``, the Gaussians of each sub-network with a
+    positive gain); ``r = bound_um / max |sigma_a|`` keeps that change within the bound the
+    switching gain is sized for (``|P| + delta_eps``).  The four inputs are independent, so
+    the maximum is taken per sub-network and summed (an upper bound).
+
+    Parameters
+    ----------
+    nets : sequence of 4 SubNetwork
+        The sub-networks m, c, k, co.
+    gains : sequence of 5 float
+        The bias gain, then the gains ``K`` of the four sub-networks.
+    bound_um : float
+        The largest change of the estimate allowed (um).
+
+    Returns
+    -------
+    float
+        The radius (um); ``inf`` when nothing adapts.
+    """
+    total = 4.0 if gains[0] > 0 else 0.0
+    for net, k in zip(nets, gains[1:]):
+        if k > 0:
+            z = np.linspace(net.centres[0] - net.width, net.centres[-1] + net.width, 20 * net.centres.size + 1)
+            total += float(np.max(np.sum(net.activations(z)[:, 1:] ** 2, axis=1)))
+    return float(bound_um) / np.sqrt(total) if total > 0 else float("inf")

@@ -17,6 +17,8 @@ Per axis ``i`` (``j`` the other), every control period::
     v = H^{-1}(u)                                                             (9)
     W_sub <- W_sub - dt Gamma_sub sigma_sub S                                 (28)
 
+(the designed controller adds bounds: see the options below and docs/method.md, 4.3)
+
 with ``Gamma_sub = diag(gamma_bias, K_sub, ..., K_sub)`` (Eq. 31 has ``gamma_bias = 1``).
 Model-based ``G`` subtracts the coupling ``C_i(x_j)``, the sign that makes the law cancel
 the coupling term of the plant (see docs/method.md):
@@ -28,8 +30,9 @@ layout is declared in :mod:`piezodesign.kernels.layout`.
 Practical options, all off in :func:`piezodesign.controllers.smc_design.paper_gains`: network inputs
 taken from the reference; a boundary layer ``sat(S / phi)`` in
 place of ``sgn(S)``; a first-order filtered velocity in place of the raw backward
-difference; sigma-modification and a weight bound (bounded adaptation); adaptation
-frozen while the command is outside the amplifier range.
+difference; bounded adaptation (leakage toward ``W*``, projection onto
+a ball around ``W*`` and a box); adaptation frozen while the command is outside the
+amplifier range.
 """
 
 from __future__ import annotations
@@ -77,9 +80,13 @@ class SMCGains:
     velocity_filter_s : float
         0 for the raw backward difference, else a first-order filter time constant.
     sigma_mod_per_s : float
-        sigma-modification ``W' = -Gamma (sigma S + sigma_mod W)``; 0 for none.
+        sigma-modification (leakage) toward the reference weights ``W*``,
+        ``W' = -Gamma (sigma S + sigma_mod (W - W*))``; 0 for none.
     w_max_um : float
-        Bound on each weight's magnitude (projection); ``inf`` for none.
+        Bound on each weight's magnitude (a box); ``inf`` for none.
+    w_radius_um : float
+        Radius of the ball ``|W - W*| <= w_radius`` (Euclidean, over the four sub-networks of
+        the axis) the weights are projected onto after every update; ``inf`` for none.
     freeze_on_saturation : bool
         Hold the weights while the command is outside the amplifier range.
     reference_inputs : bool
@@ -114,6 +121,7 @@ class SMCGains:
     velocity_filter_s: float = 0.0
     sigma_mod_per_s: float = 0.0
     w_max_um: float = float("inf")
+    w_radius_um: float = float("inf")
     freeze_on_saturation: bool = False
     reference_inputs: bool = False
     resonance_filter: object = None
@@ -125,6 +133,8 @@ class SMCGains:
             object.__setattr__(self, name, number(name, getattr(self, name), nonneg=True))
         if not self.w_max_um > 0:   # inf (no bound) is allowed
             raise ConfigError(f"w_max_um must be positive, got {self.w_max_um!r}")
+        if not self.w_radius_um > 0:   # inf (no ball) is allowed
+            raise ConfigError(f"w_radius_um must be positive, got {self.w_radius_um!r}")
         if len(self.K) != 4:
             raise ConfigError(f"K must be four gains (m, c, k, co), got {self.K!r}")
         K = tuple(number(f"K[{i}]", k, nonneg=True) for i, k in enumerate(self.K))
@@ -187,7 +197,8 @@ class SMCGains:
         v_range_V : (float, float)
             Amplifier range (V), for the freeze on saturation.
         reference_weights : array_like, shape (4, L + 1), optional
-            The ideal weights ``W*`` the Lyapunov function is logged against (zero by default).
+            The ideal weights ``W*``: the centre of the weight set, the reference of the
+            logged Lyapunov function (zero by default).
         lyapunov_mass_s2 : float
             ``m/k = 1/w^2`` for the Lyapunov function.
         dt_s : float, optional
@@ -213,7 +224,8 @@ class SMCGains:
             boundary_layer_um_per_s=self.boundary_layer_um_per_s,
             use_rbf=float(self.use_rbf), use_model=float(self.use_model),
             velocity_filter_s=self.velocity_filter_s, sigma_mod_per_s=self.sigma_mod_per_s,
-            w_max_um=min(self.w_max_um, 1e300), freeze_on_saturation=float(self.freeze_on_saturation),
+            w_max_um=min(self.w_max_um, 1e300), w_radius_um=min(self.w_radius_um, 1e300),
+            freeze_on_saturation=float(self.freeze_on_saturation),
             v_min_V=v_range_V[0], v_max_V=v_range_V[1], a_m_s2=a_m, a_c_s=a_c, a_k=a_k, c1=c1, c2=c2,
             travel_um=travel, gamma_bias=self.gamma_bias, reference_inputs=float(self.reference_inputs),
             K=self.K, widths=[n.width for n in self.nets], centres=np.concatenate([n.centres for n in self.nets]),
@@ -239,8 +251,9 @@ class SlidingModeController(Controller):
     initial_weights : ndarray, shape (2, 4, L + 1), optional
         Network weights at start (zero, as in the paper, by default).
     reference_weights : ndarray, shape (2, 4, L + 1), optional
-        The ideal weights ``W*`` of Eq. (24) (e.g. the offline fit of ``G``), used only to
-        log the Lyapunov function (26); zero by default.
+        The ideal weights ``W*`` of Eq. (24) (e.g. the offline fit of ``G``): the centre of
+        the weight set (leakage and the ball of :class:`SMCGains` act toward it) and the
+        reference of the logged Lyapunov function (26) and weight distance; zero by default.
     lyapunov_mass_s2 : (float, float)
         ``m/k = 1/w^2`` per axis for the Lyapunov function.
 
@@ -253,7 +266,7 @@ class SlidingModeController(Controller):
 
     kernel = staticmethod(smc_step)
     log_names = ("S_x", "S_y", "W_norm_x", "W_norm_y", "G_hat_x", "G_hat_y", "u_x", "u_y",
-                 "V_x", "V_y")
+                 "V_x", "V_y", "W_dist_x", "W_dist_y")
 
     def __init__(self, models, gains, dt_s, v_range_V=(-20.0, 120.0), name="SMC+RBF",
                  initial_weights=None, reference_weights=None, lyapunov_mass_s2=(0.0, 0.0)):

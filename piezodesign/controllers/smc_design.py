@@ -33,7 +33,7 @@ import numpy as np
 
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError, DesignError
-from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.controllers.rbf import SubNetwork, weight_set_radius
 from piezodesign.controllers.smc import SMCGains
 from piezodesign.stage.plant import zoh_second_order
 
@@ -293,6 +293,10 @@ class _FastLoop:
 #: The least integral gain ``K_I lambda`` (1/s) a design must reach: a vanishing loop gain
 #: meets any margin, and is no design.
 MIN_INTEGRAL_GAIN_PER_S = 1.0
+#: The fastest corner of the weight law's leakage toward ``W*``, ``max(Gamma) sigma_mod``
+#: (rad/s): a tenth of the paper's slowest task frequency (1 rad/s), so that the networks
+#: keep their integral action at the tasks' frequencies (docs/method.md, 4.3).
+LEAK_CORNER_RAD_S = 0.1
 #: The search grid of the design: lambda and w_S as fractions of the natural frequency.
 LAMBDA_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
 W_S_FRACTIONS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
@@ -366,7 +370,7 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
-               ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=0.05,
+               ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=None,
                v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
@@ -405,7 +409,8 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     velocity_filter_s : float, optional
         Time constant of the velocity filter (s); default half a control period.
     sigma_mod_per_s : float, optional
-        Sigma-modification of the weight law (1/s).
+        Leakage of the weight law toward ``W*`` (1/s); default: the fastest leak corner
+        ``max(Gamma) sigma_mod`` at :data:`LEAK_CORNER_RAD_S`.
     v_range_V : (float, float), optional
         Amplifier range (V); not used by the design at present.
     gain : float
@@ -540,9 +545,14 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     K = tuple(scale * ratios)
     gamma_bias = bias_share * K_I / 4.0
     nets = operating_set.networks(n_centres)
+    # bounded adaptation (docs/method.md 4.3): leakage toward W* with its fastest corner at
+    # LEAK_CORNER_RAD_S, the weights projected onto the ball around W* of weight_set_radius
+    sigma_mod = (LEAK_CORNER_RAD_S / max(K + (gamma_bias,)) if sigma_mod_per_s is None
+                 else float(sigma_mod_per_s))
+    radius = weight_set_radius(nets, (gamma_bias,) + K, eta2_bound_um)
     gains = SMCGains(lam, 0.5 * eta, eta2, K, nets, gamma_bias=gamma_bias,
                      boundary_layer_um_per_s=phi, velocity_filter_s=tau,
-                     sigma_mod_per_s=sigma_mod_per_s, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
+                     sigma_mod_per_s=sigma_mod, w_radius_um=radius, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
                      freeze_on_saturation=True, reference_inputs=True,
                      resonance_filter=resonance_filter, notes={"source": "design_smc"})
     mapping = {
@@ -553,6 +563,10 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)"
               + ("" if adapt_coupling else "; K_co = 0: the coupling sub-network stays at its offline fit")),
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
+        "sigma_mod_per_s": (f"{sigma_mod:.4g}: leakage toward W*, fastest corner max(Gamma) sigma_mod ="
+                            f" {LEAK_CORNER_RAD_S:g} rad/s" if sigma_mod_per_s is None else f"{sigma_mod:.4g}, given"),
+        "w_radius_um": (f"{radius:.4g}: weights projected onto |W - W*| <= (|P| + delta_eps) / max|sigma|"
+                        f" = {eta2_bound_um:.4g} um / {eta2_bound_um / radius:.4g}"),
         "K_I_per_s": f"{K_I:.4g}, the largest meeting {lim_txt} {where}",
         "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
         "corners": (f"{cm.summary()} (exact)"),

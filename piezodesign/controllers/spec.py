@@ -26,8 +26,9 @@ class DesignSpec:
         ``eta2 = eta2_factor * (|P| + delta_eps)``, above 1 for a margin.
     n_centres : int
         Gaussian centres per RBF sub-network.
-    sigma_mod_per_s : float
-        Sigma-modification of the weight law (1/s).
+    sigma_mod_per_s : float, optional
+        Leakage of the weight law toward ``W*`` (1/s); None (default): from the design
+        (:data:`~piezodesign.controllers.smc_design.LEAK_CORNER_RAD_S`).
     n_operators : int
         Play operators of the identified hysteresis models.
     eta2_um, lambda_per_s, eta1_s : float, optional
@@ -49,7 +50,7 @@ class DesignSpec:
     bias_share: float = 0.5
     eta2_factor: float = 1.5
     n_centres: int = 30
-    sigma_mod_per_s: float = 0.05
+    sigma_mod_per_s: float | None = None
     n_operators: int = 20
     eta2_um: float | None = None
     lambda_per_s: float | None = None

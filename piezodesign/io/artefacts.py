@@ -98,6 +98,7 @@ def _smc_gains_to_dict(g):
     d["K"] = list(g.K)
     d["model"] = list(g.model)
     d["w_max_um"] = None if not np.isfinite(g.w_max_um) else g.w_max_um
+    d["w_radius_um"] = None if not np.isfinite(g.w_radius_um) else g.w_radius_um
     d["resonance_filter"] = None if g.resonance_filter is None else g.resonance_filter.to_dict()
     d["nets"] = [{"centres": n.centres.tolist(), "width": n.width} for n in g.nets]
     return d
@@ -197,6 +198,7 @@ def controller_from_dict(d, source="<artefact>"):
             kw["K"] = tuple(kw["K"])
             kw["model"] = tuple(kw["model"])
             kw["w_max_um"] = float("inf") if kw["w_max_um"] is None else kw["w_max_um"]
+            kw["w_radius_um"] = float("inf") if kw["w_radius_um"] is None else kw["w_radius_um"]
             kw["nets"] = tuple(SubNetwork(np.asarray(n["centres"], float), n["width"]) for n in g["nets"])
             gains.append(SMCGains(**kw))
         return SlidingModeController(models, tuple(gains), d["dt_s"], tuple(d["v_range_V"]), d["name"],

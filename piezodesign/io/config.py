@@ -39,7 +39,7 @@ max_sensitivity           number                  > 1            largest sensiti
 bias_share                number                  0 to 1         adaptation bandwidth share of the biases
 eta2_factor               number                  > 0            eta2 = factor (abs(P) + delta_eps)
 n_centres                 integer                 > 0            Gaussians per sub-network
-sigma_mod_per_s           number                  >= 0           sigma-modification of the weight law (1/s)
+sigma_mod_per_s           number                  >= 0           leakage of the weight law toward W* (1/s)
 n_operators               integer                 > 0            play operators of the identified models
 eta2_um                   number                  > 0            override the designed eta2 (um)
 lambda_per_s              number                  > 0            override the designed lambda (1/s)
@@ -173,7 +173,7 @@ DESIGN_KEYS = {
     "bias_share": Key("number", "nonneg", doc="share of the adaptation bandwidth on the biases, <= 1"),
     "eta2_factor": Key("number", "positive", doc="eta2 = factor (|P| + delta_eps)"),
     "n_centres": Key("integer", "positive", doc="Gaussians per sub-network"),
-    "sigma_mod_per_s": Key("number", "nonneg", doc="sigma-modification of the weight law (1/s)"),
+    "sigma_mod_per_s": Key("number", "nonneg", doc="leakage of the weight law toward W* (1/s)"),
     "n_operators": Key("integer", "positive", doc="play operators of the identified models"),
     "eta2_um": Key("number", "positive", doc="override the designed eta2 (um)"),
     "lambda_per_s": Key("number", "positive", doc="override the designed lambda (1/s)"),

@@ -205,6 +205,7 @@ SMC_C2 = 16
 SMC_TRAVEL = 17
 SMC_GAMMA_BIAS = 18
 SMC_REFERENCE_INPUTS = 19
+SMC_W_RADIUS = 20     # radius of the ball around W* the weights are projected onto (um); 1e300: none
 #: The scalar fields of an axis block, by name, at their offsets.
 SMC_SCALARS = {
     "lambda_per_s": SMC_LAMBDA, "eta1_s": SMC_ETA1, "eta2_um": SMC_ETA2,
@@ -214,11 +215,11 @@ SMC_SCALARS = {
     "freeze_on_saturation": SMC_FREEZE, "v_min_V": SMC_V_MIN, "v_max_V": SMC_V_MAX,
     "a_m_s2": SMC_A_M, "a_c_s": SMC_A_C, "a_k": SMC_A_K, "c1": SMC_C1, "c2": SMC_C2,
     "travel_um": SMC_TRAVEL, "gamma_bias": SMC_GAMMA_BIAS,
-    "reference_inputs": SMC_REFERENCE_INPUTS,
+    "reference_inputs": SMC_REFERENCE_INPUTS, "w_radius_um": SMC_W_RADIUS,
 }
-SMC_K = 20            # adaptation gains K (4), one per sub-network m, c, k, co
-SMC_WIDTHS = 24       # Gaussian widths (4)
-SMC_CENTRES = 28      # centres (4 L), sub-network after sub-network
+SMC_K = 21            # adaptation gains K (4), one per sub-network m, c, k, co
+SMC_WIDTHS = 25       # Gaussian widths (4)
+SMC_CENTRES = 29      # centres (4 L), sub-network after sub-network
 
 
 @njit(cache=True)

@@ -13,7 +13,7 @@ from piezodesign.kernels.layout import (
     SMC_CENTRES, SMC_ETA1, SMC_ETA2, SMC_FREEZE, SMC_GAMMA_BIAS, SMC_K, SMC_LAMBDA, SMC_N_CENTRES,
     SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY, SMC_S_WEIGHTS,
     SMC_SIGMA_MOD, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
-    SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_WIDTHS, smc_axis_blocks,
+    SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_W_RADIUS, SMC_WIDTHS, smc_axis_blocks,
 )
 from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.layout import smc_filter_blocks
@@ -77,38 +77,52 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
         sw = 1.0 if Sf > 0.0 else (-1.0 if Sf < 0.0 else 0.0)
     u = ghat - p[SMC_ETA1] * Sf - p[SMC_ETA2] * sw
     v = hyst_inverse_step(hp, hs, u, dt)
-    # adaptation (28), with the optional bounds
-    wnorm = 0.0
+    # adaptation (28) with the optional bounds: leakage toward W*, the projection onto the
+    # ball |W - W*| <= w_radius, then the box |W_j| <= w_max
+    ws, mass, _, _ = smc_axis_blocks(L)
     w_max = p[SMC_W_MAX]
     if use_rbf:
         frozen = s[SMC_S_HOLD] != 0.0 or (p[SMC_FREEZE] != 0.0 and (v < p[SMC_V_MIN] or v > p[SMC_V_MAX]))
-        for k in range(4):
-            W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
-            for j in range(nb):
-                g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
-                if not frozen:
-                    W[j] -= dt * g * (sig[k, j] * Sf + p[SMC_SIGMA_MOD] * W[j])
+        if not frozen:
+            d2 = 0.0
+            for k in range(4):
+                W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
+                for j in range(nb):
+                    g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
+                    W[j] -= dt * g * (sig[k, j] * Sf + p[SMC_SIGMA_MOD] * (W[j] - p[ws + k * nb + j]))
+                    wt = W[j] - p[ws + k * nb + j]
+                    d2 += wt * wt
+            r = p[SMC_W_RADIUS]
+            scale = r / np.sqrt(d2) if d2 > r * r else 1.0
+            for k in range(4):
+                W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
+                for j in range(nb):
+                    if scale < 1.0:
+                        W[j] = p[ws + k * nb + j] + scale * (W[j] - p[ws + k * nb + j])
                     if W[j] > w_max:
                         W[j] = w_max
                     elif W[j] < -w_max:
                         W[j] = -w_max
-                wnorm += W[j] * W[j]
     # Lyapunov function (26) per unit stiffness: (1/2)(m/k) S^2 + (1/2) Wt' Gamma^-1 Wt
-    ws, mass, _, _ = smc_axis_blocks(L)
     V = 0.5 * p[mass] * S * S
+    wnorm = 0.0
+    wdist = 0.0
     if use_rbf:
         for k in range(4):
             W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
             for j in range(nb):
                 g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
+                wt = W[j] - p[ws + k * nb + j]
+                wnorm += W[j] * W[j]
+                wdist += wt * wt
                 if g > 0.0:
-                    wt = W[j] - p[ws + k * nb + j]
                     V += 0.5 * wt * wt / g
     log[i] = S
     log[2 + i] = np.sqrt(wnorm)
     log[4 + i] = ghat
     log[6 + i] = u
     log[8 + i] = V
+    log[10 + i] = np.sqrt(wdist)
     return v
 
 
@@ -120,8 +134,9 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
     ----------
     p, s, t, y_meas, ref, v_out, log : step-kernel arguments
         The step convention of :mod:`piezodesign.kernels`; the own parts of ``p`` and ``s``
-        as :func:`piezodesign.kernels.layout.smc_layouts` lays them out.  ``log`` (10,)
-        receives ``S``, the weight norm, ``G_hat``, ``u`` and the Lyapunov function, x then y.
+        as :func:`piezodesign.kernels.layout.smc_layouts` lays them out.  ``log`` (12,)
+        receives ``S``, the weight norm, ``G_hat``, ``u``, the Lyapunov function and the
+        weights' distance from ``W*``, x then y.
     """
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po + CTRL_DT]
