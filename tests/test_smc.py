@@ -10,7 +10,7 @@ from piezodesign.errors import ConfigError, DesignError
 from piezodesign.study.experiments import CONTROLLERS, TASKS, compare, controllers_of, design_study
 from piezodesign.stage.plant import linear_part, p615_like
 from piezodesign.controllers.rbf import SubNetwork
-from piezodesign.stage.simulate import sine_with_y_drive, simulate
+from piezodesign.stage.simulate import circle, sine_with_y_drive, simulate
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
 from piezodesign.controllers.smc_design import OperatingSet, design_smc, paper_gains
 
@@ -174,6 +174,7 @@ def test_a_design_the_plant_cannot_meet_raises():
     ("eta2_um", "1", "eta2_um must be a number"),
     ("K", (1.0, 2.0), "K must be four"),
     ("w_max_um", 0.0, "w_max_um must be positive"),
+    ("w_radius_um", -1.0, "w_radius_um must be positive"),
     ("model", (1.0,), "model must be six"),
     ("boundary_layer_um_per_s", True, "must be a number"),
 ])
@@ -197,3 +198,76 @@ def test_controller_rejects_mismatched_inputs(study):
         SlidingModeController(study.models, (g,), 1e-4)
     with pytest.raises(ConfigError, match="initial_weights"):
         SlidingModeController(study.models, (g, g), 1e-4, initial_weights=np.zeros((2, 4, 3)))
+
+
+# ---------------------------------------------------------------- bounded adaptation (docs/method.md 4.3)
+def test_leakage_pulls_the_weights_toward_W_star_not_zero():
+    # measurement on the reference and at rest: S = 0, so only the leak moves the weights:
+    # W - W* = (1 - dt gamma sigma_mod)^n (W0 - W*) for each weight
+    from piezodesign.kernels.smc import smc_step
+    st = p615_like()
+    g = SMCGains(300.0, 1e-4, 1.0, (0.01, 0.02, 0.03, 0.0), _nets(), gamma_bias=0.05, sigma_mod_per_s=2.0)
+    L = g.n_centres
+    rng = np.random.default_rng(1)
+    w_star = rng.normal(0.0, 3.0, (2, 4, L + 1))
+    w0 = w_star + rng.normal(0.0, 1.0, (2, 4, L + 1))
+    c = SlidingModeController([a.hysteresis for a in st.axes], (g, g), st.control_period_s,
+                              initial_weights=w0, reference_weights=w_star)
+    p, s = c.setup((40.0, 40.0))
+    y, ref, v, log = np.array([40.0, 40.0]), np.zeros((2, 3)), np.zeros(2), np.zeros(len(c.log_names))
+    ref[:, 0] = 40.0
+    n = 2000
+    for k in range(n):
+        smc_step(p, s, k * c.dt_s, y, ref, v, log)
+    for i in range(2):
+        W = c.weights(s, i)
+        for k, sub in enumerate(("m", "c", "k", "co")):
+            gam = g.gamma(sub)
+            expect = w_star[i, k] + (1.0 - c.dt_s * gam * g.sigma_mod_per_s) ** n * (w0[i, k] - w_star[i, k])
+            np.testing.assert_allclose(W[k], expect, rtol=1e-10, atol=1e-12)
+        assert log[10 + i] == pytest.approx(np.linalg.norm(W - w_star[i]), rel=1e-12)
+
+
+def test_projection_keeps_the_weights_in_their_ball(study):
+    # a ball small enough to bind: every logged distance from W* is within it, and the same
+    # run without the ball leaves it (so the projection is what keeps the weights in)
+    from piezodesign.study.registry import smc_rbf
+    r_ball = 0.5
+    dist = {}
+    for radius in (r_ball, float("inf")):
+        c = smc_rbf(study)
+        c.gains = tuple(g.with_options(w_radius_um=radius, sigma_mod_per_s=0.0) for g in c.gains)
+        r = simulate(study.stage, c, circle(), 2.0)
+        dist[radius] = np.stack([r.signal("W_dist_x"), r.signal("W_dist_y")], axis=1)
+    assert np.all(dist[r_ball] <= r_ball * (1 + 1e-12))
+    assert dist[r_ball].max() > 0.999 * r_ball
+    assert dist[float("inf")].max() > 2 * r_ball
+
+
+def test_the_designed_weight_set_is_stated(study):
+    for a in study.axes:
+        g = a.smc.gains
+        assert 0 < g.w_radius_um < float("inf") and g.sigma_mod_per_s > 0
+        assert "w_radius_um" in a.smc.mapping and "sigma_mod_per_s" in a.smc.mapping
+        # the leak's fastest corner is LEAK_CORNER_RAD_S
+        from piezodesign.controllers.smc_design import LEAK_CORNER_RAD_S
+        assert max(g.K + (g.gamma_bias,)) * g.sigma_mod_per_s == pytest.approx(LEAK_CORNER_RAD_S)
+
+
+@pytest.mark.slow
+def test_ten_minutes_of_the_circle_hold_their_accuracy(study):
+    # Ask 6 of issue 9: 10 simulated minutes of the circle (6 M periods at 10 kHz), weights
+    # starting at W*: the RMS of the last minute within 1.2x that of the second minute, and
+    # the weights within their ball around W* on every period
+    c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
+    r = simulate(study.stage, c, circle(), 600.0)
+    e = r.error_um
+    minute2 = (r.t_s >= 60.0) & (r.t_s < 120.0)
+    last = r.t_s >= 540.0
+    for i, a in enumerate("xy"):
+        rms2 = np.sqrt(np.mean(e[minute2, i] ** 2))
+        rms_last = np.sqrt(np.mean(e[last, i] ** 2))
+        assert rms_last <= 1.2 * rms2, f"{a}: last minute {rms_last:.4g} um against {rms2:.4g} um in minute 2"
+        radius = c.gains[i].w_radius_um
+        dist = r.signal(f"W_dist_{a}")
+        assert np.all(dist <= radius * (1 + 1e-12)), f"{a}: weights {dist.max():.4g} um from W*, ball {radius:.4g}"

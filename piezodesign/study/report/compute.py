@@ -343,6 +343,7 @@ def designed_gains(study, controllers):
             "K": [float(k) for k in gains.K], "gamma_bias": gains.gamma_bias,
             "boundary_layer_um_per_s": gains.boundary_layer_um_per_s,
             "velocity_filter_s": gains.velocity_filter_s, "sigma_mod_per_s": gains.sigma_mod_per_s,
+            "w_radius_um": gains.w_radius_um,
             "n_centres": int(gains.n_centres), "K_I_per_s": float(axis.smc.K_I_per_s),
             "w_S_rad_s": float(axis.smc.w_S_rad_s), "gain": float(axis.smc.gain),
             "mapping": {str(k): str(v) for k, v in axis.smc.mapping.items()},

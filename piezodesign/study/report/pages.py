@@ -131,10 +131,15 @@ def _summary_page(ctx, page):
         page.text(statement["finding"], size=8.8, indent=0.02)
     design_x = metrics["design"]["axes"]["x"]
     page.gap(0.5)
+    warm = design_x["initial_weights"] != "zero"
     page.text("How this run's set-up differs from the paper's: the networks start from "
-           f"{'the offline fit W* of G' if design_x['initial_weights'] != 'zero' else 'zero weights (as in the paper)'}"
-           "; a boundary layer, a filtered velocity and bounded adaptation replace sgn(S), the raw velocity "
-           "and the unbounded law of the paper (the 'paper gains' controller runs without them).",
+           + ("the offline fit W* of G, not from zero as in the paper: W* is the centre of the set the "
+              "weights are kept in, and from zero every task opens with a learning transient (docs/method.md, "
+              "4.3, gives the figures)" if warm else "zero weights (as in the paper)")
+           + "; a boundary layer, a filtered velocity and bounded adaptation (leakage toward W*, the weights "
+           f"projected onto a ball of radius {num('design', 'axes', 'x', 'w_radius_um', fmt='.3g')} um around "
+           "it, axis x) replace sgn(S), the raw velocity and the unbounded law of the paper (the 'paper gains' "
+           "controller runs without them).",
            size=8.5, color="0.25")
 
 # ---------------------------------------------------------------- 1. the stage
