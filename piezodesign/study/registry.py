@@ -59,9 +59,9 @@ def smc_rbf(study):
     """SMC+RBF as designed, its networks starting at the offline fit ``W*``.
 
     The weights start at the offline fit ``W*`` of the identified ``G`` (the fit that gives
-    ``delta_eps``), not at zero as the paper does: from zero, on the default stage, this
-    design reached 0.43-0.52 um RMS on the sine task and went unstable on the multisine and
-    circle tasks during the learning transient.
+    ``delta_eps``), not at zero as the paper does: ``W*`` is the centre of the set the weight
+    law keeps them in (leakage toward it, a ball around it), and from zero, on the default
+    stage, the first period of the circle is 0.86 um RMS (x) against 0.03 um (docs/method.md, 4.3).
 
     Parameters
     ----------
