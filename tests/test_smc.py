@@ -248,6 +248,8 @@ def test_the_designed_weight_set_is_stated(study):
     for a in study.axes:
         g = a.smc.gains
         assert 0 < g.w_radius_um < float("inf") and g.sigma_mod_per_s > 0
+        # room for the biases to shift the estimate by the travel (the networks must hold any position)
+        assert g.w_radius_um >= study.stage.travel_um / 2
         assert "w_radius_um" in a.smc.mapping and "sigma_mod_per_s" in a.smc.mapping
         # the leak's fastest corner is LEAK_CORNER_RAD_S
         from piezodesign.controllers.smc_design import LEAK_CORNER_RAD_S

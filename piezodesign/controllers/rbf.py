@@ -163,33 +163,26 @@ def fit_offline(nets, inputs, target, ridge=1e-9):
     return np.split(w, sizes), residual
 
 
-def weight_set_radius(nets, gains, bound_um):
-    """Radius of the ball around ``W*`` within which the networks' estimate stays within ``bound_um``.
+def weight_set_radius(gains, shift_um):
+    """Radius of the ball around ``W*`` that holds every least change of the weights shifting
+    the networks' estimate by up to ``shift_um`` at any input.
 
-    On the ball ``|W - W*| <= r`` the estimate differs from the offline fit's by at most
-    ``r max_z |sigma_a(z)|`` (Cauchy-Schwarz), ``sigma_a`` the activations of the adapted
-    weights (the biases if ``gains[0] > 0``, the Gaussians of each sub-network with a
-    positive gain); ``r = bound_um / max |sigma_a|`` keeps that change within the bound the
-    switching gain is sized for (``|P| + delta_eps``).  The four inputs are independent, so
-    the maximum is taken per sub-network and summed (an upper bound).
+    The least-norm change of the weights that moves ``W' sigma_a(z)`` by ``D`` has norm
+    ``D / |sigma_a(z)|``, ``sigma_a`` the activations of the adapted weights; the biases are 1
+    everywhere and the Gaussians vanish far from their centres, so ``|sigma_a(z)| >= sqrt(n_b)``,
+    ``n_b`` the number of adapted biases, and ``r = shift_um / sqrt(n_b)``.
 
     Parameters
     ----------
-    nets : sequence of 4 SubNetwork
-        The sub-networks m, c, k, co.
     gains : sequence of 5 float
-        The bias gain, then the gains ``K`` of the four sub-networks.
-    bound_um : float
-        The largest change of the estimate allowed (um).
+        The bias gain, then the gains ``K`` of the four sub-networks (one bias each).
+    shift_um : float
+        The largest shift of the estimate the ball must allow (um).
 
     Returns
     -------
     float
-        The radius (um); ``inf`` when nothing adapts.
+        The radius (um); ``inf`` when no bias adapts (no input-independent floor).
     """
-    total = 4.0 if gains[0] > 0 else 0.0
-    for net, k in zip(nets, gains[1:]):
-        if k > 0:
-            z = np.linspace(net.centres[0] - net.width, net.centres[-1] + net.width, 20 * net.centres.size + 1)
-            total += float(np.max(np.sum(net.activations(z)[:, 1:] ** 2, axis=1)))
-    return float(bound_um) / np.sqrt(total) if total > 0 else float("inf")
+    n_b = 4 if gains[0] > 0 else 0
+    return float(shift_um) / np.sqrt(n_b) if n_b else float("inf")

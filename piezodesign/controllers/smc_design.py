@@ -371,7 +371,8 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
                n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=None,
-               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False):
+               v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False,
+               travel_um=None):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
     See the module docstring for the mapping.  The search runs ``lambda`` over
@@ -428,6 +429,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         uneven and the loop diverged after about 8 s at that resonance (held at the offline
         fit ``W*`` it runs at 0.05 um RMS there, and the nominal tasks stay within 15 %).
         Its bias adapts either way.
+    travel_um : float, optional
+        The positions the networks may have to hold span ``[0, travel_um]`` (um), for the
+        weights' ball; default the upper end of the operating set's position interval.
 
     Returns
     -------
@@ -547,9 +551,11 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     nets = operating_set.networks(n_centres)
     # bounded adaptation (docs/method.md 4.3): leakage toward W* with its fastest corner at
     # LEAK_CORNER_RAD_S, the weights projected onto the ball around W* of weight_set_radius
+    # (room to shift the estimate by the travel plus |P| + delta_eps anywhere)
     sigma_mod = (LEAK_CORNER_RAD_S / max(K + (gamma_bias,)) if sigma_mod_per_s is None
                  else float(sigma_mod_per_s))
-    radius = weight_set_radius(nets, (gamma_bias,) + K, eta2_bound_um)
+    travel = operating_set.intervals[2][1] if travel_um is None else number("travel_um", travel_um, positive=True)
+    radius = weight_set_radius((gamma_bias,) + K, travel + eta2_bound_um)
     gains = SMCGains(lam, 0.5 * eta, eta2, K, nets, gamma_bias=gamma_bias,
                      boundary_layer_um_per_s=phi, velocity_filter_s=tau,
                      sigma_mod_per_s=sigma_mod, w_radius_um=radius, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
@@ -565,8 +571,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
         "sigma_mod_per_s": (f"{sigma_mod:.4g}: leakage toward W*, fastest corner max(Gamma) sigma_mod ="
                             f" {LEAK_CORNER_RAD_S:g} rad/s" if sigma_mod_per_s is None else f"{sigma_mod:.4g}, given"),
-        "w_radius_um": (f"{radius:.4g}: weights projected onto |W - W*| <= (|P| + delta_eps) / max|sigma|"
-                        f" = {eta2_bound_um:.4g} um / {eta2_bound_um / radius:.4g}"),
+        "w_radius_um": (f"{radius:.4g}: weights projected onto |W - W*| <= (travel + |P| + delta_eps) / |sigma_bias|"
+                        f" = ({travel:.4g} + {eta2_bound_um:.4g}) um / 2: room to shift the estimate by the"
+                        f" travel anywhere, no more"),
         "K_I_per_s": f"{K_I:.4g}, the largest meeting {lim_txt} {where}",
         "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
         "corners": (f"{cm.summary()} (exact)"),

@@ -453,7 +453,8 @@ def design_study(stage, spec=None):
                        eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
                        pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
                        uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
-                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt)
+                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt,
+                       travel_um=stage.travel_um)
         d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
             f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
         layer = _layer_from_spec(d, spec, stage, P.total_um + fit.delta_eps_um)
