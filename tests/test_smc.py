@@ -203,7 +203,7 @@ def test_controller_rejects_mismatched_inputs(study):
 # ---------------------------------------------------------------- bounded adaptation (docs/method.md 4.3)
 def test_leakage_pulls_the_weights_toward_W_star_not_zero():
     # measurement on the reference and at rest: S = 0, so only the leak moves the weights:
-    # W - W* = (1 - dt gamma sigma_mod)^n (W0 - W*) for each weight
+    # W - W* = (1 - dt K sigma_mod)^n (W0 - W*) for each Gaussian's weight; the biases do not leak
     from piezodesign.kernels.smc import smc_step
     st = p615_like()
     g = SMCGains(300.0, 1e-4, 1.0, (0.01, 0.02, 0.03, 0.0), _nets(), gamma_bias=0.05, sigma_mod_per_s=2.0)
@@ -223,6 +223,7 @@ def test_leakage_pulls_the_weights_toward_W_star_not_zero():
         W = c.weights(s, i)
         for k, sub in enumerate(("m", "c", "k", "co")):
             gam = g.gamma(sub)
+            gam[0] = 0.0
             expect = w_star[i, k] + (1.0 - c.dt_s * gam * g.sigma_mod_per_s) ** n * (w0[i, k] - w_star[i, k])
             np.testing.assert_allclose(W[k], expect, rtol=1e-10, atol=1e-12)
         assert log[10 + i] == pytest.approx(np.linalg.norm(W - w_star[i]), rel=1e-12)
@@ -253,7 +254,7 @@ def test_the_designed_weight_set_is_stated(study):
         assert "w_radius_um" in a.smc.mapping and "sigma_mod_per_s" in a.smc.mapping
         # the leak's fastest corner is LEAK_CORNER_RAD_S
         from piezodesign.controllers.smc_design import LEAK_CORNER_RAD_S
-        assert max(g.K + (g.gamma_bias,)) * g.sigma_mod_per_s == pytest.approx(LEAK_CORNER_RAD_S)
+        assert max(g.K) * g.sigma_mod_per_s == pytest.approx(LEAK_CORNER_RAD_S)
 
 
 @pytest.mark.slow

@@ -80,8 +80,9 @@ class SMCGains:
     velocity_filter_s : float
         0 for the raw backward difference, else a first-order filter time constant.
     sigma_mod_per_s : float
-        sigma-modification (leakage) toward the reference weights ``W*``,
-        ``W' = -Gamma (sigma S + sigma_mod (W - W*))``; 0 for none.
+        sigma-modification (leakage) of the Gaussians' weights toward the reference weights
+        ``W*``, ``W' = -Gamma (sigma S + sigma_mod (W - W*))`` (the biases do not leak: a leak
+        on them leaves a static error where ``W*`` is off); 0 for none.
     w_max_um : float
         Bound on each weight's magnitude (a box); ``inf`` for none.
     w_radius_um : float

@@ -293,7 +293,7 @@ class _FastLoop:
 #: The least integral gain ``K_I lambda`` (1/s) a design must reach: a vanishing loop gain
 #: meets any margin, and is no design.
 MIN_INTEGRAL_GAIN_PER_S = 1.0
-#: The fastest corner of the weight law's leakage toward ``W*``, ``max(Gamma) sigma_mod``
+#: The fastest corner of the weight law's leakage toward ``W*``, ``max(K) sigma_mod``
 #: (rad/s): a tenth of the paper's slowest task frequency (1 rad/s), so that the networks
 #: keep their integral action at the tasks' frequencies (docs/method.md, 4.3).
 LEAK_CORNER_RAD_S = 0.1
@@ -411,7 +411,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         Time constant of the velocity filter (s); default half a control period.
     sigma_mod_per_s : float, optional
         Leakage of the weight law toward ``W*`` (1/s); default: the fastest leak corner
-        ``max(Gamma) sigma_mod`` at :data:`LEAK_CORNER_RAD_S`.
+        ``max(K) sigma_mod`` at :data:`LEAK_CORNER_RAD_S`.
     v_range_V : (float, float), optional
         Amplifier range (V); not used by the design at present.
     gain : float
@@ -552,7 +552,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     # bounded adaptation (docs/method.md 4.3): leakage toward W* with its fastest corner at
     # LEAK_CORNER_RAD_S, the weights projected onto the ball around W* of weight_set_radius
     # (room to shift the estimate by the travel plus |P| + delta_eps anywhere)
-    sigma_mod = (LEAK_CORNER_RAD_S / max(K + (gamma_bias,)) if sigma_mod_per_s is None
+    sigma_mod = ((LEAK_CORNER_RAD_S / max(K) if max(K) > 0 else 0.0) if sigma_mod_per_s is None
                  else float(sigma_mod_per_s))
     travel = operating_set.intervals[2][1] if travel_um is None else number("travel_um", travel_um, positive=True)
     radius = weight_set_radius((gamma_bias,) + K, travel + eta2_bound_um)
@@ -569,7 +569,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)"
               + ("" if adapt_coupling else "; K_co = 0: the coupling sub-network stays at its offline fit")),
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
-        "sigma_mod_per_s": (f"{sigma_mod:.4g}: leakage toward W*, fastest corner max(Gamma) sigma_mod ="
+        "sigma_mod_per_s": (f"{sigma_mod:.4g}: leakage of the Gaussians toward W*, fastest corner max(K) sigma_mod ="
                             f" {LEAK_CORNER_RAD_S:g} rad/s" if sigma_mod_per_s is None else f"{sigma_mod:.4g}, given"),
         "w_radius_um": (f"{radius:.4g}: weights projected onto |W - W*| <= (travel + |P| + delta_eps) / |sigma_bias|"
                         f" = ({travel:.4g} + {eta2_bound_um:.4g}) um / 2: room to shift the estimate by the"

@@ -77,7 +77,8 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
         sw = 1.0 if Sf > 0.0 else (-1.0 if Sf < 0.0 else 0.0)
     u = ghat - p[SMC_ETA1] * Sf - p[SMC_ETA2] * sw
     v = hyst_inverse_step(hp, hs, u, dt)
-    # adaptation (28) with the optional bounds: leakage toward W*, the projection onto the
+    # adaptation (28) with the optional bounds: leakage of the Gaussians' weights toward W*
+    # (not of the biases: a leak on them would leave a static error), the projection onto the
     # ball |W - W*| <= w_radius, then the box |W_j| <= w_max
     ws, mass, _, _ = smc_axis_blocks(L)
     w_max = p[SMC_W_MAX]
@@ -89,7 +90,8 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
                 W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
                 for j in range(nb):
                     g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
-                    W[j] -= dt * g * (sig[k, j] * Sf + p[SMC_SIGMA_MOD] * (W[j] - p[ws + k * nb + j]))
+                    leak = p[SMC_SIGMA_MOD] if j > 0 else 0.0
+                    W[j] -= dt * g * (sig[k, j] * Sf + leak * (W[j] - p[ws + k * nb + j]))
                     wt = W[j] - p[ws + k * nb + j]
                     d2 += wt * wt
             r = p[SMC_W_RADIUS]
