@@ -33,10 +33,6 @@ from pathlib import Path
 
 import pytest
 
-from piezodesign.threads import pin_blas_threads
-
-pin_blas_threads()  # run as a script (--record) too: the numbers depend on the BLAS thread count
-
 GOLDEN = Path(__file__).resolve().parent / "golden" / "paper_report_metrics.json"
 
 #: (dotted key prefix, relative tolerance, absolute tolerance); the first matching prefix wins
@@ -156,6 +152,10 @@ def test_comparison_names_a_moved_figure_and_keys_added_or_removed():
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
+    # one BLAS thread, as the test suite runs (tests/conftest.py, piezodesign.threads): a record made with
+    # the default threads differs from what the test computes by about 1 % in the identified models
+    from piezodesign.threads import pin_blas_threads
+    assert pin_blas_threads(), "numpy was imported before the record could pin its BLAS threads"
     import os
     os.environ["SOURCE_DATE_EPOCH"] = "1700000000"
     from piezodesign.study.report import build_report
