@@ -19,7 +19,7 @@ import numpy as np
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
-__all__ = ["SubNetwork", "fit_offline", "SUBNETS", "SUBNET_INPUTS"]
+__all__ = ["SubNetwork", "fit_offline", "weight_set_radius", "SUBNETS", "SUBNET_INPUTS"]
 
 #: The four sub-networks of Eq. (30) and the input each one takes.
 SUBNETS = ("m", "c", "k", "co")
@@ -161,3 +161,28 @@ def fit_offline(nets, inputs, target, ridge=1e-9):
     residual = target - Phi @ w
     sizes = np.cumsum([n.centres.size + 1 for n in nets])[:-1]
     return np.split(w, sizes), residual
+
+
+def weight_set_radius(gains, shift_um):
+    """Radius of the ball around ``W*`` that holds every least change of the weights shifting
+    the networks' estimate by up to ``shift_um`` at any input.
+
+    The least-norm change of the weights that moves ``W' sigma_a(z)`` by ``D`` has norm
+    ``D / |sigma_a(z)|``, ``sigma_a`` the activations of the adapted weights; the biases are 1
+    everywhere and the Gaussians vanish far from their centres, so ``|sigma_a(z)| >= sqrt(n_b)``,
+    ``n_b`` the number of adapted biases, and ``r = shift_um / sqrt(n_b)``.
+
+    Parameters
+    ----------
+    gains : sequence of 5 float
+        The bias gain, then the gains ``K`` of the four sub-networks (one bias each).
+    shift_um : float
+        The largest shift of the estimate the ball must allow (um).
+
+    Returns
+    -------
+    float
+        The radius (um); ``inf`` when no bias adapts (no input-independent floor).
+    """
+    n_b = 4 if gains[0] > 0 else 0
+    return float(shift_um) / np.sqrt(n_b) if n_b else float("inf")

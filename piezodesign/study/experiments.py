@@ -664,7 +664,8 @@ def design_study(stage, spec=None):
                        pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
                        uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
                        v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt,
-                       error_spec_um=spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um)
+                       error_spec_um=spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um,
+                       travel_um=stage.travel_um)
         d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
             f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
         layer = d.layer
