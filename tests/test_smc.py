@@ -197,3 +197,70 @@ def test_controller_rejects_mismatched_inputs(study):
         SlidingModeController(study.models, (g,), 1e-4)
     with pytest.raises(ConfigError, match="initial_weights"):
         SlidingModeController(study.models, (g, g), 1e-4, initial_weights=np.zeros((2, 4, 3)))
+
+
+# ---------------------------------------------------------------- where the networks are fitted
+@pytest.mark.parametrize("width_per_spacing", [1.0, 1.5, 2.0])
+def test_sum_sigma2_is_the_interior_mean_of_the_squared_activations(width_per_spacing):
+    # the lumped integral gain K_I of the design and of the checks counts sum_l sigma_l^2 of the actual width
+    net = SubNetwork.covering(0.0, 100.0, 41, width_per_spacing)
+    z = np.linspace(30.0, 70.0, 4001)                 # away from the ends
+    numeric = float(np.mean(np.sum(net.activations(z)[:, 1:] ** 2, axis=1)))
+    assert net.sum_sigma2 == pytest.approx(numeric, rel=1e-3)
+    from piezodesign.controllers.smc_design import lumped_integral_gain
+    g = SMCGains(100.0, 1e-4, 1.0, (1.0, 2.0, 3.0, 0.0), (net,) * 4, gamma_bias=5.0)
+    assert lumped_integral_gain(g) == pytest.approx(20.0 + 6.0 * numeric, rel=1e-3)
+
+
+def test_the_position_network_covers_the_usable_travel(study):
+    # centres over the paper's references alone (1-107 um of 413 um) left mid-travel unfitted
+    from piezodesign.study.unseen import usable_range_um
+    lo, hi = usable_range_um(study)
+    for a in study.axes:
+        for sub in (2, 3):                            # own position, other axis' position
+            c0, c1 = a.smc.gains.nets[sub].interval
+            assert c0 <= lo and c1 >= hi, (sub, (c0, c1), (lo, hi))
+
+
+@pytest.fixture(scope="module")
+def unseen_runs(study):
+    """SMC+RBF and PI on study.unseen's random reference about mid-travel and about the paper's
+    references (the same draw), and SMC+RBF on a 1 um step at mid-travel."""
+    from piezodesign.study import registry, unseen
+    lo, hi = unseen.usable_range_um(study)
+    op, centre = 0.5 * (lo + hi), unseen.design_centre_um(study)
+    rms = min(unseen.RANDOM_RMS_FRACTION * (hi - lo), 0.25 * min(centre - lo, hi - centre))
+    f_n = min(a.dynamics.natural_freq_Hz for a in study.axes)
+    out = {}
+    for where, c in (("mid", op), ("centre", centre)):
+        ref = unseen.random_reference((c, c), rms, unseen.RANDOM_BAND_FRACTION * f_n, 700)
+        for label in ("SMC+RBF", "PI"):
+            res = simulate(study.stage, registry.build(study, [label])[label], ref, unseen.RANDOM_DURATION_S)
+            out[where, label] = res.metrics(unseen.RANDOM_SETTLE_S)
+    step = unseen.smooth_step((op, op), 0, 1.0, unseen.STEP_T0_S, 1.0 / f_n)
+    res = simulate(study.stage, registry.build(study, ["SMC+RBF"])["SMC+RBF"], step, unseen.STEP_DURATION_S)
+    out["step"] = res, op
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_smc_rbf_tracks_a_random_reference_at_mid_travel(unseen_runs, axis):
+    # measured (default stage, um RMS): mid-travel 1.17 / 1.27 (x / y), about the references 1.03 / 0.99,
+    # PI at mid-travel 1.36 / 1.42; with the networks fitted over the references only, mid-travel was
+    # 6.74 / 6.49 (6.4x the same draw about the references, 4.9x PI)
+    mid = unseen_runs["mid", "SMC+RBF"][axis]["rms_um"]
+    assert mid <= 1.5 * unseen_runs["centre", "SMC+RBF"][axis]["rms_um"]
+    assert mid <= 2.0 * unseen_runs["mid", "PI"][axis]["rms_um"]     # loose: the PI comparator may improve
+
+
+@pytest.mark.slow
+def test_smc_rbf_takes_a_1um_step_at_mid_travel(unseen_runs):
+    # measured: the response moves 1.11 um peak to peak from the step's start, the step's own levels
+    # within 0.02 um; fitted over the references only it swung 74 um
+    from piezodesign.study.unseen import STEP_T0_S, step_levels
+    res, op = unseen_runs["step"]
+    x = res.x_um[:, 0]
+    x0, x1 = step_levels(res.t_s, x, STEP_T0_S)
+    assert abs(x0 - (op - 0.5)) < 0.1 and abs(x1 - (op + 0.5)) < 0.1
+    assert np.ptp(x[res.t_s >= STEP_T0_S]) < 1.5

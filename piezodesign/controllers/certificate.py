@@ -145,10 +145,10 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
         loop is unstable.
     """
     import control
-    from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
+    from piezodesign.controllers.smc_design import lumped_integral_gain, smc_loop
     phi = gains.boundary_layer_um_per_s
     eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
-    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    K_I = lumped_integral_gain(gains)
     filt = gains.resonance_filter
     L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
                  gains.velocity_filter_s, gain, filt)

@@ -89,6 +89,22 @@ class SubNetwork:
         return cls(c, width_per_spacing * spacing)
 
     @property
+    def sum_sigma2(self):
+        """``sum_l sigma_l(z)^2`` of the Gaussians (bias left out) away from the ends, averaged over ``z``.
+
+        For evenly spaced centres it is ``sqrt(pi) width / spacing`` (``sqrt(pi)`` one width
+        apart); the lumped integral gain of the adaptation on ``S`` is ``K`` times it.
+
+        Returns
+        -------
+        float
+        """
+        if self.centres.size < 2:
+            return 1.0
+        spacing = float(np.mean(np.diff(self.centres)))
+        return float(np.sqrt(np.pi) * self.width / spacing)
+
+    @property
     def interval(self):
         """The first and last centre.
 

@@ -38,7 +38,7 @@ from piezodesign.controllers.smc import SMCGains
 from piezodesign.stage.plant import zoh_second_order
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
-           "smc_loop", "design_smc", "SUM_SIGMA2",
+           "smc_loop", "design_smc", "SUM_SIGMA2", "WIDTH_PER_SPACING", "lumped_integral_gain",
            "LAMBDA_FRACTIONS", "W_S_FRACTIONS", "MIN_INTEGRAL_GAIN_PER_S"]
 
 #: Table 1 (Section 4.1): K_1..K_4, lambda, eta1, eta2 (units unstated).
@@ -47,6 +47,27 @@ PAPER_TABLE1 = {"K": (100.0, 500.0, 2000.0, 500.0), "lambda": 300.0, "eta1": 200
 PAPER_TABLE2 = {"x": (50.0, 100.0, 2500.0, 500.0), "y": (50.0, 100.0, 2000.0, 500.0)}
 #: sum_l sigma_l(z)^2 for Gaussians one width apart, away from the ends.
 SUM_SIGMA2 = float(np.sqrt(np.pi))
+#: Gaussian width of the designed sub-networks, in centre spacings.  One spacing (the first
+#: design) fits the linear ``G_k = x_d`` with end ripple proportional to the spacing: over the
+#: default stage's whole travel it left ``delta_eps`` 10.2 um; two spacings leave 0.74 um
+#: (``sum sigma^2 = 2 sqrt(pi)``, counted in ``K_I``: :func:`lumped_integral_gain`).
+WIDTH_PER_SPACING = 2.0
+
+
+def lumped_integral_gain(gains):
+    """``K_I = 4 gamma_bias + sum_sub K_sub sum_l sigma_l^2``: the networks as one integrator on ``S``.
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The gains and their sub-networks (:attr:`~piezodesign.controllers.rbf.SubNetwork.sum_sigma2`).
+
+    Returns
+    -------
+    float
+        ``K_I`` (1/s).
+    """
+    return float(4 * gains.gamma_bias + sum(k * n.sum_sigma2 for k, n in zip(gains.K, gains.nets)))
 
 
 @dataclass(frozen=True)
@@ -58,12 +79,16 @@ class OperatingSet:
     intervals : tuple of four (float, float)
         ``(lo, hi)`` of the inputs of the m, c, k and coupling sub-networks: ``x_d''``
         (um/s^2), ``x_d'`` (um/s), ``x_d`` (um) and the other axis' position (um).
+    width_per_spacing : float, optional
+        Gaussian width in centre spacings (:data:`WIDTH_PER_SPACING`).
     """
 
     intervals: tuple  # four (lo, hi)
+    width_per_spacing: float = WIDTH_PER_SPACING
 
     @classmethod
-    def from_references(cls, references, lam, velocity_noise_um_per_s=0.0, margin=0.1):
+    def from_references(cls, references, lam, velocity_noise_um_per_s=0.0, margin=0.1,
+                        width_per_spacing=WIDTH_PER_SPACING):
         """The set the given references visit, widened by a margin and the velocity noise.
 
         Parameters
@@ -78,6 +103,8 @@ class OperatingSet:
             intervals.
         margin : float, optional
             Fraction of each span added at both ends (spans below 1 count as 1).
+        width_per_spacing : float, optional
+            Gaussian width in centre spacings.
 
         Returns
         -------
@@ -97,10 +124,10 @@ class OperatingSet:
         for k in range(4):
             span = max(hi[k] - lo[k], 1.0)
             iv.append((lo[k] - margin * span - extra[k], hi[k] + margin * span + extra[k]))
-        return cls(tuple(iv))
+        return cls(tuple(iv), float(width_per_spacing))
 
-    def networks(self, n_centres=30):
-        """One RBF sub-network per interval, centres one width apart across it.
+    def networks(self, n_centres=120):
+        """One RBF sub-network per interval, centres evenly spread, ``width_per_spacing`` spacings wide.
 
         Parameters
         ----------
@@ -112,7 +139,7 @@ class OperatingSet:
         tuple of four SubNetwork
             The m, c, k and coupling sub-networks.
         """
-        return tuple(SubNetwork.covering(a, b, n_centres) for a, b in self.intervals)
+        return tuple(SubNetwork.covering(a, b, n_centres, self.width_per_spacing) for a, b in self.intervals)
 
 
 def paper_gains(nets, table=1, axis="x"):
@@ -365,7 +392,7 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 
 
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
-               n_centres=30, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
+               n_centres=120, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=0.05,
                v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
@@ -536,10 +563,11 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     ratios = np.asarray(PAPER_TABLE1["K"], float)
     if not adapt_coupling:
         ratios[3] = 0.0
-    scale = (1.0 - bias_share) * K_I / (SUM_SIGMA2 * ratios.sum())
+    nets = operating_set.networks(n_centres)
+    sum_sigma2 = np.array([n.sum_sigma2 for n in nets])
+    scale = (1.0 - bias_share) * K_I / float(np.dot(sum_sigma2, ratios))
     K = tuple(scale * ratios)
     gamma_bias = bias_share * K_I / 4.0
-    nets = operating_set.networks(n_centres)
     gains = SMCGains(lam, 0.5 * eta, eta2, K, nets, gamma_bias=gamma_bias,
                      boundary_layer_um_per_s=phi, velocity_filter_s=tau,
                      sigma_mod_per_s=sigma_mod_per_s, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
@@ -550,7 +578,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
         "eta2_um": f"{eta2_factor:g} (|P| + delta_eps) = {eta2:.4g} um",
         "boundary_layer_um_per_s": "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term",
-        "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / (sqrt(pi) sum K_paper)"
+        "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / sum_sub K_paper sum_l sigma_l^2"
+              f" (sum_l sigma_l^2 = {sum_sigma2[2]:.3g}: Gaussians {operating_set.width_per_spacing:g}"
+              f" spacings wide)"
               + ("" if adapt_coupling else "; K_co = 0: the coupling sub-network stays at its offline fit")),
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
         "K_I_per_s": f"{K_I:.4g}, the largest meeting {lim_txt} {where}",

@@ -25,7 +25,9 @@ class DesignSpec:
     eta2_factor : float
         ``eta2 = eta2_factor * (|P| + delta_eps)``, above 1 for a margin.
     n_centres : int
-        Gaussian centres per RBF sub-network.
+        Gaussian centres per RBF sub-network (default 120: the position sub-network spans the
+        whole reachable travel, and on the default stage 30 centres there, 34 um wide, cost the
+        multisine task 0.143 um RMS against 0.101 um with 120).
     sigma_mod_per_s : float
         Sigma-modification of the weight law (1/s).
     n_operators : int
@@ -48,7 +50,7 @@ class DesignSpec:
     phase_margin_deg: float = 30.0
     bias_share: float = 0.5
     eta2_factor: float = 1.5
-    n_centres: int = 30
+    n_centres: int = 120
     sigma_mod_per_s: float = 0.05
     n_operators: int = 20
     eta2_um: float | None = None

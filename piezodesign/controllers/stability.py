@@ -334,7 +334,7 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
     StabilityConditionError
         With ``strict``, when a condition fails.
     """
-    from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
+    from piezodesign.controllers.smc_design import lumped_integral_gain, smc_loop
     import control
 
     checks = []
@@ -359,7 +359,7 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
                             f" visited {np.min(z):.4g}..{np.max(z):.4g}", sense="<"))
     eta = gains.eta1_s + (gains.eta2_um / gains.boundary_layer_um_per_s
                           if gains.boundary_layer_um_per_s > 0 else 0.0)
-    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    K_I = lumped_integral_gain(gains)
     if gains.boundary_layer_um_per_s > 0:
         L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
                      gains.velocity_filter_s, gain, gains.resonance_filter)

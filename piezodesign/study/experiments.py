@@ -335,6 +335,37 @@ def _visited(stage, models):
     return out
 
 
+#: The tracking band the operating set covers, a fraction of the identified resonance: what a
+#: full-span sine at this frequency (bounded by the amplifier's slew) asks of the m and c inputs.
+ENVELOPE_BAND_FRACTION = 0.1
+
+
+def _envelope(stage, models, w_rad_s):
+    """The network inputs the stage can be asked for, beside the tasks': ``(x_d, xd_dot, xd_ddot, x_other)``.
+
+    Position: the travel cut to what both identified models reach over the amplifier range
+    (:func:`~piezodesign.controllers.guard.reachable_range_um`), on both the own and the other
+    axis.  Velocity: a sine over that whole span at :data:`ENVELOPE_BAND_FRACTION` of the
+    resonance ``w_rad_s``, at most the amplifier's slew through the mean gain (span per volt);
+    acceleration: that velocity times the band.  Without it the networks were fitted only where
+    the paper's references go (1-107 um on the default stage): elsewhere every Gaussian is ~0,
+    the feedforward of ``G ~ x_d`` vanishes and SMC+RBF tracked 6.7 um RMS where PI tracked 1.4.
+    """
+    from piezodesign.controllers.guard import reachable_range_um
+    lo, hi = reachable_range_um(models, (stage.v_min_V, stage.v_max_V))
+    lo, hi = max(lo, 0.0), min(hi, float(stage.travel_um))
+    if not hi > lo:
+        raise ConfigError(f"the identified models reach no position inside the travel [0, {stage.travel_um:g}] um"
+                          f" over the amplifier range [{stage.v_min_V:g}, {stage.v_max_V:g}] V")
+    w_b = ENVELOPE_BAND_FRACTION * float(w_rad_s)
+    v = 0.5 * (hi - lo) * w_b
+    slew = getattr(stage, "slew_V_per_s", None)
+    if slew is not None and np.isfinite(slew) and slew > 0:
+        v = min(v, float(slew) * (hi - lo) / (stage.v_max_V - stage.v_min_V))
+    pos = np.array([lo, hi])
+    return pos, np.array([-v, v]), np.array([-v * w_b, v * w_b]), pos
+
+
 def _layer_from_spec(d, spec, stage, eta2_min_um):
     """phi from the error specification (default 1 % of travel) where the sampled loop allows it."""
     from piezodesign.controllers.certificate import layer_from_error_spec
@@ -435,7 +466,8 @@ def design_study(stage, spec=None):
         w = 2 * np.pi * dyn.natural_freq_Hz
         zeta = dyn.damping_ratio
         sigma_v = hold.noise_rms_um * np.sqrt(2.0) / dt * np.sqrt(0.5)
-        op = OperatingSet.from_references(vis_all[i], lam=0.1 * w, velocity_noise_um_per_s=sigma_v)
+        op = OperatingSet.from_references(vis_all[i] + [_envelope(stage, [d.model for d in idents], w)],
+                                          lam=0.1 * w, velocity_noise_um_per_s=sigma_v)
         nets = op.networks(spec.n_centres)
         L = stage.travel_um
         coupling = lambda x, c=coup: L * sum(a * (np.asarray(x) / L) ** (p + 1) for p, a in enumerate(c))  # noqa: E731
