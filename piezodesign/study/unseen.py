@@ -17,9 +17,9 @@ its linear prediction (python-control, the identified nominal axis with its dela
   on a 2 Hz grid up to a tenth of the lowest identified resonance, RMS 2 % of the usable range
   (less where a quarter of what fits about a centre is smaller), independent on the two axes,
   seeded; never seen by the design.  It runs twice, the same draw about the operating point and
-  about the centre of the positions the design saw (:func:`design_centre_um`): SMC+RBF's networks
-  are fitted over the positions of the paper's references, and the two runs show what leaving
-  them costs;
+  about the centre of the paper's references (:func:`design_centre_um`): SMC+RBF's networks
+  cover the stage's reachable travel (they once covered only the references' positions, and
+  tracked about 6x worse at mid-travel), and the two runs show what leaving the references costs;
 * the **tracking frequency response** (:func:`stepped_sine`): one run per axis of sines stepped
   over a log grid, each held for a settling part and a measured part, the complex gain fitted on
   the measured part (:func:`sine_gain`), the -3 dB bandwidth read off it (:func:`bandwidth_3dB`);

@@ -195,7 +195,7 @@ def random_page(ctx, page):
         ax.grid(True, alpha=0.3)
         ax.set_title(f"about {rnd['centres'][where]['centre_um']:.4g} \u00b5m"
                      + (" (the operating point)" if where == "operating_point" else
-                        " (the centre of the paper's references, where the design looked)"), fontsize=9)
+                        " (the centre of the paper's references, the tasks)"), fontsize=9)
     axs[0].legend(fontsize="x-small", ncol=3, loc="upper right")
     axs[1].set_xlabel("time (s)")
     page.text(f"A Gaussian random-phase multisine (white noise through an ideal low-pass): sines on a "
@@ -293,9 +293,9 @@ def frequency_page(ctx, page):
                 "noise RMS (um)", "noise RMS linear (um)"], rows, fontsize=7.0,
                align=["left", "left"] + ["right"] * 5)
     if "SMC+RBF" in un["controllers"]:
-        page.text(f"SMC+RBF's networks were fitted over the positions of the paper's references (centre "
-                  f"{num('unseen', 'random', 'design_centre_um', fmt='.3g')} um); these sines run about the operating point, "
-                  "outside them. The random-reference page runs the same draw about both.", size=8.0)
+        page.text(f"SMC+RBF's networks cover the reachable travel, not only the positions of the paper's references "
+                  f"(centre {num('unseen', 'random', 'design_centre_um', fmt='.3g')} um); these sines run about the operating "
+                  "point, outside the references. The random-reference page runs the same draw about both.", size=8.0)
     page.text(f"Noise to position (the closed-loop resolution): RMS of the true position due to sensor noise of "
               f"{num('unseen', 'noise', 'sensor_noise_rms_um', fmt='.3g')} um RMS alone: {nz['method']}, measured after "
               f"{num('unseen', 'noise', 'settle_s', fmt='g')} s of {num('unseen', 'noise', 'duration_s', fmt='g')} s. "
