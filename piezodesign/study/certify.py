@@ -260,8 +260,8 @@ class AxisObservation:
     p_observed_um : float
         Largest ``|P(t)|``: what drove the plant minus what the law commanded (um).
     delta_eps_observed_um : float
-        Largest ``|eps(t)|``: the true ``G`` along the trajectory minus ``W*^T sigma`` on
-        the networks' inputs (um).
+        Largest ``|eps(t)|``: the true ``G`` minus ``W*^T sigma``, both on the networks'
+        inputs (the reference's with ``reference_inputs``, else the trajectory's) (um).
     """
 
     measured_max_error_um: float
@@ -309,7 +309,14 @@ def observe(study, result, axis, settle_s):
     lam = g.lambda_per_s
     ref = result.ref_um[:, axis]
     de = xdot - ref[:, 1]
-    G_true = (ref[:, 2] - lam * de) / w_t ** 2 + 2 * zeta_t / w_t * xdot + x - coupling
+    if g.reference_inputs:
+        # the networks see (xdd_d, xd_dot, x_d): eps is the true G at those inputs; G(x) - G(x_d), linear
+        # in (e, de), is the plant's own response to the error, in the sampled loop the bound is built on
+        # (smc_loop).  At x it would count the tracking error itself as approximation error (it did: on
+        # the default stage |eps| at x was the largest |e| to within 0.01 um, at the inputs 0.01-0.03 um)
+        G_true = ref[:, 2] / w_t ** 2 + 2 * zeta_t / w_t * ref[:, 1] + ref[:, 0] - coupling
+    else:
+        G_true = (ref[:, 2] - lam * de) / w_t ** 2 + 2 * zeta_t / w_t * xdot + x - coupling
     W = study.axes[axis].network_fit.weights
     zin = (ref[:, 2], ref[:, 1], ref[:, 0], result.y_meas_um[:, j])
     G_star = sum(n.activations(z) @ wk for n, z, wk in zip(g.nets, zin, W))
