@@ -146,10 +146,10 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
         loop is unstable.
     """
     import control
-    from piezodesign.controllers.smc_design import SUM_SIGMA2, smc_loop
+    from piezodesign.controllers.smc_design import lumped_integral_gain, smc_loop
     phi = gains.boundary_layer_um_per_s
     eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
-    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    K_I = lumped_integral_gain(gains)
     filt = gains.resonance_filter
     L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
                  gains.velocity_filter_s, gain, filt)
@@ -484,10 +484,10 @@ def _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain):
     """The pieces of the certified loop in error coordinates: the delayed plant, the velocity
     filter, the reaching-and-networks gain with the resonance filter, the loop."""
     import control
-    from piezodesign.controllers.smc_design import SUM_SIGMA2
+    from piezodesign.controllers.smc_design import lumped_integral_gain
     phi = gains.boundary_layer_um_per_s
     eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
-    K_I = 4 * gains.gamma_bias + SUM_SIGMA2 * sum(gains.K)
+    K_I = lumped_integral_gain(gains)
     z = control.tf([1, 0], [1], dt_s)
     plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
     Pd = plant * z ** -int(delay_samples)
