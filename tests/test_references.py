@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from piezodesign.controllers import smc_design
 from piezodesign.controllers.rbf import SubNetwork, fit_offline
-from piezodesign.kernels.rbf import rbf_activations
+from piezodesign.kernels.rbf import RBF_EXP_CUTOFF, rbf_activations
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 from piezodesign.kernels.hysteresis import hyst_evaluate, hyst_invert, hyst_step
@@ -311,8 +311,11 @@ def test_compiled_activations_match_subnetwork_and_the_formula(z, centres, width
     numpy_row = SubNetwork(centres, width).activations(z)
     assert numpy_row.shape == (1, centres.size + 1)
     formula = gaussians(z, centres, width)
-    np.testing.assert_allclose(out, formula, rtol=1e-12, atol=1e-300)
     np.testing.assert_allclose(numpy_row[0], formula, rtol=1e-12, atol=1e-300)
+    # the compiled kernel sets an activation below exp(-RBF_EXP_CUTOFF) to 0 (kernels/rbf.py)
+    cut = np.r_[False, (z - centres) ** 2 / (2 * width ** 2) > RBF_EXP_CUTOFF]
+    np.testing.assert_allclose(out[~cut], formula[~cut], rtol=1e-12, atol=1e-300)
+    assert np.all(out[cut] == 0.0) and np.all(formula[cut] <= math.exp(-RBF_EXP_CUTOFF) * (1 + 1e-12))
 
 
 def test_activations_at_hand_points():
