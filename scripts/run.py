@@ -39,7 +39,8 @@ def main(argv):
     job, rest = argv[0], argv[1:]
     env = dict(os.environ, MPLBACKEND="Agg")
     if job == "test":
-        cmd = [str(PY), "-m", "pytest", "-q", *rest]
+        # one pytest worker per CPU (pytest-xdist): the suite is CPU-bound closed-loop runs
+        cmd = [str(PY), "-m", "pytest", "-q", "-n", "auto", *rest]
     elif job == "report":
         cmd = [str(PY), "-m", "piezodesign", "report", *rest]
     else:

@@ -310,10 +310,10 @@ def test_compiled_activations_match_subnetwork_and_the_formula(z, centres, width
     rbf_activations(z, centres, width, out)
     numpy_row = SubNetwork(centres, width).activations(z)
     assert numpy_row.shape == (1, centres.size + 1)
-    formula = gaussians(z, centres, width)
+    formula = np.asarray(gaussians(z, centres, width), float)
     np.testing.assert_allclose(numpy_row[0], formula, rtol=1e-12, atol=1e-300)
     # the compiled kernel sets an activation below exp(-RBF_EXP_CUTOFF) to 0 (kernels/rbf.py)
-    cut = np.r_[False, (z - centres) ** 2 / (2 * width ** 2) > RBF_EXP_CUTOFF]
+    cut = np.concatenate([[False], (z - centres) ** 2 / (2 * width ** 2) > RBF_EXP_CUTOFF])
     np.testing.assert_allclose(out[~cut], formula[~cut], rtol=1e-12, atol=1e-300)
     assert np.all(out[cut] == 0.0) and np.all(formula[cut] <= math.exp(-RBF_EXP_CUTOFF) * (1 + 1e-12))
 
