@@ -26,8 +26,6 @@ KNOWN_FAILURES = {
                       "sine_y_driven, 1.73 um on multisine, 0.94 V steps): its coupling sub-network, fed the "
                       "measured position of the undamped open-loop Y, puts Y's ringing into X's command; with "
                       "those weights at zero, or the coupling off, 0.009 um",
-    "fast_at_5k": "SMC+RBF's largest voltage step on the circle is 0.61 V per period (target 0.1 V); every RMS "
-                  "is met (0.086 um at most)",
     "slow_light_50k": "refused: the dynamics identification cannot fit the 100 Hz, zeta 0.005 resonance at 80 % "
                       "of the span (the step to the operating voltage rings for seconds; fit 988 Hz, zeta 5.5)",
 }

@@ -126,9 +126,9 @@ def _summary_page(ctx, page):
            "judged.", size=10, weight="bold")
     for statement in metrics["summary"]["statements"]:
         verdict = VERDICTS[statement["agrees"]]
-        page.gap(0.5)
-        page.text(f"[{verdict.tag}]  {statement['paper']}", size=9, weight="bold", color=verdict.color)
-        page.text(statement["finding"], size=8.8, indent=0.02)
+        page.gap(0.3)
+        page.text(f"[{verdict.tag}]  {statement['paper']}", size=8.5, weight="bold", color=verdict.color)
+        page.text(statement["finding"], size=8.0, indent=0.02)
     design_x = metrics["design"]["axes"]["x"]
     page.gap(0.5)
     warm = design_x["initial_weights"] != "zero"
@@ -140,7 +140,7 @@ def _summary_page(ctx, page):
            f"projected onto a ball of radius {num('design', 'axes', 'x', 'w_radius_um', fmt='.3g')} um around "
            "it, axis x) replace sgn(S), the raw velocity and the unbounded law of the paper (the 'paper gains' "
            "controller runs without them).",
-           size=8.5, color="0.25")
+           size=8.0, color="0.25")
 
 # ---------------------------------------------------------------- 1. the stage
 def _stage_page(ctx, page):
