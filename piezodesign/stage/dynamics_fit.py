@@ -307,7 +307,7 @@ def arx_fit(u, y, dt_s):
     return gain, w, z, offset
 
 
-def _refine(ud, y, dt, start):
+def _refine(ud, y, dt, start, initial=(0.0, 0.0)):
     span = np.ptp(y)
     gain0, w0, z0, off0 = start
     nyq = np.pi / dt
@@ -318,7 +318,7 @@ def _refine(ud, y, dt, start):
         return (_simulate(ud, gain, np.exp(lw), z, off, e1, e2, dt) - y) / span
 
     x0 = np.array([gain0, np.log(np.clip(w0, w_lo * 1.01, nyq * 0.99)),
-                   np.clip(z0, 1e-4, 20.0), off0, 0.0, 0.0])
+                   np.clip(z0, 1e-4, 20.0), off0, *initial])
     lo = [-np.inf, np.log(w_lo), 1e-5, -np.inf, -np.inf, -np.inf]
     hi = [np.inf, np.log(nyq), 50.0, np.inf, np.inf, np.inf]
     sol = scipy.optimize.least_squares(resid, x0, bounds=(lo, hi), x_scale="jac",
@@ -340,6 +340,53 @@ def _start(ud, y, dt):
                 best = (cost, wg)
         w, z, off = best[1], 0.1, y[0] - gain * ud[0]
     return gain, w, z, off
+
+
+#: The start grid (:func:`_grid_start`): natural frequencies (log-spaced from two cycles over the
+#: record to a quarter of the sample rate), damping ratios, and the rate it is evaluated at (the
+#: record decimated to at most this many samples per second; the refinement runs at the full rate).
+GRID_N_FREQ, GRID_ZETAS, GRID_RATE_HZ = 36, (0.003, 0.01, 0.03, 0.1, 0.3, 1.0), 10e3
+#: The grid's start is refined when its own output error is below the refined ARX fit's, and
+#: replaces it when the refined error is below this share of the ARX one's (a fit the ARX start
+#: already finds is kept as it is).
+GRID_BETTER = 0.99
+
+
+def _grid_start(ud, y, dt):
+    """The best start over a grid of ``(w, zeta)``, each with the gain, offset and initial deviation
+    fitted by linear least squares on the record (decimated to :data:`GRID_RATE_HZ`).
+
+    The ARX start (equation error) fails on a lightly damped resonance sampled far above it (a
+    100 Hz, zeta 0.005 axis at 50 kHz: poles within 1e-4 of z = 1, the fit comes out overdamped
+    at a kHz): the grid does not depend on it.
+
+    Returns ``((gain, w, zeta, offset), (e1, e2), rms_pct)`` in :func:`_refine`'s terms, or None
+    when no grid point fits (a degenerate record).
+    """
+    q = max(1, int(np.floor(1.0 / (GRID_RATE_HZ * dt))))
+    x, yq, dtq = ud[::q] - ud[0], y[::q], dt * q
+    if x.size < MIN_SAMPLES:
+        return None
+    zeros = np.zeros_like(x)
+    best = None
+    for w in np.geomspace(2 * 2 * np.pi / (ud.size * dt), 0.5 * np.pi / dtq, GRID_N_FREQ):
+        for z in GRID_ZETAS:
+            num, den = _zoh(w, z, dtq)
+            cols = [np.ones_like(x), scipy.signal.lfilter(num, den, x)]
+            for e in ([1.0, 0.0], [0.0, 1.0]):       # the free responses of the two initial outputs
+                cols.append(scipy.signal.lfilter(num, den, zeros, zi=scipy.signal.lfiltic(num, den, e, [0.0, 0.0]))[0])
+            A = np.column_stack(cols)
+            c, *_ = np.linalg.lstsq(A, yq, rcond=None)
+            cost = float(np.mean((A @ c - yq) ** 2))
+            if np.isfinite(cost) and abs(c[1]) > 0 and (best is None or cost < best[0]):
+                best = (cost, w, z, c)
+    if best is None:
+        return None
+    cost, w, z, c = best
+    gain = float(c[1])
+    e1, e2 = float(c[2] / gain), float(c[3] / gain)      # y_-1, y_-2 of the decimated record
+    e2 = e1 - (e1 - e2) / q                              # the same slope one full-rate sample back
+    return (gain, w, z, float(c[0] - gain * ud[0])), (e1, e2), float(np.sqrt(cost) / np.ptp(y) * 100.0)
 
 
 def fit_dynamics(u, y, dt_s, *, input_gain=1.0, delay_samples=0, max_delay=5):
@@ -386,6 +433,13 @@ def fit_dynamics(u, y, dt_s, *, input_gain=1.0, delay_samples=0, max_delay=5):
     for rms0, d, start in starts[:2]:  # refine the two most promising delays
         p, rms = _refine(_delayed(us, d), y, dt, start)
         if best is None or rms < best[0]:
+            best = (rms, d, p, start, rms0)
+    d = best[1]
+    grid = _grid_start(_delayed(us, d), y, dt)     # a start that does not rest on the ARX poles
+    if grid is not None and grid[2] < best[0]:       # the grid's start already beats the refined ARX fit
+        start, initial, rms0 = grid
+        p, rms = _refine(_delayed(us, d), y, dt, start, initial)
+        if rms < GRID_BETTER * best[0]:
             best = (rms, d, p, start, rms0)
     rms, d, p, start, rms0 = best
     gain, lw, z, off = p[:4]
