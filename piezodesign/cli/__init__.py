@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     Returns
     -------
     int
-        The exit code: 0 success, 1 a check failed, 2 bad input.
+        The exit code: 0 success, 1 a check failed, 2 bad input, 3 a partial report.
     """
     parser = _parser()
     try:
@@ -59,7 +59,7 @@ def _parser():
         description="Control design for piezoelectric nanopositioners: identify hysteresis "
                     "models, design and validate controllers, simulate the paper's experiments "
                     "and write the design report.",
-        epilog="exit codes: 0 success, 1 a check failed, 2 bad input.  "
+        epilog="exit codes: 0 success, 1 a check failed, 2 bad input, 3 a partial report (a design refused).  "
                "Run 'piezodesign COMMAND --help' for a command's options.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 

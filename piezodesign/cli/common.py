@@ -5,10 +5,13 @@ from __future__ import annotations
 from piezodesign.study.experiments import stage_and_spec
 from piezodesign.study.registry import IDS as CONTROLLER_IDS
 
-__all__ = ["EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT", "CONTROLLER_IDS", "stage_and_spec", "corner_rows"]
+__all__ = ["EXIT_OK", "EXIT_CHECK_FAILED", "EXIT_BAD_INPUT", "EXIT_PARTIAL", "CONTROLLER_IDS", "stage_and_spec",
+           "corner_rows"]
 
 #: exit codes: success, a check failed, bad input
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+#: exit code of ``piezodesign report`` when the report is written but partial (a design was refused)
+EXIT_PARTIAL = 3
 
 
 def corner_rows(margins):

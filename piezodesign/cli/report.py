@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from piezodesign.cli.common import EXIT_OK
+from piezodesign.cli.common import EXIT_OK, EXIT_PARTIAL
 from piezodesign.errors import DataError
 from piezodesign.io import files as fileio
 from piezodesign.study.experiments import TASKS
@@ -23,6 +23,15 @@ summary of where the simulation agrees with the paper, generated from the number
 Without CONFIG.toml: the default P-615-like stage.  The files are replaced only when the
 whole run succeeds.  Progress goes to stderr on a terminal.  With SOURCE_DATE_EPOCH set,
 two runs give identical files.
+
+When a controller's design is refused (no SMC+RBF, PD or PI meets the margins over the
+uncertainty set), the report is still written with what could be designed: the refused
+controller's pages say "refused" with the limit it misses and the best the design reaches,
+the summary says so, and the exit code is 3 (partial).  A refused identification writes
+nothing (exit code 2).
+
+exit codes: 0 the report is written; 3 written but partial (a design was refused, listed
+under "refused" in the metrics); 2 bad input or nothing could be designed.
 """
 
 EXAMPLE = """\
@@ -60,21 +69,27 @@ def configure(p):
 def run(args) -> int:
     """Run ``piezodesign report``: build the report and print where it went and its summary.
 
-    Returns the exit code: 0 when the report is written.
+    Returns the exit code: 0 when the report is written, 3 (:data:`EXIT_PARTIAL`) when it is written
+    but partial (a controller's design was refused).
     """
     if args.data is not None and not Path(args.data).is_dir():
         raise DataError(f"--data {args.data}: not a folder")
     r = build_report(args.config, args.out, tasks=args.task, dbo_dir=args.data,
                      ablation=not args.no_ablation, quiet=args.quiet, robustness=args.robustness)
     S = r.metrics["summary"]
+    refused = r.metrics.get("refused") or {}
     if args.json:
         print(fileio.dumps_json({"command": "report", "config": args.config, "pdf": str(r.pdf_path),
-                                 "metrics": str(r.metrics_path), "pages": r.n_pages,
-                                 "summary": S["statements"]}))
+                                 "metrics": str(r.metrics_path), "pages": r.n_pages, "partial": bool(refused),
+                                 "refused": refused, "summary": S["statements"]}))
     else:
-        print(f"report written to {r.pdf_path} ({r.n_pages} pages), metrics to {r.metrics_path}")
+        print(f"report written to {r.pdf_path} ({r.n_pages} pages), metrics to {r.metrics_path}"
+              + (" (partial)" if refused else ""))
+        for label, e in refused.items():
+            if e["design"] == label:
+                print(f"  refused: {label} (axis {e['axis']}): {e['error']}")
         print(f"summary: {S['n_agree']} agree with the paper, {S['n_differ']} differ, "
               f"{S['n_not_judged']} not judged")
         for s in S["statements"]:
             print(f"  [{VERDICTS[s['agrees']].short}] {s['paper']}")
-    return EXIT_OK
+    return EXIT_PARTIAL if refused else EXIT_OK

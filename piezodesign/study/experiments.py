@@ -37,7 +37,7 @@ from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
            "identify_coupling_on_stage", "identification_span_V", "HEADROOM_SHARE", "paper_reference",
-           "fit_study_tasks", "task_fits", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
+           "fit_study_tasks", "task_fits", "small_signal_gain", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
            "controllers_of", "run_task", "CONTROLLERS", "stage_and_spec", "DEFAULT_STAGE_SOURCE", "Validation", "validate_study",
            "Comparison", "compare"]
 
@@ -303,6 +303,7 @@ class AxisDesign:
     coupling : tuple of float
     coupling_fit_rms_um : float
     smc : SMCDesign
+        None when its design was refused (:func:`design_study` with ``refused``).
     network_fit : object
         The offline network fit of ``G`` (weights ``W*``, ``delta_eps``).
     bound : object
@@ -318,7 +319,7 @@ class AxisDesign:
     pd, pi : TuningResult
         The PD (the paper's comparator) and PI tuned on the identified axis for the same
         margins and sensitivity peak over the same uncertainty set
-        (:func:`tune_comparators`).
+        (:func:`tune_comparators`); None when refused.
     """
 
     identification: object
@@ -335,6 +336,12 @@ class AxisDesign:
     coupling_model: object = None
     measured: dict = field(default_factory=dict)
 
+    @property
+    def gain(self):
+        """The largest small-signal gain through the inverse, every loop of the axis is designed for
+        (:func:`small_signal_gain` of :attr:`dynamics_fits`)."""
+        return small_signal_gain(self.dynamics_fits)
+
     def corner_margins(self):
         """The smallest margins over the uncertainty set's corners of each designed loop.
 
@@ -346,7 +353,7 @@ class AxisDesign:
             number of corners (a loop designed without a set has only the nominal).
         """
         out = {}
-        for label, cm in (("SMC+RBF", self.smc.corner_margins),
+        for label, cm in (("SMC+RBF", getattr(self.smc, "corner_margins", None)),
                           ("PD", getattr(self.pd, "corner_margins", None)),
                           ("PI", getattr(self.pi, "corner_margins", None))):
             if cm is not None:
@@ -552,7 +559,8 @@ def _envelope(stage, models, w_rad_s):
     return pos, np.array([-v, v]), np.array([-v * w_b, v * w_b]), pos
 
 
-def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto"):
+def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto",
+                     refused=None):
     """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
 
     PD: the largest ``kp`` (:func:`~piezodesign.controllers.tuning.best_pd`); PI: the
@@ -579,16 +587,19 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
         The PI's filter on the error (None: none); by default (``"auto"``) the one
         :func:`~piezodesign.controllers.resonance.design_resonance_filter` measures best.
         The PD (the paper's comparator) has none.
+    refused : dict, optional
+        When given, a PD or PI the limits refuse is recorded there (:func:`design_study`) and
+        returned as None, instead of raising.
 
     Returns
     -------
     (TuningResult, TuningResult)
-        The PD and the PI, each with its margins at every corner.
+        The PD and the PI, each with its margins at every corner (None: refused, with ``refused``).
 
     Raises
     ------
     DesignError
-        When no PD or PI meets the limits at every corner (naming the corner).
+        When no PD or PI meets the limits at every corner (naming the corner), without ``refused``.
     """
     from piezodesign.controllers.tuning import best_pd, tune_pi
     corners = corner_axes(w_rad_s, zeta, gain, delay_samples, spec.uncertainty)
@@ -597,13 +608,42 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
         resonance_filter, _ = design_resonance_filter(
             corners, dt_s, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
             max_sensitivity=spec.max_sensitivity)
-    pd = best_pd(G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
-                 max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
-                 name=f"PD_{axis}", corners=corners)
-    pi = tune_pi(G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
-                 phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
-                 name=f"PI_{axis}", corners=corners, resonance_filter=resonance_filter)
+    pd = _refusable(refused, "PD", axis, lambda: best_pd(
+        G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
+        max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
+        name=f"PD_{axis}", corners=corners))
+    pi = _refusable(refused, "PI", axis, lambda: tune_pi(
+        G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
+        phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
+        name=f"PI_{axis}", corners=corners, resonance_filter=resonance_filter))
     return pd, pi
+
+
+def _refusable(refused, label, axis, design):
+    """``design()``; with ``refused`` (a dict) a DesignError is recorded there under ``label``
+    (``{"axis": ..., "error": ...}``, the first axis refused) and None returned."""
+    try:
+        return design()
+    except DesignError as exc:
+        if refused is None:
+            raise
+        refused.setdefault(label, {"axis": axis, "error": str(exc)})
+        return None
+
+
+def small_signal_gain(fits):
+    """The largest small-signal gain through the inverse over the dynamics fits (at least 1): the
+    gain every loop of the axis is designed for.
+
+    Parameters
+    ----------
+    fits : sequence of DynamicsFit
+
+    Returns
+    -------
+    float
+    """
+    return max([1.0] + [f.gain for f in fits])
 
 
 #: The band of the identification chirps (Hz): 10 Hz to this, or 0.4 of the sample rate below 5 kHz.
@@ -637,7 +677,7 @@ def _check_dynamics_fits(fits, stage, model, hold, axis):
         f" chirp's response (a tenth of it or less)")
 
 
-def design_study(stage, spec=None):
+def design_study(stage, spec=None, *, refused=None):
     """Identify and design both axes of ``stage`` (the paper's pipeline, steps 1-3).
 
     Every model the design uses is identified on the stage: hysteresis, linear dynamics,
@@ -650,6 +690,11 @@ def design_study(stage, spec=None):
     ----------
     stage : Stage
     spec : DesignSpec, optional
+    refused : dict, optional
+        When given, a controller design the limits refuse (a DesignError of the SMC+RBF, PD or
+        PI design) is recorded there, ``label -> {"axis", "error"}``, and that axis' design is
+        None (``AxisDesign.smc``, ``.pd`` or ``.pi``), instead of raising: what could be
+        designed is still returned.  A refused identification still raises.
 
     Returns
     -------
@@ -671,7 +716,7 @@ def design_study(stage, spec=None):
         fits = identify_dynamics_on_stage(stage, ident.model, i, seed=spec.seed + 3 + 10 * i)
         fits = _check_dynamics_fits(fits, stage, ident.model, hold, "xy"[i])
         dyn = fits[len(fits) // 2]
-        gain = max([1.0] + [f.gain for f in fits])   # the largest small-signal gain through the inverse
+        gain = small_signal_gain(fits)
         coup, coup_rms = identify_coupling_on_stage(stage, i, seed=spec.seed + 30 + i)
         w = 2 * np.pi * dyn.natural_freq_Hz
         zeta = dyn.damping_ratio
@@ -690,30 +735,33 @@ def design_study(stage, spec=None):
         filt, filt_measured = design_resonance_filter(
             corners, dt, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
             max_sensitivity=spec.max_sensitivity)
-        d = design_smc(w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
-                       n_centres=spec.n_centres, bias_share=spec.bias_share,
-                       eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
-                       pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
-                       uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
-                       v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt,
-                       error_spec_um=spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um,
-                       travel_um=stage.travel_um)
-        d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
-            f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
-        layer = d.layer
-        overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
-                     if getattr(spec, k) is not None}
-        if overrides:   # the margins of the gains in use, not of those they replace
-            from piezodesign.controllers.certificate import loop_norms
-            g = d.gains.with_options(**overrides)
-            n = loop_norms(g, w_rad_s=w, zeta=zeta, dt_s=dt, delay_samples=stage.delay_samples, gain=gain)
-            d = dataclasses.replace(d, gains=g, gain_margin_dB=n.gain_margin_dB, phase_margin_deg=n.phase_margin_deg,
-                                    max_pole_radius=n.max_pole_radius)
+        d = _refusable(refused, "SMC+RBF", "xy"[i], lambda: design_smc(
+            w, zeta, dt, stage.delay_samples, op, P.total_um + fit.delta_eps_um,
+            n_centres=spec.n_centres, bias_share=spec.bias_share,
+            eta2_factor=spec.eta2_factor, gm_min_dB=spec.gain_margin_dB,
+            pm_min_deg=spec.phase_margin_deg, ms_max=spec.max_sensitivity,
+            uncertainty=spec.uncertainty, sigma_mod_per_s=spec.sigma_mod_per_s,
+            v_range_V=(stage.v_min_V, stage.v_max_V), gain=gain, resonance_filter=filt,
+            error_spec_um=spec.error_spec_um if spec.error_spec_um is not None else 0.01 * stage.travel_um,
+            travel_um=stage.travel_um))
         visited = tuple(np.concatenate([v[k] for v in vis_all[i]]) for k in (2, 1, 0, 3))
-        bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
-                             delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
+        layer, bound = None, None
+        if d is not None:          # None: refused, recorded in `refused`
+            d = dataclasses.replace(d, mapping={**d.mapping, "resonance_filter_measured": "; ".join(
+                f"{name}: ki {k:.4g} 1/s" for name, k in filt_measured)})
+            layer = d.layer
+            overrides = {k: getattr(spec, k) for k in ("eta2_um", "lambda_per_s", "eta1_s")
+                         if getattr(spec, k) is not None}
+            if overrides:   # the margins of the gains in use, not of those they replace
+                from piezodesign.controllers.certificate import loop_norms
+                g = d.gains.with_options(**overrides)
+                n = loop_norms(g, w_rad_s=w, zeta=zeta, dt_s=dt, delay_samples=stage.delay_samples, gain=gain)
+                d = dataclasses.replace(d, gains=g, gain_margin_dB=n.gain_margin_dB,
+                                        phase_margin_deg=n.phase_margin_deg, max_pole_radius=n.max_pole_radius)
+            bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
+                                 delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
         pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i],
-                                  resonance_filter=filt)
+                                  resonance_filter=filt, refused=refused)
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
     return StudyDesign(stage, tuple(axes), spec, tasks)
@@ -940,7 +988,7 @@ def boundary_layer_choice(axis):
     return out
 
 
-def validate_study(study, task="circle", certify_tasks=None, scenarios=True):
+def validate_study(study, task="circle", certify_tasks=None, scenarios=True, runs=None):
     """Check the design's conditions, the Lyapunov function along one simulated task and the
     scenarios, and the certificate on every task of ``certify_tasks`` beside what each run shows.
 
@@ -954,6 +1002,9 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True):
     scenarios : bool, optional
         Also run :data:`~piezodesign.study.scenarios.SCENARIOS` (a reaching phase from an
         offset, a disturbance step): the Lyapunov and band checks judge samples there.
+    runs : dict, optional
+        ``task -> (SimulationResult, metrics)`` of SMC+RBF already run on the study's reference
+        with the study's seed (:func:`run_task`, as :func:`compare` runs it): reused, not run again.
 
     Returns
     -------
@@ -965,15 +1016,17 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True):
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
     certs = certify_study(study, certify_tasks)
-    certificate, runs = {}, {}
+    certificate, given, runs = {}, dict(runs or {}), {}
     for t in certify_tasks:
         try:
-            runs[t] = run_task(study.stage, c, t, seed=study.spec.seed, reference=study.reference(t))
+            runs[t] = given[t] if t in given else run_task(study.stage, c, t, seed=study.spec.seed,
+                                                           reference=study.reference(t))
         except SimulationError as err:     # divergence: the consequence of a failed condition
             certificate[t] = {n: diverged_entry(ce, str(err)) for n, ce in certs[t].items()}
             continue
         certificate[t] = {n: judge_entry(ce, observe(study, runs[t][0], "xy".index(n), TASKS[t].settle_s))
                           for n, ce in certs[t].items()}
+    runs = {**given, **runs}
     res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed,
                                                             reference=study.reference(task))
     band = certs[task] if task in certs else certify_study(study, [task])[task]

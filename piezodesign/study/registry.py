@@ -22,7 +22,7 @@ from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.controllers.smc_design import paper_gains
 from piezodesign.errors import ConfigError
 
-__all__ = ["ControllerEntry", "REGISTRY", "LABELS", "IDS", "entry", "build"]
+__all__ = ["ControllerEntry", "REGISTRY", "LABELS", "IDS", "entry", "build", "refused_labels"]
 
 
 @dataclass(frozen=True)
@@ -39,12 +39,16 @@ class ControllerEntry:
         ``factory(study) -> Controller``, from a :class:`~piezodesign.study.experiments.StudyDesign`.
     artefact : str or None
         File name of its artefact written by ``piezodesign design``; None: not written.
+    design : str or None
+        The label of the design it is built from, when not its own (SMC alone and the paper's
+        gains reuse the SMC+RBF design): refused with it.
     """
 
     id: str
     label: str
     factory: Callable
     artefact: str | None = None
+    design: str | None = None
 
 
 def _voltage_range(study):
@@ -119,7 +123,7 @@ def _tuned_pid(study, label, coupling=True):
     if not coupling:
         return PID.for_stage(study.stage, study.models, gains, name=label)
     # the corners the comparators were tuned on, both axes (the nominal alone without a set)
-    corners = [c for a in study.axes for c, _ in a.pi.corner_margins.corners]
+    corners = [c for a in study.axes for c, _ in (a.pi or a.pd).corner_margins.corners]
     return PID.for_stage(study.stage, study.models, gains, name=label,
                          coupling=tuple(tuple(a.coupling) for a in study.axes),
                          coupling_filter=coupling_filter(corners))
@@ -160,8 +164,8 @@ def pi(study):
 #: The controllers of the comparison, in report order.
 REGISTRY = (
     ControllerEntry("smc_rbf", "SMC+RBF", smc_rbf, "smc_rbf.json"),
-    ControllerEntry("smc_alone", "SMC alone", smc_alone),
-    ControllerEntry("smc_paper_gains", "SMC+RBF paper gains", smc_rbf_paper_gains),
+    ControllerEntry("smc_alone", "SMC alone", smc_alone, design="SMC+RBF"),
+    ControllerEntry("smc_paper_gains", "SMC+RBF paper gains", smc_rbf_paper_gains, design="SMC+RBF"),
     ControllerEntry("pd", "PD", pd, "pd.json"),
     ControllerEntry("pi", "PI", pi, "pi.json"),
 )
@@ -192,6 +196,25 @@ def entry(key):
         if key in (e.id, e.label):
             return e
     raise ConfigError(f"unknown controller {key!r}; ids are {', '.join(IDS)}, labels {', '.join(LABELS)}")
+
+
+def refused_labels(refused):
+    """The labels of the controllers that cannot be built when the designs in ``refused`` were refused.
+
+    SMC alone and the paper's gains reuse the SMC+RBF design (its networks and the identified
+    axis), so they go with it.
+
+    Parameters
+    ----------
+    refused : dict
+        ``label -> ...`` of the refused designs (:func:`~piezodesign.study.experiments.design_study`).
+
+    Returns
+    -------
+    dict
+        ``label -> the refused design it needs`` (itself for one refused directly), in registry order.
+    """
+    return {e.label: e.design or e.label for e in REGISTRY if (e.design or e.label) in refused}
 
 
 def build(study, labels=None):

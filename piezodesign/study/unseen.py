@@ -672,7 +672,7 @@ def _linear_models(study, label, axis):
     zeta = a.dynamics.damping_ratio
     if label in ("PD", "PI"):
         res = getattr(a, label.lower())
-        corner = corner_axes(w, zeta, a.smc.gain, st.delay_samples, None)[0]   # the gain the comparators were tuned for
+        corner = corner_axes(w, zeta, a.gain, st.delay_samples, None)[0]   # the gain the comparators were tuned for
         P = loop_plant(corner.plant_tf(), dt_s=dt, delay_samples=st.delay_samples)
         g = res.gains
         return (pid_tracking_tf(g, P, dt), pid_noise_tf(g, P, dt),

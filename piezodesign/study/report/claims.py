@@ -612,6 +612,8 @@ def stability(judge):
         did not run what the claim needs.
     """
     num, checked = judge.num, judge.metrics["stability"]
+    if "refused" in checked:            # no sliding-mode design to check (:func:`refused`)
+        return None
     n_checks = sum(len(checked["axes"][a]["checks"]) for a in "xy")
     n_ok = sum(c["ok"] for a in "xy" for c in checked["axes"][a]["checks"])
     text = (f"{judge.derived('conditions_holding', n_ok, 'd')} of {judge.derived('conditions', n_checks, 'd')} "
@@ -662,8 +664,41 @@ def stability(judge):
         verdict, text)
 
 
+def refused(judge):
+    """The controllers whose design the limits refused (``metrics["refused"]``): the claims about them
+    are not judged, and the report is partial.
+
+    Parameters
+    ----------
+    judge : Judge
+        The metrics and the number formatter.
+
+    Returns
+    -------
+    dict or None
+        The statement (``agrees`` None: not judged), or None when every controller was designed.
+    """
+    refusals = judge.metrics.get("refused") or {}
+    if not refusals:
+        return None
+    num = judge.num
+    direct = [c for c, r in refusals.items() if r["design"] == c]
+    text = "; ".join(
+        f"{c} was refused on axis {refusals[c]['axis'].upper()}: gain margin >= "
+        f"{num('refused', c, 'limits', 'gain_margin_dB', fmt='g')} dB, phase margin >= "
+        f"{num('refused', c, 'limits', 'phase_margin_deg', fmt='g')} deg and Ms <= "
+        f"{num('refused', c, 'limits', 'max_sensitivity', fmt='g')} over {refusals[c]['limits']['over']} "
+        f"cannot be met ({refusals[c]['error']})" for c in direct)
+    others = [c for c in refusals if c not in direct]
+    if others:
+        text += f"; without it, {', '.join(others)} could not be built either"
+    return _statement("refused", "The design gives every controller of the comparison for this stage.", None,
+                      f"Not judged, the report is partial: {text}. The claims about "
+                      f"{'these controllers' if len(refusals) > 1 else 'it'} are left out.")
+
+
 #: The summary: every claim, in the order the summary page lists them.
-CLAIMS = (identification, identification_dbo, coupling, precise_sine_y_driven, precise_multisine, precise_circle,
+CLAIMS = (refused, identification, identification_dbo, coupling, precise_sine_y_driven, precise_multisine, precise_circle,
           network, bounded_input, paper_gains, pd_poor, pi_vs_pd, proposed_best, pi_bursts, stability)
 
 

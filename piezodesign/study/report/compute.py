@@ -24,7 +24,7 @@ from piezodesign.study.report.numbers import finite_or_none
 from piezodesign.study.report.progress import Progress
 
 __all__ = ["SCHEMA", "REPORT_TITLE", "ReportData", "compute_report", "dbo_identification", "source_date",
-           "FIG3_KI_PER_S", "FIG3_DURATION_S", "FIG3_SETTLE_S", "unseen_runs", "corner_margins",
+           "FIG3_KI_PER_S", "FIG3_DURATION_S", "FIG3_SETTLE_S", "unseen_runs", "corner_margins", "refusals",
            "LINEAR_OP_UM"]
 
 #: Identifier of the metrics file layout (``metrics["schema"]``); see ``reports/metrics_schema.md``.
@@ -302,6 +302,8 @@ def linear_models(stage, study):
         lin["axes"][name] = {"poles": _poles(axis_model(stage, i)),
                              "natural_freq_Hz": stage.axes[i].natural_freq_Hz,
                              "damping_ratio": stage.axes[i].damping_ratio}
+        if axis.smc is None:           # refused (metrics["refused"])
+            continue
         gains = axis.smc.gains
         w_rad_s = 2 * np.pi * axis.dynamics.natural_freq_Hz
         eta = gains.eta1_s + (gains.eta2_um / gains.boundary_layer_um_per_s
@@ -337,6 +339,11 @@ def designed_gains(study, controllers):
               "paper_table2": {k: list(v) for k, v in PAPER_TABLE2.items()}, "axes": {}}
     for i, name in enumerate("xy"):
         axis = study.axes[i]
+        comparators = {kind: controllers[kind.upper()].gains[i].to_dict() for kind in ("pd", "pi")
+                       if kind.upper() in controllers}
+        if axis.smc is None or "SMC+RBF" not in controllers:       # refused (metrics["refused"])
+            design["axes"][name] = comparators
+            continue
         gains = axis.smc.gains
         design["axes"][name] = {
             "lambda_per_s": gains.lambda_per_s, "eta1_s": gains.eta1_s, "eta2_um": gains.eta2_um,
@@ -348,12 +355,12 @@ def designed_gains(study, controllers):
             "w_S_rad_s": float(axis.smc.w_S_rad_s), "gain": float(axis.smc.gain),
             "mapping": {str(k): str(v) for k, v in axis.smc.mapping.items()},
             "initial_weights": "offline fit W*" if np.any(controllers["SMC+RBF"].initial_weights[i]) else "zero",
-            "pd": controllers["PD"].gains[i].to_dict(), "pi": controllers["PI"].gains[i].to_dict(),
+            **comparators,
         }
     return design
 
 
-def run_comparison(study, task, seed):
+def run_comparison(study, task, seed, labels=CONTROLLERS):
     """Every controller of the registry on one task; a diverged one is recorded, the others still run.
 
     Parameters
@@ -361,6 +368,8 @@ def run_comparison(study, task, seed):
     study : StudyDesign
     task : str
     seed : int
+    labels : sequence of str, optional
+        The controllers to run (default the registry's; the report leaves out the refused ones).
 
     Returns
     -------
@@ -372,10 +381,10 @@ def run_comparison(study, task, seed):
     """
     from piezodesign.study import experiments
     try:
-        parts, failed = [experiments.compare(study, [task], names=CONTROLLERS, seed=seed)], {}
+        parts, failed = [experiments.compare(study, [task], names=tuple(labels), seed=seed)], {}
     except SimulationError:
         parts, failed = [], {}
-        for label in CONTROLLERS:          # one diverged: run the others alone, record it
+        for label in labels:               # one diverged: run the others alone, record it
             try:
                 parts.append(experiments.compare(study, [task], names=(label,), seed=seed))
             except SimulationError as exc:
@@ -414,7 +423,7 @@ def feedforward_alone(stage, study, tasks, seed):
     return results, metrics
 
 
-def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics, task_fits=None):
+def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics, task_fits=None, refused=None):
     """The ``experiments`` section: per task, per controller, its status and per-axis metrics.
 
     Parameters
@@ -431,12 +440,16 @@ def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics
     task_fits : dict, optional
         ``task -> TaskFit`` (the study's :attr:`~piezodesign.study.experiments.StudyDesign.tasks`):
         each entry's ``reference`` says whether the paper's reference ran as written or scaled, by how much.
+    refused : dict, optional
+        ``label -> refusal`` (``metrics["refused"]``): those controllers were not designed, their
+        entries say ``status: "refused"`` with the design's error.
 
     Returns
     -------
     dict
     """
     from piezodesign.study.experiments import TASKS
+    refused = refused or {}
     window_s = THRESHOLDS["burst_window_s"]
     out = {}
     for task in tasks:
@@ -446,6 +459,9 @@ def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics
         if task_fits and task in task_fits:
             entry["reference"] = task_fits[task].to_dict()
         for label in CONTROLLERS + (FEEDFORWARD,):
+            if label in refused:
+                entry["controllers"][label] = {"status": "refused", "error": refused[label]["error"], "axes": {}}
+                continue
             if (label, task) in failed:
                 entry["controllers"][label] = {"status": "diverged", "error": failed[label, task], "axes": {}}
                 continue
@@ -459,7 +475,7 @@ def experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics
     return out
 
 
-def stability_checks(study, stage, tasks):
+def stability_checks(study, stage, tasks, runs=None):
     """Every stability condition of the designed and of the paper's gains, the Lyapunov check, and the
     certificate on every task (bound beside measured error, estimates beside observations).
 
@@ -469,6 +485,9 @@ def stability_checks(study, stage, tasks):
     stage : Stage
     tasks : list of str
         The Lyapunov check runs along "circle" when it is among them, else the first.
+    runs : dict, optional
+        ``task -> (SimulationResult, metrics)`` of SMC+RBF from the comparison: the certificate
+        and the Lyapunov check read those runs instead of running them again (the same runs).
 
     Returns
     -------
@@ -480,7 +499,7 @@ def stability_checks(study, stage, tasks):
     from piezodesign.controllers.stability import check_design
     from piezodesign.study import experiments
     task = "circle" if "circle" in tasks else tasks[0]
-    validation = experiments.validate_study(study, task, list(tasks))
+    validation = experiments.validate_study(study, task, list(tasks), runs=runs)
     as_dict = validation.to_dict()
     out = {"ok": validation.ok, "task": task, "axes": {}, "lyapunov": as_dict["lyapunov"],
            "lyapunov_metrics": as_dict["metrics"],
@@ -576,6 +595,9 @@ def rate_independent_ablation(stage, controllers, tasks, seed, study=None):
     for task in tasks:
         out["tasks"][task] = {}
         for label in ("PI", "SMC+RBF"):
+            if label not in controllers:       # refused
+                out["tasks"][task][label] = {"status": "refused", "axes": {}}
+                continue
             try:
                 res, run_metrics = run_task(rate_free, controllers[label], task, seed=seed,
                                             reference=None if study is None else study.reference(task))
@@ -588,7 +610,7 @@ def rate_independent_ablation(stage, controllers, tasks, seed, study=None):
     return out, results
 
 
-def unseen_runs(study, seed):
+def unseen_runs(study, seed, labels=None):
     """Runs the design has not seen (:func:`piezodesign.study.unseen.run_unseen`): steps, a
     band-limited random reference, the tracking frequency response and the noise-to-position
     response of every controller.
@@ -597,6 +619,8 @@ def unseen_runs(study, seed):
     ----------
     study : StudyDesign
     seed : int
+    labels : sequence of str, optional
+        The controllers (default the registry's).
 
     Returns
     -------
@@ -605,8 +629,36 @@ def unseen_runs(study, seed):
         The runs and curves the pages draw.
     """
     from piezodesign.study.unseen import run_unseen
-    result = run_unseen(study, seed=seed)
+    result = run_unseen(study, labels=labels, seed=seed)
     return result.metrics, result
+
+
+def refusals(refused, spec):
+    """The ``refused`` section of the metrics: every controller that was not designed, why, and the limits.
+
+    Parameters
+    ----------
+    refused : dict
+        ``design label -> {"axis", "error"}`` as :func:`~piezodesign.study.experiments.design_study`
+        records them.
+    spec : DesignSpec
+        The limits asked for.
+
+    Returns
+    -------
+    dict
+        ``label -> {"design", "axis", "error", "limits"}`` in registry order: ``design`` is the
+        refused design the controller needs (SMC alone and the paper's gains need SMC+RBF's),
+        ``error`` the design's message (the limit it misses and the best it reaches), ``limits``
+        the margins asked for and whether over the uncertainty set.  Empty when nothing was refused.
+    """
+    from piezodesign.study.registry import refused_labels
+    limits = {"gain_margin_dB": spec.gain_margin_dB, "phase_margin_deg": spec.phase_margin_deg,
+              "max_sensitivity": spec.max_sensitivity,
+              "over": "the nominal loop" if spec.uncertainty is None else "every corner of the uncertainty set"}
+    return {label: {"design": design, "axis": refused[design]["axis"], "error": refused[design]["error"],
+                    "limits": limits}
+            for label, design in refused_labels(refused).items()}
 
 
 def _worst_corner(corners, key, largest):
@@ -643,7 +695,8 @@ def corner_margins(study):
            "axes": {}}
     for name, axis in zip("xy", study.axes):
         per = {}
-        for label, cm in (("SMC+RBF", axis.smc.corner_margins), ("PD", getattr(axis.pd, "corner_margins", None)),
+        for label, cm in (("SMC+RBF", getattr(axis.smc, "corner_margins", None)),
+                          ("PD", getattr(axis.pd, "corner_margins", None)),
                           ("PI", getattr(axis.pi, "corner_margins", None))):
             if cm is None:
                 continue
@@ -735,10 +788,14 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
         with progress.step("robustness study table"):
             metrics["robustness"], extra["robustness_rows"] = robustness_table(robustness)
 
+    refused = {}
     with progress.step("design study: identification, dynamics, coupling, SMC+RBF gains"):
-        study = experiments.design_study(stage, spec)
+        study = experiments.design_study(stage, spec, refused=refused)
+    metrics["refused"] = refusals(refused, spec)
+    metrics["report"]["partial"] = bool(metrics["refused"])
+    labels = [label for label in CONTROLLERS if label not in metrics["refused"]]
     with progress.step("controllers: PD and PI tuned with python-control"):
-        controllers = experiments.controllers_of(study)
+        controllers = experiments.controllers_of(study, labels)
     with progress.step("identification records (Figs. 9, 10)"):
         ident, extra["ident_records"] = identification_on_stage(stage, spec, study)
     with progress.step("identification on the measured DBO data"):
@@ -751,7 +808,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     results, rows, failed = {}, [], {}
     for task in tasks:
         with progress.step(f"experiment {task}: {len(CONTROLLERS)} controllers"):
-            task_results, task_rows, task_failed = run_comparison(study, task, spec.seed)
+            task_results, task_rows, task_failed = run_comparison(study, task, spec.seed, labels)
             results.update(task_results)
             rows.extend(task_rows)
             failed.update(task_failed)
@@ -759,10 +816,15 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
         feedforward_results, feedforward_metrics = feedforward_alone(stage, study, tasks, spec.seed)
         results.update(feedforward_results)
     metrics["experiments"] = experiments_metrics(stage, tasks, results, rows, failed, feedforward_metrics,
-                                                 study.tasks)
+                                                 study.tasks, metrics["refused"])
 
-    with progress.step("stability bound and Lyapunov check (validate_study)"):
-        metrics["stability"], extra["bound_tables"] = stability_checks(study, stage, tasks)
+    if "SMC+RBF" in controllers:
+        with progress.step("stability bound and Lyapunov check (validate_study)"):
+            smc_runs = {t: (results["SMC+RBF", t], {ax: m for c, tt, ax, m in rows if (c, tt) == ("SMC+RBF", t)})
+                        for t in tasks if ("SMC+RBF", t) in results}
+            metrics["stability"], extra["bound_tables"] = stability_checks(study, stage, tasks, smc_runs)
+    else:                                   # nothing to check: the sliding-mode design was refused
+        metrics["stability"] = {"refused": metrics["refused"]["SMC+RBF"]["error"]}
     with progress.step("coupling effect (Fig. 3)"):
         metrics["coupling_effect"], extra["fig3"] = coupling_effect(stage, study, spec.seed)
     if ablation:
@@ -772,7 +834,7 @@ def compute_report(config=None, *, tasks=None, dbo_dir=None, ablation=True, prog
     else:
         metrics["ablation"] = {"run": False, "skipped": "not requested"}
     with progress.step("runs the design has not seen: steps, random reference, frequency and noise responses"):
-        metrics["unseen"], extra["unseen"] = unseen_runs(study, spec.seed)
+        metrics["unseen"], extra["unseen"] = unseen_runs(study, spec.seed, labels)
     metrics["corners"] = corner_margins(study)
 
     # plain JSON values from here on (numpy scalars become Python numbers; NaN fails with its key)

@@ -85,8 +85,8 @@ def _run_rows(ctx, task, controllers, keys=("rms_um", "max_um", "chatter_v_per_s
         entry = ctx.experiments[task]["controllers"].get(controller)
         if entry is None:
             continue
-        if entry["status"] != "ok":
-            rows.append([controller, "-", "diverged"] + ["-"] * (len(keys) - 1))
+        if entry["status"] != "ok":       # "diverged", or "refused" (not designed)
+            rows.append([controller, "-", entry["status"]] + ["-"] * (len(keys) - 1))
             continue
         for axis in entry["axes"]:
             rows.append([controller, axis.upper()] + [
@@ -119,8 +119,50 @@ def _title_page(ctx, page):
     for k, t in enumerate(ctx.contents, start=1):
         page.text(f"{k:>3}   {t}", size=9)
 
+def _refusal_text(ctx, label):
+    """One sentence: ``label`` refused, the limits asked for (recorded) and the design's own error."""
+    num, r = ctx.numbers, ctx.metrics["refused"][label]
+    limits = (f"gain margin >= {num('refused', label, 'limits', 'gain_margin_dB', fmt='g')} dB, phase margin >= "
+              f"{num('refused', label, 'limits', 'phase_margin_deg', fmt='g')} deg and Ms <= "
+              f"{num('refused', label, 'limits', 'max_sensitivity', fmt='g')} over {r['limits']['over']}")
+    needs = "" if r["design"] == label else f" (it is built from the {r['design']} design)"
+    return (f"{label}: refused{needs}. The {r['design']} design of axis {r['axis'].upper()} cannot meet {limits}; "
+            f"the design says: {r['error']}.")
+
+
+def _partial_banner(ctx, page):
+    """The partial report's notice: which controllers were refused and why (nothing when none was)."""
+    refused = ctx.metrics.get("refused") or {}
+    if not refused:
+        return
+    page.text(f"Partial report: {', '.join(refused)} could not be designed for this stage and the design's "
+              "limits; their pages say so, and the other controllers' results follow.", size=9.5, weight="bold",
+              color="#a11d1d")
+    for label in refused:
+        if refused[label]["design"] == label:
+            page.text(_refusal_text(ctx, label), size=8.0, color="#a11d1d", indent=0.02)
+    page.gap(0.3)
+
+
+def _refused_page(labels):
+    """The drawing of a page whose controllers were refused: what is refused, the limits, the best reached."""
+    def refused_page(ctx, page):
+        refused = [c for c in labels if c in ctx.metrics["refused"]]
+        page.text(f"Refused: {', '.join(refused)} not designed, so this page has no run to show.", size=11,
+                  weight="bold", color="#a11d1d")
+        page.gap()
+        for label in refused:
+            page.text(_refusal_text(ctx, label), size=9.0)
+            page.gap(0.3)
+        page.text("The limits are those of the design file ([design] and [uncertainty], DesignSpec); the error names "
+                  "where they fail and the best the design reaches there. The other controllers' pages and the "
+                  "comparison (page 11) show what could be designed.", size=8.5, color="0.25")
+    return refused_page
+
+
 def _summary_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
+    _partial_banner(ctx, page)
     page.text(f"{num('summary', 'n_agree', fmt='d')} statements agree with the paper, "
            f"{num('summary', 'n_differ', fmt='d')} differ, {num('summary', 'n_not_judged', fmt='d')} are not "
            "judged.", size=10, weight="bold")
@@ -131,6 +173,8 @@ def _summary_page(ctx, page):
         page.text(statement["finding"], size=8.0, indent=0.02)
     design_x = metrics["design"]["axes"]["x"]
     page.gap(0.5)
+    if "initial_weights" not in design_x:          # SMC+RBF refused: no set-up to describe
+        return
     warm = design_x["initial_weights"] != "zero"
     page.text("How this run's set-up differs from the paper's: the networks start from "
            + ("the offline fit W* of G, not from zero as in the paper: W* is the centre of the set the "
@@ -305,6 +349,27 @@ def _feedforward_page(ctx, page):
 # ---------------------------------------------------------------- 5. gains
 def _gains_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
+    if "SMC+RBF" in metrics.get("refused", {}):
+        page.text(_refusal_text(ctx, "SMC+RBF"), size=9.0, color="#a11d1d")
+    else:
+        _smc_gains(ctx, page)
+    page.heading("PD and PI comparators (tuning.best_pd, tuning.tune_pi)")
+    rows = []
+    for kind in ("pd", "pi"):
+        if kind.upper() in metrics.get("refused", {}):
+            rows.append([kind.upper(), "X, Y", "refused", "-", "-", "-"])
+            continue
+        for a in "xy":
+            rows.append([kind.upper(), a.upper()] + [num("design", "axes", a, kind, k, fmt=".4g") for k in ("kp", "ki", "kd", "tf_s")])
+    page.table(["controller", "axis", "kp", "ki (1/s)", "kd (s)", "filter (s)"], rows)
+    for kind in ("PD", "PI"):
+        if kind in metrics.get("refused", {}):
+            page.text(_refusal_text(ctx, kind), size=8.0, color="#a11d1d")
+
+
+def _smc_gains(ctx, page):
+    """The designed SMC+RBF gains beside the paper's tables, and the mapping (the gains page)."""
+    metrics, num = ctx.metrics, ctx.numbers
     rows = [["lambda", "1/s", num("design", "paper_table1", "lambda", fmt="g"), "as Table 1"] +
             [num("design", "axes", a, "lambda_per_s", fmt=".4g") for a in "xy"],
             ["eta1", "s", num("design", "paper_table1", "eta1", fmt="g"), "as Table 1"] +
@@ -327,12 +392,6 @@ def _gains_page(ctx, page):
            "by this mapping (smc_design.design_smc, X axis):", size=8.8)
     for k, v in metrics["design"]["axes"]["x"]["mapping"].items():
         page.text(f"{k}: {v}", size=8.2, indent=0.02)
-    page.heading("PD and PI comparators (tuning.best_pd, tuning.tune_pi)")
-    rows = []
-    for kind in ("pd", "pi"):
-        for a in "xy":
-            rows.append([kind.upper(), a.upper()] + [num("design", "axes", a, kind, k, fmt=".4g") for k in ("kp", "ki", "kd", "tf_s")])
-    page.table(["controller", "axis", "kp", "ki (1/s)", "kd (s)", "filter (s)"], rows)
 
 def _paper_gains_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
@@ -563,6 +622,9 @@ def _comparison_page(ctx, page):
            "resonance filter.", size=8.0)
     if not metrics["ablation"].get("run"):
         page.text(f"The rate-dependence ablation was not run: {metrics['ablation']['skipped']}.", size=8.0)
+    for label, r in metrics.get("refused", {}).items():
+        if r["design"] == label:
+            page.text(_refusal_text(ctx, label), size=8.0, color="#a11d1d")
 
 # ---------------------------------------------------------------- 12. ablation
 def _ablation_page(ctx, page):
@@ -577,8 +639,8 @@ def _ablation_page(ctx, page):
     rows = []
     for t in ctx.tasks:
         for c in ("PI", "SMC+RBF"):
-            e = ablation["tasks"][t][c]
-            if e["status"] != "ok" or not ok_run(metrics, t, c):
+            e = ablation["tasks"][t].get(c)
+            if e is None or e["status"] != "ok" or not ok_run(metrics, t, c):
                 continue
             for a in e["axes"]:
                 cells = [c, t, a.upper()]
@@ -638,6 +700,12 @@ class PageSpec:
     subtitle : str, optional
     shown : callable, optional
         ``shown(ctx) -> bool``: whether the report includes the page (default always).
+    needs : tuple of str, optional
+        The controllers the page draws: when one of them was refused (``metrics["refused"]``)
+        and ``task`` was run, the page says "refused", with the limits and the design's error,
+        in place of its figure.
+    task : str, optional
+        The task the page draws (None: none in particular).
     """
 
     title: str
@@ -645,6 +713,8 @@ class PageSpec:
     plot_frac: object = 0.55
     subtitle: str | None = None
     shown: Callable | None = None
+    needs: tuple = ()
+    task: str | None = None
 
 
 def _has_run(controller, task):
@@ -663,48 +733,52 @@ PAGES = (
              subtitle="Generated from the measured numbers; thresholds in the metrics file (summary.thresholds)"),
     PageSpec("1. The stage and its assumptions", _stage_page, 0.0),
     PageSpec("2. The linearised model of the compensated stage (Eq. 10)", _linear_model_page, 0.5),
-    PageSpec("2. The designed SMC+RBF loop, linearised", _smc_loop_page, 0.5),
+    PageSpec("2. The designed SMC+RBF loop, linearised", _smc_loop_page, 0.5, needs=("SMC+RBF",)),
     PageSpec("3. Hysteresis identification on the simulated stage (Figs. 9, 10)", _identification_stage_page, 0.6),
     PageSpec("3. Hysteresis identification on measured data (DBO actuator)", _identification_dbo_page,
              lambda ctx: 0.45 if ctx.metrics["identification"]["dbo"]["available"] else 0.0),
     PageSpec("4. Inverse feedforward alone (Fig. 6, Eq. 8)", _feedforward_page, 0.5),
     PageSpec("5. Designed gains beside the paper's Tables 1 and 2", _gains_page, 0.0),
     PageSpec("5. The paper's gains as written, on this stage", _paper_gains_page,
-             lambda ctx: 0.5 if ("SMC+RBF paper gains", ctx.paper_gains_task) in ctx.runs else 0.0),
-    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the certificate", _stability_page, 0.0),
-    PageSpec("6. Stability: the Lyapunov and band checks on runs that leave the band", _stability_runs_page, 0.0),
+             lambda ctx: 0.5 if ("SMC+RBF paper gains", ctx.paper_gains_task) in ctx.runs else 0.0,
+             needs=("SMC+RBF paper gains",)),
+    PageSpec("6. Stability: eta2 > |P| + delta_eps (Eq. 29) and the certificate", _stability_page, 0.0,
+             needs=("SMC+RBF",)),
+    PageSpec("6. Stability: the Lyapunov and band checks on runs that leave the band", _stability_runs_page, 0.0,
+             needs=("SMC+RBF",)),
     PageSpec("7. The effect of axis coupling (Fig. 3)", _coupling_page, 0.5),
     PageSpec("8. Experiment 4.1: SMC+RBF, x_d = 40 + 30 sin t with Y driven (Fig. 11)",
              _tracking("SMC+RBF", "sine_y_driven", "Y is driven open loop by V_y = 50 + 30 sin 10t while SMC+RBF "
                        "tracks X (Table 1 structure, gains designed from the identified plant)."),
-             shown=_has_run("SMC+RBF", "sine_y_driven")),
+             shown=_has_run("SMC+RBF", "sine_y_driven"), needs=("SMC+RBF",), task="sine_y_driven"),
     PageSpec("8. Experiment 4.1: sliding-mode control alone (Fig. 12)",
              _tracking("SMC alone", "sine_y_driven",
                        "The same controller without the networks' estimate of G (use_rbf off): what the networks buy."),
-             shown=_has_run("SMC alone", "sine_y_driven")),
+             shown=_has_run("SMC alone", "sine_y_driven"), needs=("SMC alone",), task="sine_y_driven"),
     PageSpec("8. Experiment 4.1: a multi-frequency reference (Fig. 13)",
              _tracking("SMC+RBF", "multisine", "x_d = 70 + 10.5 (sin 5t + sin 7t + sin 10t) um; Y held at 0 V."),
-             shown=_has_run("SMC+RBF", "multisine")),
+             shown=_has_run("SMC+RBF", "multisine"), needs=("SMC+RBF",), task="multisine"),
     PageSpec("8. Experiment 4.1: the bounded control input (Fig. 14)", _bounded_input_page, 0.55,
-             shown=lambda ctx: "multisine" in ctx.tasks),
+             shown=lambda ctx: "multisine" in ctx.tasks, needs=("SMC+RBF",), task="multisine"),
     PageSpec("9. Experiment 4.2: PD with inverse feedforward, the paper's comparator (Fig. 16)",
              _tracking("PD", "sine_y_driven", "The paper's comparator, kept as the paper has it: a PD (no integral "
                        "action, no resonance filter), its largest kp meeting the design's margins at every corner of "
                        "the uncertainty set (tuning.best_pd), with the feedforward every controller gets (the inverse "
                        "hysteresis and the identified axes coupling, Fig. 15)."),
-             shown=_has_run("PD", "sine_y_driven")),
+             shown=_has_run("PD", "sine_y_driven"), needs=("PD",), task="sine_y_driven"),
     PageSpec("9. Experiment 4.2: PI with inverse feedforward (Fig. 17)",
              _tracking("PI", "sine_y_driven", "The fair comparator: a PI with the largest integral gain meeting "
                        "the same margins over the same uncertainty set (tuning.tune_pi), with the measured-best "
                        "resonance filter on its error and the same feedforward as SMC+RBF (the inverse hysteresis and "
                        "the identified axes coupling)."),
-             shown=_has_run("PI", "sine_y_driven")),
+             shown=_has_run("PI", "sine_y_driven"), needs=("PI",), task="sine_y_driven"),
     PageSpec("9. Experiment 4.2: the proposed controller on the same task (Fig. 18)", _pd_pi_smc_page, 0.5,
-             shown=_has_runs(("PD", "PI", "SMC+RBF"), "sine_y_driven")),
+             shown=_has_runs(("PD", "PI", "SMC+RBF"), "sine_y_driven"), needs=("PD", "PI", "SMC+RBF"),
+             task="sine_y_driven"),
     PageSpec("10. Experiment 4.3: two axes at once, planar tracking (Fig. 19)", _planar_page, 0.6,
-             shown=_has_run("SMC+RBF", "circle")),
+             shown=_has_run("SMC+RBF", "circle"), needs=("SMC+RBF",), task="circle"),
     PageSpec("10. Experiment 4.3: axes tracking errors (Fig. 20)", _circle_errors_page, 0.55,
-             shown=_has_run("SMC+RBF", "circle")),
+             shown=_has_run("SMC+RBF", "circle"), needs=("SMC+RBF",), task="circle"),
     PageSpec("11. Every controller on every task", _comparison_page, 0.38),
     PageSpec("12. Ablation: the stage's hysteresis made rate-independent", _ablation_page, 0.45,
              shown=lambda ctx: bool(ctx.metrics["ablation"].get("run"))),
@@ -736,7 +810,11 @@ def pages_of(ctx):
         ``plot_frac`` resolved for this report.
     """
     pages = []
+    refused = ctx.metrics.get("refused") or {}
     for spec in PAGES:
+        if any(c in refused for c in spec.needs) and (spec.task is None or spec.task in ctx.tasks):
+            pages.append((spec.title, 0.0, spec.subtitle, _refused_page(spec.needs)))
+            continue
         if spec.shown is not None and not spec.shown(ctx):
             continue
         frac = spec.plot_frac(ctx) if callable(spec.plot_frac) else spec.plot_frac

@@ -92,6 +92,10 @@ def corners_page(ctx, page):
             f"{c['delay_samples']:d}" for at, c in sorted(named.items(), key=lambda kv: kv[0])) + ".", size=8.3)
     page.text(f"Not in this report: the corners' RMS in the nonlinear simulation ({cm['rms_ratio']['reason']}).",
               size=8.3, color="0.25")
+    refused = [c for c, r in ctx.metrics.get("refused", {}).items() if r["design"] == c]
+    if refused:
+        page.text(f"Refused, so not in the table: {', '.join(refused)} (no design meets the limits; the summary and "
+                  "their pages give the design's error).", size=8.3, color="#a11d1d")
 
 
 # ---------------------------------------------------------------- steps
