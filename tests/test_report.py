@@ -104,6 +104,7 @@ def test_metrics_file_schema(built):
     assert all(math.isfinite(v) for _, v in _walk_numbers(M))
     tasks = M["report"]["tasks"]
     assert tasks == ["sine_y_driven", "multisine", "circle"]
+    assert M["refused"] == {} and M["report"]["partial"] is False          # every controller designed
     controllers = ("SMC+RBF", "SMC alone", "SMC+RBF paper gains", "PD", "PI", "Inverse feedforward")
     for t in tasks:
         e = M["experiments"][t]

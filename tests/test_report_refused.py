@@ -1,7 +1,8 @@
 """A report on a stage whose sliding-mode design is refused: still written, partial, and saying so.
 
-The default stage with a phase margin of 65 deg asked of every loop (``[design]``): no SMC+RBF
-meets it over the default uncertainty set, while the PD and the PI do (with lower gains).  The
+The default stage with a sensitivity peak of at most 1.02 asked of every loop (``[design]``): no
+SMC+RBF meets it over the default uncertainty set (its integral action has a floor, and the
+least damped corner's resonance reaches the limit), while the PD and the PI do, with small gains.  The
 report is built once (one task, no ablation, no measured data) and read back from the PDF with
 the test extras' extractor (pypdf).
 """
@@ -19,8 +20,8 @@ from piezodesign.cli.common import EXIT_PARTIAL
 from piezodesign.study import report
 
 DEFAULT_TOML = Path(__file__).resolve().parents[1] / "reports" / "p615_default.toml"
-#: A phase margin the sliding-mode loop cannot give at every corner, the comparators can.
-PHASE_MARGIN_DEG = 65.0
+#: A sensitivity peak the sliding-mode loop cannot keep at every corner, the comparators can.
+MAX_SENSITIVITY = 1.02
 
 
 def _text(path):
@@ -32,7 +33,7 @@ def _text(path):
 def refused_report(tmp_path_factory):
     folder = tmp_path_factory.mktemp("refused")
     config = folder / "stage.toml"
-    config.write_text(DEFAULT_TOML.read_text() + f"\n[design]\nphase_margin_deg = {PHASE_MARGIN_DEG}\n")
+    config.write_text(DEFAULT_TOML.read_text() + f"\n[design]\nmax_sensitivity = {MAX_SENSITIVITY}\n")
     result = report.build_report(config, folder / "r.pdf", tasks=["circle"], dbo_dir=False, ablation=False,
                                  quiet=True)
     return result, _text(result.pdf_path)
@@ -46,10 +47,12 @@ def test_a_refused_design_still_gives_a_report_that_says_so(refused_report):
     assert set(m["refused"]) == {"SMC+RBF", "SMC alone", "SMC+RBF paper gains"}     # the three need its design
     smc = m["refused"]["SMC+RBF"]
     assert smc["design"] == "SMC+RBF" and m["refused"]["SMC alone"]["design"] == "SMC+RBF"
-    assert smc["limits"]["phase_margin_deg"] == PHASE_MARGIN_DEG
-    # the design's error names the limit and the best it reaches
-    assert "phase margin >= 65.0 deg" in smc["error"] and re.search(r"reaches GM [\d.]+ dB, PM [\d.]+ deg", smc["error"])
-    best_pm = re.search(r"PM ([\d.]+) deg", smc["error"]).group(1)
+    assert smc["limits"]["max_sensitivity"] == MAX_SENSITIVITY
+    # the design's error names the limit, where it fails, and the best reached there
+    assert "Ms <= 1.02" in smc["error"] and "at corner" in smc["error"]
+    best = re.search(r"reaches GM [\d.]+ dB, PM [\d.]+ deg, Ms ([\d.]+)", smc["error"])
+    assert best and float(best.group(1)) > MAX_SENSITIVITY
+    best_ms = f"Ms {best.group(1)}"
     for label in ("SMC+RBF", "SMC alone", "SMC+RBF paper gains"):
         assert m["experiments"]["circle"]["controllers"][label]["status"] == "refused"
     assert "refused" in m["stability"]
@@ -57,7 +60,7 @@ def test_a_refused_design_still_gives_a_report_that_says_so(refused_report):
     # the summary states it, with the limit and the best reached
     summary = pages[m["report"]["pages"].index(report.render.SUMMARY_TITLE)]
     assert "Partial report: SMC+RBF, SMC alone, SMC+RBF paper gains could not be designed" in summary
-    assert "phase margin >= 65 deg" in summary and f"PM {best_pm} deg" in summary
+    assert "Ms <= 1.02 over every corner of the uncertainty set" in summary and best_ms in summary
     refused_statement = next(s for s in m["summary"]["statements"] if s["id"] == "refused")
     assert refused_statement["agrees"] is None and "partial" in refused_statement["finding"]
     assert not any(s["id"].startswith("precise_") or s["id"] == "stability" for s in m["summary"]["statements"])
@@ -66,7 +69,7 @@ def test_a_refused_design_still_gives_a_report_that_says_so(refused_report):
     titles = m["report"]["pages"]
     for key in ("(Fig. 19)", "(Fig. 20)", "2. The designed SMC+RBF loop", "6. Stability: eta2"):
         k = next(i for i, t in enumerate(titles) if key in t)
-        assert "Refused: SMC+RBF" in pages[k] and f"PM {best_pm} deg" in pages[k], key
+        assert "Refused: SMC+RBF" in pages[k] and best_ms in pages[k], key
     k = next(i for i, t in enumerate(titles) if "5. The paper's gains" in t)
     assert "Refused: SMC+RBF paper gains" in pages[k]
 

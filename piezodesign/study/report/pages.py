@@ -136,11 +136,8 @@ def _partial_banner(ctx, page):
     if not refused:
         return
     page.text(f"Partial report: {', '.join(refused)} could not be designed for this stage and the design's "
-              "limits; their pages say so, and the other controllers' results follow.", size=9.5, weight="bold",
-              color="#a11d1d")
-    for label in refused:
-        if refused[label]["design"] == label:
-            page.text(_refusal_text(ctx, label), size=8.0, color="#a11d1d", indent=0.02)
+              "limits (the first statement below says why); their pages say so, and the other controllers' "
+              "results follow.", size=9.5, weight="bold", color="#a11d1d")
     page.gap(0.3)
 
 
