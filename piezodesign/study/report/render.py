@@ -208,7 +208,10 @@ def _freeze_layout(fig, decimals=7):
             walk(sf)
 
     walk(fig)
-    fig.set_layout_engine("none")
+    # no engine at all: "none" leaves a placeholder engine, for which savefig draws the whole
+    # page once more, without rendering, before drawing it into the PDF (a third of its time)
+    fig.set_layout_engine(None)
+    assert fig.get_layout_engine() is None, "rcParams figure.autolayout or constrained_layout.use is on"
 
 
 def _rc():
