@@ -26,8 +26,10 @@ KNOWN_FAILURES = {
                       "sine_y_driven, 1.73 um on multisine, 0.94 V steps): its coupling sub-network, fed the "
                       "measured position of the undamped open-loop Y, puts Y's ringing into X's command; with "
                       "those weights at zero, or the coupling off, 0.009 um",
-    "slow_light_50k": "refused: the dynamics identification cannot fit the 100 Hz, zeta 0.005 resonance at 80 % "
-                      "of the span (the step to the operating voltage rings for seconds; fit 988 Hz, zeta 5.5)",
+    "slow_light_50k": "identified and designed since the dynamics fit's grid start (the ARX start fitted the 100 Hz, "
+                      "zeta 0.005 resonance at 1.3 kHz, overdamped), but the PD comparator diverges: largest error "
+                      "1050 um on multisine and 2136 um on the circle (beyond half the reference's span); SMC+RBF "
+                      "and PI meet the targets",
 }
 
 FILES = sorted(STAGES.glob("*.toml"))
