@@ -23,8 +23,6 @@ __all__ = ["SubNetwork", "fit_offline", "weight_set_radius", "SUBNETS", "SUBNET_
 
 #: The four sub-networks of Eq. (30) and the input each one takes.
 SUBNETS = ("m", "c", "k", "co")
-#: Samples per block of :meth:`SubNetwork.output`.
-OUTPUT_BLOCK = 8192
 SUBNET_INPUTS = {
     "m": "xdd_d - lambda * de (um/s^2)",
     "c": "x_dot (um/s)",
@@ -132,31 +130,6 @@ class SubNetwork:
         return np.concatenate([np.ones((z.size, 1)),
                                np.exp(-0.5 * ((z[:, None] - self.centres[None, :]) / self.width) ** 2)],
                               axis=1)
-
-    def output(self, z, weights):
-        """The sub-network's output ``activations(z) @ weights`` along a long record, in blocks of
-        :data:`OUTPUT_BLOCK` samples: the same numbers, without the ``(N, L + 1)`` matrix of a whole
-        run in memory (180 MB for a task at 10 kHz, several times slower to fill).
-
-        Parameters
-        ----------
-        z : array_like, shape (N,)
-            Inputs, in the sub-network's unit.
-        weights : array_like, shape (L + 1,) or (L,)
-            With the bias weight first; or the Gaussians' alone (the bias left out).
-
-        Returns
-        -------
-        ndarray, shape (N,)
-        """
-        z = np.atleast_1d(np.asarray(z, float))
-        w = np.asarray(weights, float)
-        gaussians_only = w.size == self.centres.size
-        out = np.empty(z.size)
-        for k in range(0, z.size, OUTPUT_BLOCK):
-            a = self.activations(z[k:k + OUTPUT_BLOCK])
-            out[k:k + OUTPUT_BLOCK] = (a[:, 1:] if gaussians_only else a) @ w
-        return out
 
     def coverage_gap(self, z):
         """Largest distance, in widths, from a visited input to its nearest centre.
