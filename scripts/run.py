@@ -39,8 +39,9 @@ def main(argv):
     job, rest = argv[0], argv[1:]
     env = dict(os.environ, MPLBACKEND="Agg")
     if job == "test":
-        # one pytest worker per CPU (pytest-xdist): the suite is CPU-bound closed-loop runs
-        cmd = [str(PY), "-m", "pytest", "-q", "-n", "auto", *rest]
+        # one pytest worker per CPU (pytest-xdist): the suite is CPU-bound closed-loop runs; the
+        # users of one costly fixture stay on one worker (tests/conftest.py); the slowest listed
+        cmd = [str(PY), "-m", "pytest", "-q", "-n", "auto", "--dist", "loadgroup", "--durations", "25", *rest]
     elif job == "report":
         cmd = [str(PY), "-m", "piezodesign", "report", *rest]
     else:

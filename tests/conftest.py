@@ -91,6 +91,37 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
             terminalreporter.line(f"SKIPPED {nodeid}: {reason}")
 
 
+# ---------------------------------------------------------------- one worker per costly fixture
+#: Session fixtures that cost a design or a report build, and the xdist group of their users.
+_SHARED_GROUPS = {"built": "report", "design_artefacts": "design-artefacts"}
+#: Cheap module or session fixtures that need no group.
+_CHEAP = {"dbo_dir", "tmp_path_factory", "testrun_uid", "worker_id"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Keep the users of one costly fixture on one xdist worker (``--dist loadgroup``).
+
+    A module- or session-scoped fixture is computed once per worker that runs one of its
+    users: spread over two workers, a 15 s design or a 90 s report build is paid twice.
+    Users of the shared session fixtures go to one named group each, users of a module's
+    own fixture to that module's group; other tests are spread one by one.
+    """
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None or item.get_closest_marker("xdist_group"):
+            continue
+        names = set(item.fixturenames)
+        group = next((g for f, g in _SHARED_GROUPS.items() if f in names), None)
+        if group is None:
+            for name in names - _CHEAP:
+                defs = info.name2fixturedefs.get(name)
+                if defs and defs[-1].scope in ("module", "session"):
+                    group = item.nodeid.split("::")[0]
+                    break
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(name=group))
+
+
 # ---------------------------------------------------------------- process-wide defaults
 def _defaults():
     state = {"numpy.geterr": np.geterr()}
