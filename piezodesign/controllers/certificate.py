@@ -109,12 +109,28 @@ class LoopNorms:
     bounded: bool = True
 
 
-def _l1(sys, dt_s, n):
+def _filter(sys, u):
+    """Response of the discrete SISO transfer function ``sys`` to the input sequence ``u``.
+
+    The same difference equation ``control.forced_response`` integrates, run by
+    ``scipy.signal.lfilter`` (compiled) instead of a Python loop over the samples: the
+    impulse responses of the certificate run to 400k samples.
+    """
     import control
+    from scipy.signal import lfilter
+    num, den = control.tfdata(sys)
+    b = np.atleast_1d(np.asarray(num[0][0], float))
+    a = np.atleast_1d(np.asarray(den[0][0], float))
+    if b.size > a.size:
+        raise ValueError(f"improper transfer function: numerator degree {b.size - 1} > {a.size - 1}")
+    b = np.concatenate([np.zeros(a.size - b.size), b])    # powers of z -> powers of z^-1
+    return lfilter(b, a, np.asarray(u, float))
+
+
+def _l1(sys, dt_s, n):
     u = np.zeros(n)
     u[0] = 1.0
-    resp = control.forced_response(sys, T=np.arange(n) * dt_s, U=u)
-    return float(np.sum(np.abs(np.asarray(resp.outputs).ravel())))
+    return float(np.sum(np.abs(_filter(sys, u))))
 
 
 def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
@@ -504,8 +520,7 @@ def _response(sys, n, dt_s, impulse=False):
     u = np.zeros(int(n)) if impulse else np.ones(int(n))
     if impulse:
         u[0] = 1.0
-    sys = control.minreal(sys, verbose=False)
-    return np.asarray(control.forced_response(sys, T=np.arange(int(n)) * dt_s, U=u).outputs, float).ravel()
+    return _filter(control.minreal(sys, verbose=False), u)
 
 
 def linear_transient(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n, offset_um=0.0,

@@ -18,6 +18,7 @@ import numpy as np
 
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
+from piezodesign.kernels.rbf import rbf_outputs
 
 __all__ = ["SubNetwork", "fit_offline", "weight_set_radius", "SUBNETS", "SUBNET_INPUTS"]
 
@@ -130,6 +131,34 @@ class SubNetwork:
         return np.concatenate([np.ones((z.size, 1)),
                                np.exp(-0.5 * ((z[:, None] - self.centres[None, :]) / self.width) ** 2)],
                               axis=1)
+
+    def output(self, z, weights, *, bias=True):
+        """The sub-network's output ``W' sigma(z)`` at the inputs ``z``.
+
+        Parameters
+        ----------
+        z : array_like, shape (N,)
+            Inputs, in the sub-network's unit.
+        weights : array_like, shape (L + 1,)
+            Bias weight first, then one per centre.
+        bias : bool, optional
+            Include the bias weight (default True).
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Computed by the compiled kernel with the step's activation cutoff
+            (:data:`~piezodesign.kernels.rbf.RBF_EXP_CUTOFF`).
+        """
+        z = np.ascontiguousarray(np.atleast_1d(np.asarray(z, float)))
+        w = np.array(weights, float)
+        if w.shape != (self.centres.size + 1,):
+            raise ValueError(f"weights of shape {w.shape}; the sub-network has {self.centres.size} centres and a bias")
+        if not bias:
+            w[0] = 0.0
+        out = np.empty(z.size)
+        rbf_outputs(z, np.ascontiguousarray(self.centres, dtype=float), float(self.width), w, out)
+        return out
 
     def coverage_gap(self, z):
         """Largest distance, in widths, from a visited input to its nearest centre.

@@ -187,7 +187,7 @@ def held_networks(gains, weights, zin):
         if gains.K[k] != 0.0:
             continue
         w = np.asarray(w, float)
-        held = held + net.activations(z)[:, 1:] @ w[1:]
+        held = held + net.output(z, w, bias=False)
         if k == 3 or not gains.reference_inputs:
             c = np.asarray(net.centres, float)
             z = np.asarray(z, float)       # where the task takes the input, a width either side
@@ -319,7 +319,7 @@ def observe(study, result, axis, settle_s):
         G_true = (ref[:, 2] - lam * de) / w_t ** 2 + 2 * zeta_t / w_t * xdot + x - coupling
     W = study.axes[axis].network_fit.weights
     zin = (ref[:, 2], ref[:, 1], ref[:, 0], result.y_meas_um[:, j])
-    G_star = sum(n.activations(z) @ wk for n, z, wk in zip(g.nets, zin, W))
+    G_star = sum(n.output(z, wk) for n, z, wk in zip(g.nets, zin, W))
     keep = result.t_s >= settle_s
     e = result.error_um[keep, axis]
     S = result.signal(f"S_{name}")[keep]
