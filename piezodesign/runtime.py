@@ -39,6 +39,7 @@ from piezodesign.controllers.guard import GuardConfig, GuardedController
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.errors import ArtefactError, ConfigError
 from piezodesign.kernels.layout import GUARD_SCALARS, GUARD_STATE, smc_layouts
+from piezodesign.kernels.smc import smc_axis_weights, smc_set_axis_weights
 
 __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positions", "GuardConfig",
            "STATE_FORMAT", "RealtimeSettings", "realtime"]
@@ -286,21 +287,20 @@ class RuntimeController:
         self._s[GUARD_STATE["adaptation_frozen"]] = 0.0
 
     # ---------------------------------------------------------------- weights and status
-    def _weight_slices(self):
+    def _weight_blocks(self):
+        """Per axis the (parameter, state) slices of its sliding-mode block, and ``L``; ``None`` for another controller."""
         c = self.controller
         if not isinstance(c, SlidingModeController):
             return None
         L = c.gains[0].n_centres
         own = smc_layouts(L)
-        cs = self._s[self._ctrl_state]
-        own_start = cs.size - own.state.size
+        p_own = self._p.size - own.params.size        # the own parts end the guarded arrays
+        s_own = self._s.size - own.state.size
         out = []
         for a in "xy":
-            blk = own.state.slot(f"axis_{a}")
-            w = own.axis_state.slot("weights")
-            start = self._ctrl_state.start + own_start + blk.start + w.start
-            out.append(slice(start, start + w.stop - w.start))
-        return out, (4, L + 1)
+            pb, sb = own.params.slot(f"axis_{a}"), own.state.slot(f"axis_{a}")
+            out.append((slice(p_own + pb.start, p_own + pb.stop), slice(s_own + sb.start, s_own + sb.stop)))
+        return out, L
 
     def weights(self):
         """The network weights now (sliding-mode controller), else ``None``.
@@ -309,16 +309,16 @@ class RuntimeController:
         -------
         ndarray, shape (2, 4, L + 1), or None
         """
-        ws = self._weight_slices()
-        if ws is None:
+        wb = self._weight_blocks()
+        if wb is None:
             return None
-        sl, shape = ws
-        return np.stack([self._s[x].reshape(shape) for x in sl])
+        blocks, L = wb
+        return np.stack([smc_axis_weights(self._p[pb], self._s[sb], L) for pb, sb in blocks])
 
     def _set_weights(self, w):
-        sl, shape = self._weight_slices()
-        for i, x in enumerate(sl):
-            self._s[x] = np.asarray(w[i], float).ravel()
+        blocks, L = self._weight_blocks()
+        for i, (_, sb) in enumerate(blocks):
+            smc_set_axis_weights(self._s[sb], L, w[i])
 
     @property
     def status(self):

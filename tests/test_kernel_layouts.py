@@ -210,8 +210,17 @@ def test_the_smc_controller_packs_what_the_layout_names():
     for i, a in enumerate("xy"):
         ax = layout.axis_state.unpack(st[f"axis_{a}"])
         assert (ax["last_position_um"], ax["velocity_um_per_s"], ax["started"]) == (0.0, 0.0, 0.0)
-        np.testing.assert_array_equal(ax["weights"], c.initial_weights[i].ravel())
+        # the scaled form as packed: scales 1 (W = V exactly), re-summed before the first step
+        np.testing.assert_array_equal(ax["scaled_weights"], c.initial_weights[i].ravel())
+        np.testing.assert_array_equal(ax["scales"], np.ones(4))
+        assert ax["resum_countdown"] <= 0.0
         np.testing.assert_array_equal(c.weights(s, i), c.initial_weights[i])
+        # the grid spacings of the evenly spread centres, and their recurrence ratio
+        blk = layout.axis.unpack(own[f"axis_{a}"])
+        for k, n in enumerate(c.gains[i].nets):
+            h = (n.centres[-1] - n.centres[0]) / (L - 1)
+            assert blk["spacings"][k] == h > 0.0
+            assert blk["ratios"][k] == np.exp(-h * h / n.width ** 2)
 
 
 def test_the_pid_controller_packs_what_the_layout_names():

@@ -47,7 +47,8 @@ from piezodesign.controllers.rbf import SUBNETS, SubNetwork
 from piezodesign.errors import ConfigError
 from piezodesign.kernels.layout import controller_layouts, smc_layouts
 from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients
-from piezodesign.kernels.smc import smc_step
+from piezodesign.kernels.rbf import uniform_spacing
+from piezodesign.kernels.smc import smc_axis_weights, smc_set_axis_weights, smc_step
 
 __all__ = ["SMCGains", "SlidingModeController"]
 
@@ -212,13 +213,29 @@ class SMCGains:
         Raises
         ------
         ConfigError
-            With a resonance filter and no ``dt_s``.
+            With a resonance filter and no ``dt_s``; when ``W*`` leaves the box
+            ``|W| <= w_max_um`` or the leakage per period ``dt_s K sigma_mod_per_s`` is not
+            below 1 (the kernel's scaled weights rely on both: :mod:`piezodesign.kernels.smc`).
         """
         if self.resonance_filter is not None and dt_s is None:
             raise ConfigError("SMCGains.pack needs dt_s for the resonance filter")
         L = self.n_centres
         if reference_weights is None:
             reference_weights = np.zeros((4, L + 1))
+        reference_weights = np.asarray(reference_weights, float)
+        if reference_weights.shape != (4, L + 1) or not np.all(np.isfinite(reference_weights)):
+            raise ConfigError(f"reference_weights must be finite with shape (4, {L + 1}), got {reference_weights.shape}")
+        outside = np.argwhere(np.abs(reference_weights) > self.w_max_um)
+        if outside.size:
+            k, j = outside[0]
+            raise ConfigError(f"reference_weights[{k}, {j}] = {reference_weights[k, j]!r} is outside the weight box"
+                              f" |W| <= w_max_um = {self.w_max_um!r}")
+        if dt_s is not None:
+            for k, K in enumerate(self.K):
+                if not dt_s * K * self.sigma_mod_per_s < 1.0:
+                    raise ConfigError(f"the leakage per period dt_s K[{k}] sigma_mod_per_s ="
+                                      f" {dt_s * K * self.sigma_mod_per_s!r} must be below 1")
+        grids = [uniform_spacing(n.centres, n.width) for n in self.nets]
         a_m, a_c, a_k, c1, c2, travel = self.model
         return smc_layouts(L).axis.pack(
             lambda_per_s=self.lambda_per_s, eta1_s=self.eta1_s, eta2_um=self.eta2_um,
@@ -229,7 +246,8 @@ class SMCGains:
             freeze_on_saturation=float(self.freeze_on_saturation),
             v_min_V=v_range_V[0], v_max_V=v_range_V[1], a_m_s2=a_m, a_c_s=a_c, a_k=a_k, c1=c1, c2=c2,
             travel_um=travel, gamma_bias=self.gamma_bias, reference_inputs=float(self.reference_inputs),
-            K=self.K, widths=[n.width for n in self.nets], centres=np.concatenate([n.centres for n in self.nets]),
+            K=self.K, widths=[n.width for n in self.nets], spacings=[g[0] for g in grids], ratios=[g[1] for g in grids],
+            centres=np.concatenate([n.centres for n in self.nets]),
             reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2,
             filter=filter_coefficients(self.resonance_filter, dt_s))
 
@@ -298,11 +316,19 @@ class SlidingModeController(Controller):
             f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i], self.dt_s)
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         s = layout.state.pack(**{
-            f"axis_{a}": layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
-                                                adaptation_hold=0.0,
-                                                weights=self.initial_weights[i], filter=np.zeros(4))
-            for i, a in enumerate("xy")})
+            f"axis_{a}": self._axis_state(layout, self.initial_weights[i]) for i, a in enumerate("xy")})
         return p, s
+
+    @staticmethod
+    def _axis_state(layout, weights):
+        """A fresh axis state holding ``weights`` (scaled form: :func:`~piezodesign.kernels.smc.smc_set_axis_weights`)."""
+        zero = np.zeros(4)
+        s = layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0, adaptation_hold=0.0,
+                                   resum_countdown=0.0, scales=zero, deviation_sq_sums_um2=zero,
+                                   reference_deviation_sums_um2=zero, reference_sq_sums_um2=zero,
+                                   scaled_weights=np.zeros(weights.size), filter=zero)
+        smc_set_axis_weights(s, weights.shape[-1] - 1, weights)
+        return s
 
     def weights(self, state, axis):
         """The network weights of one axis from a state array.
@@ -317,7 +343,8 @@ class SlidingModeController(Controller):
         Returns
         -------
         ndarray, shape (4, L + 1)
-            A copy of the weights, one row per sub-network m, c, k, co.
+            A copy of the weights, one row per sub-network m, c, k, co (the state holds them
+            in a scaled form: :func:`~piezodesign.kernels.smc.smc_axis_weights`).
         """
         L = self.gains[0].n_centres
         own = smc_layouts(L)
@@ -325,4 +352,6 @@ class SlidingModeController(Controller):
                                   [m.initial_state(0.0).size for m in self.models],
                                   (own.params.size, own.state.size))
         blk = own.state.unpack(ctrl.state.unpack(state)["own"])[f"axis_{'xy'[axis]}"]
-        return own.axis_state.unpack(blk)["weights"].reshape(4, L + 1)
+        p_axis = self.gains[axis].pack(self.v_range_V, self.reference_weights[axis], self.lyapunov_mass_s2[axis],
+                                       self.dt_s)
+        return smc_axis_weights(p_axis, blk, L)

@@ -19,6 +19,7 @@ import numpy as np
 from piezodesign.io.files import write_atomic
 from piezodesign.kernels import layout
 from piezodesign.kernels.rbf import RBF_EXP_CUTOFF
+from piezodesign.kernels.smc import RESUM_PERIOD_STEPS, SCALE_MIN
 
 __all__ = ["c_sources", "write_c"]
 
@@ -128,7 +129,8 @@ def c_sources(runtime_controller):
     for key, val in (("@SOURCE@", Path(rt.source).name), ("@HASH@", rt.artefact_hash),
                      ("@P_SIZE@", str(p.size)), ("@S_SIZE@", str(s.size)),
                      ("@LOG_SIZE@", str(len(rt.guarded.log_names))),
-                     ("@RBF_EXP_CUTOFF@", repr(RBF_EXP_CUTOFF)), ("@NB4@", str(max(4 * (L + 1), 1))),
+                     ("@RBF_EXP_CUTOFF@", repr(RBF_EXP_CUTOFF)),
+                     ("@RESUM_PERIOD_STEPS@", repr(float(RESUM_PERIOD_STEPS))), ("@SCALE_MIN@", repr(SCALE_MIN)), ("@NB4@", str(max(4 * (L + 1), 1))),
                      ("@P@", _array(p)), ("@S@", _array(s)), ("@OFFSETS@", _offsets())):
         src = src.replace(key, val)
     fmt = {"source": Path(rt.source).name, "hash": rt.artefact_hash, "dt": rt.dt_s, "rate": 1.0 / rt.dt_s}

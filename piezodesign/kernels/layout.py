@@ -28,10 +28,12 @@ controller state ``s``
     ``[hs_x, hs_y, own...]``.
 sliding-mode own part
     ``[L, axis x, axis y]``, an axis block holding the scalars of :data:`SMC_SCALARS`,
-    ``K (4)``, widths (4), centres ``(4 L)``, reference weights ``W* (4 (L + 1))`` and the
-    Lyapunov mass and the resonance filter's coefficients (5); its state ``[axis x, axis y]``,
-    an axis holding last position, velocity estimate, started flag, the weights
-    ``(4 (L + 1))`` and the resonance filter's state (4).
+    ``K (4)``, widths (4), grid spacings (4), recurrence ratios (4), centres ``(4 L)``,
+    reference weights ``W* (4 (L + 1))`` and the Lyapunov mass and the resonance filter's
+    coefficients (5); its state ``[axis x, axis y]``, an axis holding last position,
+    velocity estimate, started flag, adaptation hold, the scaled form of the weights
+    (re-sum countdown, scales (4), running sums (3 x 4), scaled weights ``(4 (L + 1))``)
+    and the resonance filter's state (4).
 PD/PI own part
     ``[v_min, v_max, anti_windup, dv_max, travel, axis x, axis y]``, an axis ``[kp, ki T, a, b,
     c1, c2, filter (5), coupling filter (5)]`` (``c1, c2``: the identified coupling the
@@ -220,7 +222,9 @@ SMC_SCALARS = {
 }
 SMC_K = 21            # adaptation gains K (4), one per sub-network m, c, k, co
 SMC_WIDTHS = 25       # Gaussian widths (4)
-SMC_CENTRES = 29      # centres (4 L), sub-network after sub-network
+SMC_SPACINGS = 29     # grid spacing of each sub-network's centres (4), 0: not a uniform grid (kernels/rbf.py)
+SMC_RATIOS = 33       # the activations' recurrence ratio exp(-h^2 / width^2) (4), 0 with spacing 0
+SMC_CENTRES = 37      # centres (4 L), sub-network after sub-network
 
 
 @njit(cache=True)
@@ -237,11 +241,11 @@ def smc_axis_blocks(L):
     reference_weights, lyapunov_mass, size, state_size : int
         Offsets of the reference weights ``W*`` (4 (L + 1)) and of the Lyapunov mass
         ``m/k`` (s^2), the length of the parameter block, and the length of one axis'
-        state (:data:`SMC_S_WEIGHTS` onwards).
+        state (:data:`SMC_S_LAST_Y` onwards).
     """
     ws = SMC_CENTRES + 4 * L
     mass = ws + 4 * (L + 1)
-    return ws, mass, mass + 1 + FILT_SIZE, SMC_S_WEIGHTS + 4 * (L + 1) + FILT_S_SIZE
+    return ws, mass, mass + 1 + FILT_SIZE, SMC_S_SCALED_WEIGHTS + 4 * (L + 1) + FILT_S_SIZE
 
 
 @njit(cache=True)
@@ -259,7 +263,7 @@ def smc_filter_blocks(L):
         Offsets of the filter coefficients (:data:`FILT_SIZE`, after the Lyapunov mass) and of
         its state (:data:`FILT_S_SIZE`, after the weights).
     """
-    return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_WEIGHTS + 4 * (L + 1)
+    return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_SCALED_WEIGHTS + 4 * (L + 1)
 
 
 SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
@@ -267,7 +271,18 @@ SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
 SMC_S_VELOCITY = 1    # velocity estimate (um/s)
 SMC_S_STARTED = 2     # 0 before the first sample, then 1
 SMC_S_HOLD = 3        # 1: adaptation held this sample (set by the guard, kernels/guard.py)
-SMC_S_WEIGHTS = 4     # network weights (4 (L + 1)), sub-network after sub-network
+# The network weights are held in a scaled form (kernels/smc.py): per sub-network k, the bias
+# weight W_0 as it is and each Gaussian's weight as V_j with W_j = a_k V_j + (1 - a_k) W*_j,
+# with running sums that make the norms, the projection and the Lyapunov function O(1).
+# Read and write them only through kernels.smc.smc_axis_weights / smc_set_axis_weights.
+SMC_S_RESUM = 4       # steps left before the scaled form is folded back (a_k = 1) and re-summed; <= 0: now
+SMC_S_SCALES = 5      # the scale a_k of each sub-network (4)
+SMC_S_DEV_SQ = 9      # sum_j (V_j - W*_j)^2 over the Gaussians, per sub-network (4)
+SMC_S_REF_DEV = 13    # sum_j W*_j (V_j - W*_j) over the Gaussians, per sub-network (4)
+SMC_S_REF_SQ = 17     # sum_j W*_j^2 over the Gaussians, per sub-network (4)
+SMC_S_SCALED_WEIGHTS = 21   # [W_0, V_1 .. V_L] (4 (L + 1)), sub-network after sub-network
+SMC_W_BIAS = 0        # relative to one sub-network's L + 1 weights (W*, the scaled weights): the bias ...
+SMC_W_GAUSSIANS = 1   # ... then the Gaussians' L
 
 
 # ---- the PD/PI controller's own part (relative to its start)
@@ -541,14 +556,18 @@ def smc_layouts(L):
     return AxisLayouts(
         Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
         Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
-            ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
+            ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("spacings", SMC_SPACINGS, 4),
+            ("ratios", SMC_RATIOS, 4), ("centres", SMC_CENTRES, 4 * L),
             ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None),
             ("filter", fp, FILT_SIZE)]),
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
             ("started", SMC_S_STARTED, None), ("adaptation_hold", SMC_S_HOLD, None),
-            ("weights", SMC_S_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE)]))
+            ("resum_countdown", SMC_S_RESUM, None), ("scales", SMC_S_SCALES, 4),
+            ("deviation_sq_sums_um2", SMC_S_DEV_SQ, 4), ("reference_deviation_sums_um2", SMC_S_REF_DEV, 4),
+            ("reference_sq_sums_um2", SMC_S_REF_SQ, 4),
+            ("scaled_weights", SMC_S_SCALED_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE)]))
 
 
 def pid_layouts(state_sizes):

@@ -1,39 +1,179 @@
-"""Gaussian radial-basis-function activations, one sample (Eq. 19), for the sliding-mode kernel."""
+"""Gaussian radial-basis-function activations, one sample (Eq. 19), for the sliding-mode kernel.
+
+On a uniform grid of centres (``mu_j = mu_0 + j h``, as :meth:`SubNetwork.covering
+<piezodesign.controllers.rbf.SubNetwork.covering>` lays them out) the Gaussians are computed
+by a recurrence instead of one ``exp`` each: from the centre nearest the input, ``j0``,
+
+    g_{j+1} = g_j r_j,   r_{j+1} = r_j q,   q = exp(-h^2 / width^2),
+
+outward both ways (``r`` starts at ``exp(c (h^2 - 2 h d_j0))`` upward and ``exp(c (h^2 + 2 h
+d_j0))`` downward, ``c = -1 / (2 width^2)``, ``d_j0 = z - mu_j0``): three ``exp`` per
+sub-network.  The recurrence agrees with the formula to a relative ~1e-13 (each step adds
+a rounding; ``tests/test_references.py`` holds it to that).  The set of active Gaussians is
+exactly the formula's: the exponent ``c (z - mu_j)^2`` is computed directly for every
+Gaussian the recurrence reaches, and the walk stops at the first one at or below
+``-RBF_EXP_CUTOFF``.  Centres that are not on a uniform grid (``spacing`` 0) fall back to
+one ``exp`` per Gaussian.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
 
-__all__ = ["RBF_EXP_CUTOFF", "rbf_activations"]
+__all__ = ["RBF_EXP_CUTOFF", "rbf_window", "rbf_activations", "uniform_spacing"]
 
-#: An activation whose exponent is below ``-RBF_EXP_CUTOFF`` is set to 0 instead of computed:
-#: exp(-40) = 4.2e-18 of the centre's value, below the round-off of any sum it enters, while
-#: most of a 30-centre network's exponentials are skipped (the generated C does the same).
+#: An activation whose exponent is at or below ``-RBF_EXP_CUTOFF`` is set to 0 instead of
+#: computed: exp(-40) = 4.2e-18 of the centre's value, below the round-off of any sum it
+#: enters, while most of a network's exponentials are skipped (the generated C does the same).
 RBF_EXP_CUTOFF = 40.0
 
 
-@njit(cache=True)
-def rbf_activations(z, centres, width, out):
-    """Activations of one sub-network at input ``z``, bias first.
+def uniform_spacing(centres, width):
+    """The grid spacing and recurrence ratio of a sub-network's centres, ``(0, 0)`` when not uniform.
 
-    ``out[0] = 1`` (bias), ``out[1 + l] = exp(-(z - mu_l)^2 / (2 width^2))``, 0 where the
-    exponent is below ``-RBF_EXP_CUTOFF``.
+    Centres count as uniform when they increase and each lies within 4 ulps (of the largest
+    magnitude in the grid) of ``mu_0 + j h``, ``h = (mu_last - mu_0) / (L - 1)`` (what
+    ``numpy.linspace`` gives).
+
+    Parameters
+    ----------
+    centres : array_like, shape (L,)
+        Gaussian centres, in the input's unit.
+    width : float
+        Common Gaussian width, in the input's unit.
+
+    Returns
+    -------
+    spacing : float
+        ``h``, or 0 for centres the kernel evaluates one ``exp`` each.
+    ratio : float
+        ``q = exp(-h^2 / width^2)``, or 0.
+    """
+    mu = np.asarray(centres, dtype=float).ravel()
+    if mu.size < 2 or not np.all(np.isfinite(mu)):
+        return 0.0, 0.0
+    h = (mu[-1] - mu[0]) / (mu.size - 1)
+    if not h > 0.0:
+        return 0.0, 0.0
+    tol = 4.0 * np.finfo(float).eps * max(float(np.max(np.abs(mu))), h)
+    if np.max(np.abs(mu - (mu[0] + np.arange(mu.size) * h))) > tol or np.any(np.diff(mu) <= 0.0):
+        return 0.0, 0.0
+    return float(h), math.exp(-(h * h) / (width * width))
+
+
+@njit(cache=True)
+def rbf_window(z, centres, width, spacing, ratio, out):
+    """The active Gaussians of one sub-network at input ``z`` (no bias), and where they are.
+
+    ``out[j] = exp(c (z - mu_j)^2)``, ``c = -1 / (2 width^2)``, for ``j`` in ``[lo, hi)``: the
+    Gaussians whose exponent is above ``-RBF_EXP_CUTOFF``; every other activation is 0 and
+    its ``out[j]`` is left as it was.  With ``spacing > 0`` the centres must be the uniform
+    grid :func:`uniform_spacing` reports (the recurrence of the module docstring).
 
     Parameters
     ----------
     z : float
         The sub-network's input.
     centres : ndarray, shape (L,)
-        Gaussian centres ``mu_l``, in the input's unit.
+        Gaussian centres ``mu_j``, in the input's unit.
     width : float
         Common Gaussian width, in the input's unit.
+    spacing : float
+        Grid spacing ``h`` of the centres, 0 for one ``exp`` per Gaussian.
+    ratio : float
+        ``exp(-h^2 / width^2)`` (unused with ``spacing`` 0).
+    out : ndarray, shape (L,)
+        Written in place on ``[lo, hi)``.
+
+    Returns
+    -------
+    lo, hi : int
+        The active Gaussians are ``lo <= j < hi`` (``lo == hi``: none).
+    """
+    c = -0.5 / (width * width)
+    L = centres.shape[0]
+    if spacing <= 0.0:
+        for j in range(L):
+            d = z - centres[j]
+            a = c * d * d
+            out[j] = np.exp(a) if a > -RBF_EXP_CUTOFF else 0.0
+        return 0, L
+    # the nearest centre: the grid's guess, then the exact nearest by distance
+    t = (z - centres[0]) / spacing
+    j0 = 0
+    if t >= L - 1:
+        j0 = L - 1
+    elif t > 0.0:
+        j0 = int(t + 0.5)
+    while j0 + 1 < L and abs(z - centres[j0 + 1]) < abs(z - centres[j0]):
+        j0 += 1
+    while j0 > 0 and abs(z - centres[j0 - 1]) < abs(z - centres[j0]):
+        j0 -= 1
+    d0 = z - centres[j0]
+    a0 = c * d0 * d0
+    if not a0 > -RBF_EXP_CUTOFF:
+        return j0, j0
+    g0 = np.exp(a0)
+    out[j0] = g0
+    h = spacing
+    # upward: g_{j+1} = g_j r, r <- r q
+    hi = j0 + 1
+    g = g0
+    r = np.exp(c * (h * h - 2.0 * h * d0))
+    while hi < L:
+        d = z - centres[hi]
+        if not c * d * d > -RBF_EXP_CUTOFF:
+            break
+        g = g * r
+        out[hi] = g
+        r = r * ratio
+        hi += 1
+    # downward
+    lo = j0
+    g = g0
+    r = np.exp(c * (h * h + 2.0 * h * d0))
+    while lo > 0:
+        d = z - centres[lo - 1]
+        if not c * d * d > -RBF_EXP_CUTOFF:
+            break
+        g = g * r
+        out[lo - 1] = g
+        r = r * ratio
+        lo -= 1
+    return lo, hi
+
+
+@njit(cache=True)
+def rbf_activations(z, centres, width, spacing, ratio, out):
+    """All activations of one sub-network at input ``z``, bias first (the formula of Eq. 19).
+
+    ``out[0] = 1`` (bias), ``out[1 + j] = exp(-(z - mu_j)^2 / (2 width^2))``, 0 where the
+    exponent is at or below ``-RBF_EXP_CUTOFF``: :func:`rbf_window` written out in full.
+
+    Parameters
+    ----------
+    z : float
+        The sub-network's input.
+    centres : ndarray, shape (L,)
+        Gaussian centres ``mu_j``, in the input's unit.
+    width : float
+        Common Gaussian width, in the input's unit.
+    spacing : float
+        Grid spacing of the centres (:func:`uniform_spacing`), 0 for one ``exp`` per Gaussian.
+    ratio : float
+        ``exp(-h^2 / width^2)`` (:func:`uniform_spacing`).
     out : ndarray, shape (L + 1,)
         Written in place.
+
+    Returns
+    -------
+    lo, hi : int
+        The active Gaussians' range, as :func:`rbf_window` returns it.
     """
     out[0] = 1.0
-    c = -0.5 / (width * width)
-    for j in range(centres.shape[0]):
-        d = z - centres[j]
-        a = c * d * d
-        out[1 + j] = np.exp(a) if a > -RBF_EXP_CUTOFF else 0.0
+    g = out[1:]
+    g[:] = 0.0
+    return rbf_window(z, centres, width, spacing, ratio, g)

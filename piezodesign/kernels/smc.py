@@ -1,5 +1,35 @@
 """The sliding-mode step kernel (Eqs. 11, 16, 20-22, 26, 28, 30-31); the law is described in
-:mod:`piezodesign.controllers.smc`, the parameter layout in :mod:`piezodesign.kernels.layout`."""
+:mod:`piezodesign.controllers.smc`, the parameter layout in :mod:`piezodesign.kernels.layout`.
+
+The weight law costs O(active Gaussians) per step, not O(all weights)
+-------------------------------------------------------------------
+Per sub-network ``k`` the law (28) with its bounds is, on the Gaussians' weights,
+``W_j <- W*_j + beta_k (W_j - W*_j) - dt K_k sigma_j S_f`` (``beta_k = 1 - dt K_k sigma_mod``,
+the leakage toward ``W*``), then the projection ``W <- W* + s (W - W*)`` onto the ball
+``|W - W*| <= r`` (``s = r / |W - W*|`` when outside, one ``s`` for all four sub-networks
+and the biases), then the box ``|W_j| <= w_max``.  Only the Gaussians the activations reach
+(``sigma_j > 0``, a window of ~36 of 120) get the ``S_f`` term; the leakage and the
+projection scale every deviation ``W_j - W*_j`` by a factor common to the sub-network.  So
+the state holds each Gaussian weight as ``V_j`` with
+
+    W_j = a_k V_j + (1 - a_k) W*_j,   i.e.   W_j - W*_j = a_k (V_j - W*_j),
+
+and the leakage and projection multiply ``a_k`` only (O(1)); an active Gaussian's term
+becomes ``V_j <- V_j - dt K_k sigma_j S_f / a_k``.  Running sums per sub-network of
+``(V_j - W*_j)^2`` and ``W*_j (V_j - W*_j)`` (updated on the entries that change) and the
+constant ``sum W*_j^2`` give ``|W - W*|^2``, ``|W|^2`` and the Lyapunov function (26) in
+O(1).  Every :data:`RESUM_PERIOD_STEPS` adapting steps, or on the step after a scale fell
+below :data:`SCALE_MIN`, the scales are folded back into ``V`` (``a_k = 1``) and the sums
+recomputed exactly, so round-off in the running sums cannot drift.  The biases (not leaked)
+are held as they are.
+
+The box needs checking only on the entries that changed: before the step every weight is in
+the box; leakage and projection map ``W_j`` to convex combinations of ``W_j`` and ``W*_j``
+(``0 < beta_k <= 1``, ``0 < s <= 1``), and ``W*`` lies in the box (both checked where the
+parameters are packed, :meth:`SMCGains.pack <piezodesign.controllers.smc.SMCGains.pack>`),
+so an entry without the ``S_f`` term stays in the box.  Only the active Gaussians and the
+biases can leave it, and only they are clamped -- the same law as clamping all.
+"""
 
 from __future__ import annotations
 
@@ -11,15 +41,49 @@ from piezodesign.kernels.hysteresis import hyst_inverse_step
 from piezodesign.kernels.layout import (
     CTRL_DT, CTRL_OWN, SMC_A_C, SMC_A_K, SMC_A_M, SMC_AXES, SMC_BOUNDARY_LAYER, SMC_C1, SMC_C2,
     SMC_CENTRES, SMC_ETA1, SMC_ETA2, SMC_FREEZE, SMC_GAMMA_BIAS, SMC_K, SMC_LAMBDA, SMC_N_CENTRES,
-    SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY, SMC_S_WEIGHTS,
-    SMC_SIGMA_MOD, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
-    SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_W_RADIUS, SMC_WIDTHS, smc_axis_blocks,
+    SMC_REFERENCE_INPUTS, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, SMC_S_STARTED, SMC_S_VELOCITY,
+    SMC_RATIOS, SMC_S_DEV_SQ, SMC_S_REF_DEV, SMC_S_REF_SQ, SMC_S_RESUM, SMC_S_SCALED_WEIGHTS, SMC_S_SCALES,
+    SMC_SIGMA_MOD, SMC_SPACINGS, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
+    SMC_VELOCITY_FILTER, SMC_W_BIAS, SMC_W_GAUSSIANS, SMC_W_MAX, SMC_W_RADIUS, SMC_WIDTHS, smc_axis_blocks,
 )
 from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.layout import smc_filter_blocks
-from piezodesign.kernels.rbf import rbf_activations
+from piezodesign.kernels.rbf import rbf_window
 
-__all__ = ["smc_step"]
+__all__ = ["smc_step", "smc_axis_weights", "smc_set_axis_weights", "RESUM_PERIOD_STEPS", "SCALE_MIN"]
+
+
+#: Adapting steps between two exact re-sums of the scaled weights (:mod:`piezodesign.kernels.smc`).
+RESUM_PERIOD_STEPS = 1024
+#: A sub-network scale below this is folded back into the weights on the next step.
+SCALE_MIN = 1e-3
+
+
+@njit(cache=True)
+def _resum(p, s, L):
+    """Fold the scales of one axis' weights back (``a_k = 1``) and recompute its running sums exactly."""
+    nb = L + 1
+    ws = smc_axis_blocks(L)[0]
+    for k in range(4):
+        a = s[SMC_S_SCALES + k]
+        b = 1.0 - a
+        V = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + (k + 1) * nb]
+        Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+        e2 = 0.0
+        we = 0.0
+        w2 = 0.0
+        for j in range(L):
+            if a != 1.0:
+                V[j] = a * V[j] + b * Ws[j]
+            e = V[j] - Ws[j]
+            e2 += e * e
+            we += Ws[j] * e
+            w2 += Ws[j] * Ws[j]
+        s[SMC_S_SCALES + k] = 1.0
+        s[SMC_S_DEV_SQ + k] = e2
+        s[SMC_S_REF_DEV + k] = we
+        s[SMC_S_REF_SQ + k] = w2
+    s[SMC_S_RESUM] = RESUM_PERIOD_STEPS
 
 
 @njit(cache=True)
@@ -56,15 +120,25 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
         zin[2] = y
     zin[3] = y_other
     nb = L + 1
-    sig = np.empty((4, nb))
+    ws, mass, _, _ = smc_axis_blocks(L)
+    sig = np.empty((4, L))      # the active Gaussians' activations, on [lo_k, hi_k)
+    lo = np.empty(4, np.int64)
+    hi = np.empty(4, np.int64)
     ghat = 0.0
     use_rbf = p[SMC_USE_RBF] != 0.0
     if use_rbf:
+        if s[SMC_S_RESUM] <= 0.0:
+            _resum(p, s, L)
         for k in range(4):
-            rbf_activations(zin[k], p[SMC_CENTRES + k * L:SMC_CENTRES + (k + 1) * L], p[SMC_WIDTHS + k], sig[k])
-            W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
-            for j in range(nb):
-                ghat += W[j] * sig[k, j]
+            lo[k], hi[k] = rbf_window(zin[k], p[SMC_CENTRES + k * L:SMC_CENTRES + (k + 1) * L], p[SMC_WIDTHS + k],
+                                      p[SMC_SPACINGS + k], p[SMC_RATIOS + k], sig[k])
+            a = s[SMC_S_SCALES + k]
+            b = 1.0 - a
+            V = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + (k + 1) * nb]
+            Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+            ghat += s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS]       # the bias, activation 1
+            for j in range(lo[k], hi[k]):
+                ghat += (a * V[j] + b * Ws[j]) * sig[k, j]
     if p[SMC_USE_MODEL] != 0.0:
         travel = p[SMC_TRAVEL]
         xo = y_other / travel
@@ -79,52 +153,85 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     v = hyst_inverse_step(hp, hs, u, dt)
     # adaptation (28) with the optional bounds: leakage of the Gaussians' weights toward W*
     # (not of the biases: a leak on them would leave a static error), the projection onto the
-    # ball |W - W*| <= w_radius, then the box |W_j| <= w_max
-    ws, mass, _, _ = smc_axis_blocks(L)
+    # ball |W - W*| <= w_radius, then the box |W_j| <= w_max -- on the scaled form (module docstring)
     w_max = p[SMC_W_MAX]
+    gb = p[SMC_GAMMA_BIAS]
     if use_rbf:
         frozen = s[SMC_S_HOLD] != 0.0 or (p[SMC_FREEZE] != 0.0 and (v < p[SMC_V_MIN] or v > p[SMC_V_MAX]))
         if not frozen:
             d2 = 0.0
             for k in range(4):
-                W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
-                for j in range(nb):
-                    g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
-                    leak = p[SMC_SIGMA_MOD] if j > 0 else 0.0
-                    W[j] -= dt * g * (sig[k, j] * Sf + leak * (W[j] - p[ws + k * nb + j]))
-                    wt = W[j] - p[ws + k * nb + j]
-                    d2 += wt * wt
+                K = p[SMC_K + k]
+                a = s[SMC_S_SCALES + k] * (1.0 - dt * K * p[SMC_SIGMA_MOD])
+                s[SMC_S_SCALES + k] = a
+                V = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + (k + 1) * nb]
+                Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+                step = dt * K * Sf / a
+                e2 = s[SMC_S_DEV_SQ + k]
+                we = s[SMC_S_REF_DEV + k]
+                for j in range(lo[k], hi[k]):
+                    e_old = V[j] - Ws[j]
+                    V[j] -= step * sig[k, j]
+                    e_new = V[j] - Ws[j]
+                    e2 += e_new * e_new - e_old * e_old
+                    we += Ws[j] * (e_new - e_old)
+                s[SMC_S_DEV_SQ + k] = e2
+                s[SMC_S_REF_DEV + k] = we
+                b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
+                s[b0] -= dt * gb * Sf
+                wt = s[b0] - p[ws + k * nb + SMC_W_BIAS]
+                d2 += a * a * e2 + wt * wt
             r = p[SMC_W_RADIUS]
-            scale = r / np.sqrt(d2) if d2 > r * r else 1.0
+            if d2 > r * r:
+                scale = r / np.sqrt(d2)
+                for k in range(4):
+                    s[SMC_S_SCALES + k] *= scale
+                    b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
+                    s[b0] = p[ws + k * nb + SMC_W_BIAS] + scale * (s[b0] - p[ws + k * nb + SMC_W_BIAS])
             for k in range(4):
-                W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
-                for j in range(nb):
-                    if scale < 1.0:
-                        W[j] = p[ws + k * nb + j] + scale * (W[j] - p[ws + k * nb + j])
-                    if W[j] > w_max:
-                        W[j] = w_max
-                    elif W[j] < -w_max:
-                        W[j] = -w_max
+                b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
+                if s[b0] > w_max:
+                    s[b0] = w_max
+                elif s[b0] < -w_max:
+                    s[b0] = -w_max
+                a = s[SMC_S_SCALES + k]
+                b = 1.0 - a
+                V = s[b0 + SMC_W_GAUSSIANS:b0 + SMC_W_GAUSSIANS + L]
+                Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+                for j in range(lo[k], hi[k]):
+                    w = a * V[j] + b * Ws[j]
+                    if w > w_max or w < -w_max:
+                        e_old = V[j] - Ws[j]
+                        V[j] = ((w_max if w > 0.0 else -w_max) - b * Ws[j]) / a
+                        e_new = V[j] - Ws[j]
+                        s[SMC_S_DEV_SQ + k] += e_new * e_new - e_old * e_old
+                        s[SMC_S_REF_DEV + k] += Ws[j] * (e_new - e_old)
+                if a < SCALE_MIN:
+                    s[SMC_S_RESUM] = 0.0
+            s[SMC_S_RESUM] -= 1.0
     # Lyapunov function (26) per unit stiffness: (1/2)(m/k) S^2 + (1/2) Wt' Gamma^-1 Wt
-    V = 0.5 * p[mass] * S * S
+    V_lyap = 0.5 * p[mass] * S * S
     wnorm = 0.0
     wdist = 0.0
     if use_rbf:
         for k in range(4):
-            W = s[SMC_S_WEIGHTS + k * nb:SMC_S_WEIGHTS + (k + 1) * nb]
-            for j in range(nb):
-                g = p[SMC_GAMMA_BIAS] if j == 0 else p[SMC_K + k]
-                wt = W[j] - p[ws + k * nb + j]
-                wnorm += W[j] * W[j]
-                wdist += wt * wt
-                if g > 0.0:
-                    V += 0.5 * wt * wt / g
+            a = s[SMC_S_SCALES + k]
+            K = p[SMC_K + k]
+            e2 = a * a * s[SMC_S_DEV_SQ + k]
+            bias = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS]
+            wt = bias - p[ws + k * nb + SMC_W_BIAS]
+            wnorm += bias * bias + s[SMC_S_REF_SQ + k] + 2.0 * a * s[SMC_S_REF_DEV + k] + e2
+            wdist += wt * wt + e2
+            if gb > 0.0:
+                V_lyap += 0.5 * wt * wt / gb
+            if K > 0.0:
+                V_lyap += 0.5 * e2 / K
     log[i] = S
-    log[2 + i] = np.sqrt(wnorm)
+    log[2 + i] = np.sqrt(0.0 if wnorm < 0.0 else wnorm)   # a rounding below 0 is 0; NaN stays
     log[4 + i] = ghat
     log[6 + i] = u
-    log[8 + i] = V
-    log[10 + i] = np.sqrt(wdist)
+    log[8 + i] = V_lyap
+    log[10 + i] = np.sqrt(0.0 if wdist < 0.0 else wdist)
     return v
 
 
@@ -151,3 +258,56 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
                          ref[0, 0], ref[0, 1], ref[0, 2], hp0, hs0, log, 0)
     v_out[1] = _smc_axis(p[a0 + pb:a0 + 2 * pb], s[s0 + sb:s0 + 2 * sb], dt, L, y_meas[1], y_meas[0],
                          ref[1, 0], ref[1, 1], ref[1, 2], hp1, hs1, log, 1)
+
+
+def smc_axis_weights(p_axis, s_axis, L):
+    """The network weights of one axis, from its parameter block and its state (the scaled form).
+
+    ``W_0`` as held, ``W_j = a_k V_j + (1 - a_k) W*_j`` for the Gaussians (module docstring),
+    clipped to the box ``|W_j| <= w_max`` the law keeps them in (the scaled form can leave it
+    by a rounding).  The one reader of the weights in a state: the controller, the runtime
+    (status, warm start) and the tests go through it.
+
+    Parameters
+    ----------
+    p_axis : ndarray
+        The axis' parameter block (``axis`` of :func:`~piezodesign.kernels.layout.smc_layouts`).
+    s_axis : ndarray
+        The axis' state (``axis_state`` of the same layouts).
+    L : int
+        Gaussians per sub-network.
+
+    Returns
+    -------
+    ndarray, shape (4, L + 1)
+        A new array, one row per sub-network m, c, k, co, bias first.
+    """
+    nb = L + 1
+    ws = smc_axis_blocks(L)[0]
+    Ws = np.asarray(p_axis[ws:ws + 4 * nb], float).reshape(4, nb)
+    held = np.asarray(s_axis[SMC_S_SCALED_WEIGHTS:SMC_S_SCALED_WEIGHTS + 4 * nb], float).reshape(4, nb)
+    a = np.asarray(s_axis[SMC_S_SCALES:SMC_S_SCALES + 4], float)[:, None]
+    W = held.copy()
+    g = slice(SMC_W_GAUSSIANS, SMC_W_GAUSSIANS + L)
+    W[:, g] = a * held[:, g] + (1.0 - a) * Ws[:, g]
+    w_max = p_axis[SMC_W_MAX]
+    return np.clip(W, -w_max, w_max)
+
+
+def smc_set_axis_weights(s_axis, L, W):
+    """Write network weights into one axis' state, in the scaled form (scales 1, re-sum on the next step).
+
+    Parameters
+    ----------
+    s_axis : ndarray
+        The axis' state (``axis_state`` of :func:`~piezodesign.kernels.layout.smc_layouts`),
+        written in place.
+    L : int
+        Gaussians per sub-network.
+    W : array_like, shape (4, L + 1)
+        The weights, bias first per sub-network.
+    """
+    nb = L + 1
+    s_axis[SMC_S_SCALED_WEIGHTS:SMC_S_SCALED_WEIGHTS + 4 * nb] = np.asarray(W, float).reshape(4 * nb)
+    s_axis[SMC_S_SCALES:SMC_S_SCALES + 4] = 1.0
+    s_axis[SMC_S_RESUM] = 0.0
