@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from piezodesign.controllers import smc_design
 from piezodesign.controllers.rbf import SubNetwork, fit_offline
-from piezodesign.kernels.rbf import RBF_EXP_CUTOFF, rbf_activations
+from piezodesign.kernels.rbf import RBF_EXP_CUTOFF, rbf_activations, uniform_spacing
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 from piezodesign.kernels.hysteresis import hyst_evaluate, hyst_invert, hyst_step
@@ -307,7 +307,7 @@ def gaussians(z, centres, width):
 def test_compiled_activations_match_subnetwork_and_the_formula(z, centres, width):
     centres = np.array(centres)
     out = np.full(centres.size + 1, np.nan)
-    rbf_activations(z, centres, width, out)
+    rbf_activations(z, centres, width, *uniform_spacing(centres, width), out)
     numpy_row = SubNetwork(centres, width).activations(z)
     assert numpy_row.shape == (1, centres.size + 1)
     formula = np.asarray(gaussians(z, centres, width), float)
@@ -321,11 +321,55 @@ def test_compiled_activations_match_subnetwork_and_the_formula(z, centres, width
 def test_activations_at_hand_points():
     # centres 0 and 2, width 1, z = 1: exp(-1/2) each; z = 0: 1 and exp(-2)
     out = np.zeros(3)
-    rbf_activations(1.0, np.array([0.0, 2.0]), 1.0, out)
+    assert uniform_spacing([0.0, 2.0], 1.0) == (2.0, math.exp(-4.0))
+    rbf_activations(1.0, np.array([0.0, 2.0]), 1.0, 2.0, math.exp(-4.0), out)   # the recurrence
+    np.testing.assert_allclose(out, [1.0, math.exp(-0.5), math.exp(-0.5)], rtol=1e-15)
+    rbf_activations(1.0, np.array([0.0, 2.0]), 1.0, 0.0, 0.0, out)              # one exp each
     np.testing.assert_allclose(out, [1.0, math.exp(-0.5), math.exp(-0.5)], rtol=1e-15)
     np.testing.assert_allclose(SubNetwork([0.0, 2.0], 1.0).activations([0.0, 1.0]),
                                [[1.0, 1.0, math.exp(-2.0)], [1.0, math.exp(-0.5), math.exp(-0.5)]],
                                rtol=1e-15)
+
+
+@given(lo=st.floats(-300.0, 300.0), span=st.floats(1.0, 400.0), L=st.integers(2, 160),
+       width_per_spacing=st.floats(0.3, 4.0), where=st.floats(-0.3, 1.3))
+def test_the_recurrence_on_a_uniform_grid_matches_the_formula(lo, span, L, width_per_spacing, where):
+    """The grids the design lays out (:meth:`SubNetwork.covering`) take the recurrence: its
+    active set is exactly the formula's (exponent above -RBF_EXP_CUTOFF, computed as the
+    kernel does), its values agree with the formula to a relative 1e-13 (each step of the
+    recurrence adds a rounding: not bit-identical) plus the formula's own sensitivity to the
+    centres' last bit (the recurrence runs on the ideal grid ``mu_0 + j h``; linspace's
+    centres sit ulps of ``|mu|`` off it: ``2 eps |z - mu_j| max|mu, z| / width^2`` relative,
+    which only matters for grids far narrower than their distance from 0), and what it
+    leaves is the formula's 0."""
+    net = SubNetwork.covering(lo, lo + span, L, width_per_spacing)
+    spacing, ratio = uniform_spacing(net.centres, net.width)
+    assert spacing > 0.0 and ratio == math.exp(-spacing ** 2 / net.width ** 2)
+    z = lo + where * span
+    out = np.full(L + 1, np.nan)
+    first, last = rbf_activations(z, net.centres, net.width, spacing, ratio, out)
+    c = -0.5 / (net.width * net.width)
+    d = z - net.centres
+    active = c * d * d > -RBF_EXP_CUTOFF
+    assert np.array_equal(np.flatnonzero(active), np.arange(first, last))
+    formula = np.asarray(gaussians(z, net.centres, net.width), float)
+    on = np.concatenate([[True], active])
+    eps = np.finfo(float).eps
+    sensitivity = 2 * eps * np.abs(d) * max(np.max(np.abs(net.centres)), abs(z)) / net.width ** 2
+    rel = np.abs(out[1:][active] - formula[1:][active]) / formula[1:][active]
+    assert out[0] == 1.0 and np.all(rel <= 1e-13 + sensitivity[active]), np.max(rel)
+    assert np.all(out[~on] == 0.0) and np.all(formula[~on] <= math.exp(-RBF_EXP_CUTOFF) * (1 + 1e-12))
+
+
+def test_a_grid_off_uniform_takes_one_exp_per_gaussian():
+    mu = np.linspace(0.0, 10.0, 11)
+    assert uniform_spacing(mu, 1.0)[0] == pytest.approx(1.0)
+    mu[4] += 1e-9
+    assert uniform_spacing(mu, 1.0) == (0.0, 0.0)
+    assert uniform_spacing(mu[::-1], 1.0) == (0.0, 0.0)
+    out = np.zeros(12)
+    assert rbf_activations(4.3, mu, 1.0, 0.0, 0.0, out) == (0, 11)
+    np.testing.assert_allclose(out, gaussians(4.3, mu, 1.0), rtol=1e-14)
 
 
 @given(seed=st.integers(0, 2 ** 32 - 1), L=st.integers(2, 12))
@@ -357,7 +401,10 @@ def test_offline_fit_weights_are_what_the_controller_kernel_evaluates(seed, L):
     ctrl.kernel(p, s, 0.0, np.array([zk[2], zk[3]]), ref, v_out, log)
     g_hat = log[list(ctrl.log_names).index("G_hat_x")]
     expected = sum(float(n.activations(zi)[0] @ w) for n, zi, w in zip(nets, zk, weights))
-    assert g_hat == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    # the kernel's activations come from a recurrence (relative ~1e-13 each, kernels/rbf.py):
+    # the sum agrees to that relative to the size of its terms (the fit's weights cancel)
+    terms = sum(float(n.activations(zi)[0] @ np.abs(w)) for n, zi, w in zip(nets, zk, weights))
+    assert abs(g_hat - expected) <= 1e-12 * max(terms, 1.0)
     assert g_hat == pytest.approx(target[k] - residual[k], rel=1e-9, abs=1e-9)
 
 
