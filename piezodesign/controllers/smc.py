@@ -228,7 +228,7 @@ class SMCGains:
         outside = np.argwhere(np.abs(reference_weights) > self.w_max_um)
         if outside.size:
             k, j = outside[0]
-            raise ConfigError(f"reference_weights[{k}, {j}] = {reference_weights[k, j]!r} is outside the weight box"
+            raise ConfigError(f"reference_weights[{k}, {j}] = {float(reference_weights[k, j])!r} is outside the weight box"
                               f" |W| <= w_max_um = {self.w_max_um!r}")
         if dt_s is not None:
             for k, K in enumerate(self.K):

@@ -1,0 +1,160 @@
+"""The SMC step's weight law, O(active Gaussians) on a scaled form (kernels/smc.py), is the dense law.
+
+The compiled step holds the Gaussians' weights as ``W_j = a_k V_j + (1 - a_k) W*_j`` with
+running sums, and touches only the Gaussians its activations reach.  Here it runs side by
+side with the law written out densely in numpy (every weight, every step: the update with
+leakage toward ``W*``, the projection onto the ball around ``W*``, the box), on a run where
+the leakage, the projection, the box, the freeze on saturation, the periodic re-sum and the
+fold-back of small scales all act.  Weights, ``G_hat`` and the logged norms, distance and
+Lyapunov function must agree to a relative 1e-9.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from piezodesign.controllers.rbf import SubNetwork
+from piezodesign.controllers.smc import SlidingModeController, SMCGains
+from piezodesign.errors import ConfigError
+from piezodesign.hysteresis.model import PrandtlIshlinskii
+from piezodesign.kernels.layout import smc_layouts
+from piezodesign.kernels.rbf import RBF_EXP_CUTOFF
+from piezodesign.kernels.smc import RESUM_PERIOD_STEPS
+
+DT = 1e-4
+L = 40
+N = 3 * RESUM_PERIOD_STEPS + 200
+
+
+def _nets():
+    return (SubNetwork.covering(-3e4, 3e4, L, 2.0), SubNetwork.covering(-300.0, 300.0, L, 2.0),
+            SubNetwork.covering(0.0, 100.0, L, 2.0), SubNetwork.covering(0.0, 100.0, L, 1.5))
+
+
+def _gains(**kw):
+    base = dict(lambda_per_s=300.0, eta1_s=5e-3, eta2_um=0.0, K=(2e-4, 5e-3, 40.0, 20.0), nets=_nets(),
+                gamma_bias=2.0, sigma_mod_per_s=10.0, w_max_um=0.6, w_radius_um=1.5,
+                freeze_on_saturation=True, reference_inputs=True, v_range_V=None)
+    base.update(kw)
+    base.pop("v_range_V")
+    return SMCGains(**base)
+
+
+def _dense_reference(gains, W0, W_star, mass, inputs, S_log, v_log):
+    """The law of Eq. (28) with its bounds, every weight every step (the kernel before the scaled form)."""
+    W = W0.copy()
+    out = {"W": [], "G_hat": [], "W_norm": [], "W_dist": [], "V": []}
+    counts = {"projected": 0, "clamped": 0, "frozen": 0}
+    for n in range(len(S_log)):
+        z, S, v = inputs[n], S_log[n], v_log[n]
+        sig = np.ones((4, L + 1))
+        for k, net in enumerate(gains.nets):
+            a = -0.5 / net.width ** 2 * (z[k] - net.centres) ** 2
+            sig[k, 1:] = np.where(a > -RBF_EXP_CUTOFF, np.exp(a), 0.0)
+        out["G_hat"].append(float(np.sum(W * sig)))
+        frozen = v < -20.0 or v > 120.0
+        counts["frozen"] += frozen
+        if not frozen:
+            g = np.empty((4, L + 1))
+            g[:, 0] = gains.gamma_bias
+            g[:, 1:] = np.asarray(gains.K)[:, None]
+            leak = np.full((4, L + 1), gains.sigma_mod_per_s)
+            leak[:, 0] = 0.0
+            W = W - DT * g * (sig * S + leak * (W - W_star))
+            d = math.sqrt(np.sum((W - W_star) ** 2))
+            if d > gains.w_radius_um:
+                W = W_star + gains.w_radius_um / d * (W - W_star)
+                counts["projected"] += 1
+            counts["clamped"] += int(np.sum(np.abs(W) > gains.w_max_um))
+            W = np.clip(W, -gains.w_max_um, gains.w_max_um)
+        gam = np.empty((4, L + 1))
+        gam[:, 0] = gains.gamma_bias
+        gam[:, 1:] = np.asarray(gains.K)[:, None]
+        out["W"].append(W.copy())
+        out["W_norm"].append(np.linalg.norm(W))
+        out["W_dist"].append(np.linalg.norm(W - W_star))
+        out["V"].append(0.5 * mass * S * S + float(np.sum(0.5 * (W - W_star) ** 2 / gam)))
+    return {k: np.asarray(v) for k, v in out.items()}, counts
+
+
+@pytest.fixture(scope="module")
+def run():
+    rng = np.random.default_rng(3)
+    g = _gains()
+    linear = PrandtlIshlinskii([0.0], [1.0])
+    W_star = rng.uniform(-0.3, 0.3, (2, 4, L + 1))
+    W0 = W_star + rng.uniform(-0.05, 0.05, W_star.shape)
+    mass = (2e-7, 3e-7)
+    c = SlidingModeController((linear, linear), (g, g), DT, initial_weights=W0, reference_weights=W_star,
+                              lyapunov_mass_s2=mass)
+    p, s = c.setup((50.0, 50.0))
+    t = np.arange(N) * DT
+    w = 2 * np.pi * 7.0
+    xd = 50.0 + 45.0 * np.sin(w * t)
+    ref = np.zeros((N, 2, 3))
+    ref[:, 0] = np.stack([xd, 45.0 * w * np.cos(w * t), -45.0 * w * w * np.sin(w * t)], axis=1)
+    ref[:, 1] = np.stack([100.0 - xd, -ref[:, 0, 1], -ref[:, 0, 2]], axis=1)
+    # a measurement that lags and wanders, with spells far off (the command saturates: frozen)
+    y = ref[:, :, 0] + 0.5 * np.sin(2 * np.pi * 3.0 * t)[:, None] + 0.05 * rng.standard_normal((N, 2))
+    y[1500:1600, 0] += 150.0
+    y[2500:2550, 1] -= 150.0
+    log = np.zeros((N, len(c.log_names)))
+    v = np.zeros((N, 2))
+    W = np.zeros((N, 2, 4, L + 1))
+    vk = np.zeros(2)
+    own = smc_layouts(L)
+    countdown = s.size - own.state.size + own.state.slot("axis_x").start + own.axis_state.slot("resum_countdown")
+    resums = []      # the steps that began with a re-sum (the countdown went up)
+    for n in range(N):
+        before = s[countdown]
+        c.kernel(p, s, n * DT, np.ascontiguousarray(y[n]), np.ascontiguousarray(ref[n]), vk, log[n])
+        v[n] = vk
+        W[n] = [c.weights(s, i) for i in range(2)]
+        if s[countdown] > before:
+            resums.append(n)
+    return c, g, W0, W_star, mass, ref, y, log, v, W, resums
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_the_scaled_law_is_the_dense_law(run, axis):
+    c, g, W0, W_star, mass, ref, y, log, v, W, resums = run
+    names = list(c.log_names)
+    a = "xy"[axis]
+    # reference inputs: m <- xdd_d, c <- xdot_d, k <- x_d; co <- the other axis' measurement
+    inputs = np.stack([ref[:, axis, 2], ref[:, axis, 1], ref[:, axis, 0], y[:, 1 - axis]], axis=1)
+    S = log[:, names.index(f"S_{a}")]     # no resonance filter: S_f = S
+    ref_out, counts = _dense_reference(g, W0[axis], W_star[axis], mass[axis], inputs, S, v[:, axis])
+    # every part of the law acted in this run
+    assert counts["projected"] > 50 and counts["clamped"] > 50 and 50 <= counts["frozen"] < N // 4, counts
+    # the scales were folded back early (a scale fell below SCALE_MIN) as well as on schedule
+    gaps = np.diff(resums)
+    assert resums[0] == 0 and np.any(gaps < RESUM_PERIOD_STEPS // 2), resums[:20]
+    scale = np.max(np.abs(ref_out["W"]))
+    assert np.max(np.abs(W[:, axis] - ref_out["W"])) <= 1e-9 * scale
+    for key in ("G_hat", "W_norm", "W_dist", "V"):
+        got = log[:, names.index(f"{key}_{a}")]
+        assert np.max(np.abs(got - ref_out[key])) <= 1e-9 * np.max(np.abs(ref_out[key])), key
+    assert np.all(np.abs(W[:, axis]) <= g.w_max_um)
+
+
+def test_the_dense_reference_tells_a_wrong_law_apart(run):
+    """Sharpness: the same comparison misses by far more than the tolerance without the projection."""
+    c, g, W0, W_star, mass, ref, y, log, v, W, resums = run
+    inputs = np.stack([ref[:, 0, 2], ref[:, 0, 1], ref[:, 0, 0], y[:, 1]], axis=1)
+    S = log[:, list(c.log_names).index("S_x")]
+    wrong, _ = _dense_reference(g.with_options(w_radius_um=float("inf")), W0[0], W_star[0], mass[0], inputs, S,
+                                v[:, 0])
+    assert np.max(np.abs(W[:, 0] - wrong["W"])) > 1e-3 * np.max(np.abs(wrong["W"]))
+
+
+def test_packing_refuses_what_the_scaled_form_cannot_hold():
+    linear = PrandtlIshlinskii([0.0], [1.0])
+    g = _gains()
+    W = np.zeros((2, 4, L + 1))
+    W[1, 2, 7] = 0.7       # W* outside the box |W| <= 0.6
+    with pytest.raises(ConfigError, match=r"reference_weights\[2, 7\] = 0.7 is outside the weight box"):
+        SlidingModeController((linear, linear), (g, g), DT, reference_weights=W).setup((50.0, 50.0))
+    fast = g.with_options(sigma_mod_per_s=1.0 / (DT * 40.0))     # dt K sigma = 1 for K = 40
+    with pytest.raises(ConfigError, match=r"leakage per period dt_s K\[2\]"):
+        SlidingModeController((linear, linear), (fast, fast), DT).setup((50.0, 50.0))
