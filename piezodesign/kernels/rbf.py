@@ -65,28 +65,35 @@ def uniform_spacing(centres, width):
 
 
 @njit(cache=True)
-def rbf_window(z, centres, width, spacing, ratio, out):
+def rbf_window(z, mu, m0, L, width, spacing, ratio, out, o0):
     """The active Gaussians of one sub-network at input ``z`` (no bias), and where they are.
 
-    ``out[j] = exp(c (z - mu_j)^2)``, ``c = -1 / (2 width^2)``, for ``j`` in ``[lo, hi)``: the
+    ``out[o0 + j] = exp(c (z - mu_j)^2)``, ``c = -1 / (2 width^2)``, for ``j`` in ``[lo, hi)``: the
     Gaussians whose exponent is above ``-RBF_EXP_CUTOFF``; every other activation is 0 and
-    its ``out[j]`` is left as it was.  With ``spacing > 0`` the centres must be the uniform
-    grid :func:`uniform_spacing` reports (the recurrence of the module docstring).
+    its slot is left as it was.  With ``spacing > 0`` the centres must be the uniform grid
+    :func:`uniform_spacing` reports (the recurrence of the module docstring).  The arrays are
+    read and written at offsets (no views: the step kernel calls this 8 times a sample).
 
     Parameters
     ----------
     z : float
         The sub-network's input.
-    centres : ndarray, shape (L,)
-        Gaussian centres ``mu_j``, in the input's unit.
+    mu : ndarray
+        Holds the Gaussian centres ``mu_j = mu[m0 + j]``, in the input's unit.
+    m0 : int
+        Where the centres start in ``mu``.
+    L : int
+        Number of Gaussians.
     width : float
         Common Gaussian width, in the input's unit.
     spacing : float
         Grid spacing ``h`` of the centres, 0 for one ``exp`` per Gaussian.
     ratio : float
         ``exp(-h^2 / width^2)`` (unused with ``spacing`` 0).
-    out : ndarray, shape (L,)
-        Written in place on ``[lo, hi)``.
+    out : ndarray
+        Written in place at ``out[o0 + j]``, ``lo <= j < hi``.
+    o0 : int
+        Where Gaussian 0's activation goes in ``out``.
 
     Returns
     -------
@@ -94,41 +101,40 @@ def rbf_window(z, centres, width, spacing, ratio, out):
         The active Gaussians are ``lo <= j < hi`` (``lo == hi``: none).
     """
     c = -0.5 / (width * width)
-    L = centres.shape[0]
     if spacing <= 0.0:
         for j in range(L):
-            d = z - centres[j]
+            d = z - mu[m0 + j]
             a = c * d * d
-            out[j] = np.exp(a) if a > -RBF_EXP_CUTOFF else 0.0
+            out[o0 + j] = np.exp(a) if a > -RBF_EXP_CUTOFF else 0.0
         return 0, L
     # the nearest centre: the grid's guess, then the exact nearest by distance
-    t = (z - centres[0]) / spacing
+    t = (z - mu[m0]) / spacing
     j0 = 0
     if t >= L - 1:
         j0 = L - 1
     elif t > 0.0:
         j0 = int(t + 0.5)
-    while j0 + 1 < L and abs(z - centres[j0 + 1]) < abs(z - centres[j0]):
+    while j0 + 1 < L and abs(z - mu[m0 + j0 + 1]) < abs(z - mu[m0 + j0]):
         j0 += 1
-    while j0 > 0 and abs(z - centres[j0 - 1]) < abs(z - centres[j0]):
+    while j0 > 0 and abs(z - mu[m0 + j0 - 1]) < abs(z - mu[m0 + j0]):
         j0 -= 1
-    d0 = z - centres[j0]
+    d0 = z - mu[m0 + j0]
     a0 = c * d0 * d0
     if not a0 > -RBF_EXP_CUTOFF:
         return j0, j0
     g0 = np.exp(a0)
-    out[j0] = g0
+    out[o0 + j0] = g0
     h = spacing
     # upward: g_{j+1} = g_j r, r <- r q
     hi = j0 + 1
     g = g0
     r = np.exp(c * (h * h - 2.0 * h * d0))
     while hi < L:
-        d = z - centres[hi]
+        d = z - mu[m0 + hi]
         if not c * d * d > -RBF_EXP_CUTOFF:
             break
         g = g * r
-        out[hi] = g
+        out[o0 + hi] = g
         r = r * ratio
         hi += 1
     # downward
@@ -136,11 +142,11 @@ def rbf_window(z, centres, width, spacing, ratio, out):
     g = g0
     r = np.exp(c * (h * h + 2.0 * h * d0))
     while lo > 0:
-        d = z - centres[lo - 1]
+        d = z - mu[m0 + lo - 1]
         if not c * d * d > -RBF_EXP_CUTOFF:
             break
         g = g * r
-        out[lo - 1] = g
+        out[o0 + lo - 1] = g
         r = r * ratio
         lo -= 1
     return lo, hi
@@ -174,6 +180,5 @@ def rbf_activations(z, centres, width, spacing, ratio, out):
         The active Gaussians' range, as :func:`rbf_window` returns it.
     """
     out[0] = 1.0
-    g = out[1:]
-    g[:] = 0.0
-    return rbf_window(z, centres, width, spacing, ratio, g)
+    out[1:] = 0.0
+    return rbf_window(z, centres, 0, centres.shape[0], width, spacing, ratio, out, 1)

@@ -28,7 +28,9 @@ the box; leakage and projection map ``W_j`` to convex combinations of ``W_j`` an
 (``0 < beta_k <= 1``, ``0 < s <= 1``), and ``W*`` lies in the box (both checked where the
 parameters are packed, :meth:`SMCGains.pack <piezodesign.controllers.smc.SMCGains.pack>`),
 so an entry without the ``S_f`` term stays in the box.  Only the active Gaussians and the
-biases can leave it, and only they are clamped -- the same law as clamping all.
+biases can leave it, and only they are clamped -- the same law as clamping all.  By the same
+argument an active Gaussian inside the box after its update is inside after the projection:
+the box is looked at, after the projection, only in a sub-network where an update left it.
 """
 
 from __future__ import annotations
@@ -87,8 +89,13 @@ def _resum(p, s, L):
 
 
 @njit(cache=True)
-def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
-    """One axis of the sliding-mode step on its parameter block ``p`` and state ``s``; returns the voltage."""
+def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scratch, window):
+    """One axis of the sliding-mode step on its parameter block ``p`` and state ``s``; returns the voltage.
+
+    ``scratch`` (4 L + 4 floats) and ``window`` (8 ints) are work space shared by the two axes
+    (allocated once per step): the active Gaussians' activations (sub-network ``k``'s at
+    ``k L + j``), the network inputs, the active ranges ``[lo_k, hi_k)``.
+    """
     lam = p[SMC_LAMBDA]
     first = s[SMC_S_STARTED] == 0.0
     # velocity estimate
@@ -109,7 +116,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     # the resonance filter: the reaching terms and the adaptation act on S filtered
     fp, fs = smc_filter_blocks(L)
     Sf = biquad_step(p, fp, s, fs, S, first)
-    zin = np.empty(4)
+    zin = scratch[4 * L:4 * L + 4]
     if p[SMC_REFERENCE_INPUTS] != 0.0:  # networks fed by the reference: no feedback through their slopes
         zin[0] = xd_ddot
         zin[1] = xd_dot
@@ -121,24 +128,24 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
     zin[3] = y_other
     nb = L + 1
     ws, mass, _, _ = smc_axis_blocks(L)
-    sig = np.empty((4, L))      # the active Gaussians' activations, on [lo_k, hi_k)
-    lo = np.empty(4, np.int64)
-    hi = np.empty(4, np.int64)
+    lo = window[:4]
+    hi = window[4:]
     ghat = 0.0
     use_rbf = p[SMC_USE_RBF] != 0.0
     if use_rbf:
         if s[SMC_S_RESUM] <= 0.0:
             _resum(p, s, L)
         for k in range(4):
-            lo[k], hi[k] = rbf_window(zin[k], p[SMC_CENTRES + k * L:SMC_CENTRES + (k + 1) * L], p[SMC_WIDTHS + k],
-                                      p[SMC_SPACINGS + k], p[SMC_RATIOS + k], sig[k])
+            lo[k], hi[k] = rbf_window(zin[k], p, SMC_CENTRES + k * L, L, p[SMC_WIDTHS + k], p[SMC_SPACINGS + k],
+                                      p[SMC_RATIOS + k], scratch, k * L)
             a = s[SMC_S_SCALES + k]
             b = 1.0 - a
-            V = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + (k + 1) * nb]
-            Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+            vb = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS    # V_j at s[vb + j], W*_j at p[wb + j]
+            wb = ws + k * nb + SMC_W_GAUSSIANS
+            gk = k * L                                             # sigma_j at scratch[gk + j]
             ghat += s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS]       # the bias, activation 1
             for j in range(lo[k], hi[k]):
-                ghat += (a * V[j] + b * Ws[j]) * sig[k, j]
+                ghat += (a * s[vb + j] + b * p[wb + j]) * scratch[gk + j]
     if p[SMC_USE_MODEL] != 0.0:
         travel = p[SMC_TRAVEL]
         xo = y_other / travel
@@ -160,21 +167,28 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
         frozen = s[SMC_S_HOLD] != 0.0 or (p[SMC_FREEZE] != 0.0 and (v < p[SMC_V_MIN] or v > p[SMC_V_MAX]))
         if not frozen:
             d2 = 0.0
+            outside = 0      # bit k: a Gaussian of sub-network k left the box with its S_f term
             for k in range(4):
                 K = p[SMC_K + k]
                 a = s[SMC_S_SCALES + k] * (1.0 - dt * K * p[SMC_SIGMA_MOD])
+                b = 1.0 - a
                 s[SMC_S_SCALES + k] = a
-                V = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + (k + 1) * nb]
-                Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+                vb = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS
+                wb = ws + k * nb + SMC_W_GAUSSIANS
+                gk = k * L
                 step = dt * K * Sf / a
                 e2 = s[SMC_S_DEV_SQ + k]
                 we = s[SMC_S_REF_DEV + k]
                 for j in range(lo[k], hi[k]):
-                    e_old = V[j] - Ws[j]
-                    V[j] -= step * sig[k, j]
-                    e_new = V[j] - Ws[j]
+                    wsj = p[wb + j]
+                    e_old = s[vb + j] - wsj
+                    s[vb + j] -= step * scratch[gk + j]
+                    e_new = s[vb + j] - wsj
                     e2 += e_new * e_new - e_old * e_old
-                    we += Ws[j] * (e_new - e_old)
+                    we += wsj * (e_new - e_old)
+                    w = a * s[vb + j] + b * wsj
+                    if w > w_max or w < -w_max:
+                        outside |= 1 << k
                 s[SMC_S_DEV_SQ + k] = e2
                 s[SMC_S_REF_DEV + k] = we
                 b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
@@ -196,16 +210,19 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
                     s[b0] = -w_max
                 a = s[SMC_S_SCALES + k]
                 b = 1.0 - a
-                V = s[b0 + SMC_W_GAUSSIANS:b0 + SMC_W_GAUSSIANS + L]
-                Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
-                for j in range(lo[k], hi[k]):
-                    w = a * V[j] + b * Ws[j]
+                vb = b0 + SMC_W_GAUSSIANS
+                wb = ws + k * nb + SMC_W_GAUSSIANS
+                # inside the box after the update, inside after the projection (a convex
+                # combination with W*): only a sub-network with an entry outside is looked at
+                for j in range(lo[k], hi[k] if outside & (1 << k) else lo[k]):
+                    wsj = p[wb + j]
+                    w = a * s[vb + j] + b * wsj
                     if w > w_max or w < -w_max:
-                        e_old = V[j] - Ws[j]
-                        V[j] = ((w_max if w > 0.0 else -w_max) - b * Ws[j]) / a
-                        e_new = V[j] - Ws[j]
+                        e_old = s[vb + j] - wsj
+                        s[vb + j] = ((w_max if w > 0.0 else -w_max) - b * wsj) / a
+                        e_new = s[vb + j] - wsj
                         s[SMC_S_DEV_SQ + k] += e_new * e_new - e_old * e_old
-                        s[SMC_S_REF_DEV + k] += Ws[j] * (e_new - e_old)
+                        s[SMC_S_REF_DEV + k] += wsj * (e_new - e_old)
                 if a < SCALE_MIN:
                     s[SMC_S_RESUM] = 0.0
             s[SMC_S_RESUM] -= 1.0
@@ -254,10 +271,12 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
     _, _, pb, sb = smc_axis_blocks(L)
     a0 = own + SMC_AXES
     s0 = so + SMC_S_AXES
+    scratch = np.empty(4 * L + 4)
+    window = np.empty(8, np.int64)
     v_out[0] = _smc_axis(p[a0:a0 + pb], s[s0:s0 + sb], dt, L, y_meas[0], y_meas[1],
-                         ref[0, 0], ref[0, 1], ref[0, 2], hp0, hs0, log, 0)
+                         ref[0, 0], ref[0, 1], ref[0, 2], hp0, hs0, log, 0, scratch, window)
     v_out[1] = _smc_axis(p[a0 + pb:a0 + 2 * pb], s[s0 + sb:s0 + 2 * sb], dt, L, y_meas[1], y_meas[0],
-                         ref[1, 0], ref[1, 1], ref[1, 2], hp1, hs1, log, 1)
+                         ref[1, 0], ref[1, 1], ref[1, 2], hp1, hs1, log, 1, scratch, window)
 
 
 def smc_axis_weights(p_axis, s_axis, L):
