@@ -160,7 +160,6 @@ class RuntimeController:
         self._log = np.zeros(len(self.guarded.log_names))
         self._overruns = 0
         self._dt_ns = int(self.dt_s * 1e9)
-        self._ctrl_state = slice(int(self._p[GUARD_SCALARS["state_offset"]]), None)
 
     # ---------------------------------------------------------------- arrays
     @property
