@@ -6,13 +6,21 @@ side with the law written out densely in numpy (every weight, every step: the up
 leakage toward ``W*``, the projection onto the ball around ``W*``, the box), on a run where
 the leakage, the projection, the box, the freeze on saturation, the periodic re-sum and the
 fold-back of small scales all act.  Weights, ``G_hat`` and the logged norms, distance and
-Lyapunov function must agree to a relative 1e-9.
+Lyapunov function must agree to a relative 1e-9; the generated C keeps to the Python step to 1e-12 on
+the same run.
 """
 
+import ctypes
 import math
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
+
+from piezodesign import runtime
+from piezodesign.controllers.guard import GuardConfig
+from piezodesign.export.c import c_sources
 
 from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
@@ -78,8 +86,7 @@ def _dense_reference(gains, W0, W_star, mass, inputs, S_log, v_log):
     return {k: np.asarray(v) for k, v in out.items()}, counts
 
 
-@pytest.fixture(scope="module")
-def run():
+def _controller():
     rng = np.random.default_rng(3)
     g = _gains()
     linear = PrandtlIshlinskii([0.0], [1.0])
@@ -88,7 +95,10 @@ def run():
     mass = (2e-7, 3e-7)
     c = SlidingModeController((linear, linear), (g, g), DT, initial_weights=W0, reference_weights=W_star,
                               lyapunov_mass_s2=mass)
-    p, s = c.setup((50.0, 50.0))
+    return c, g, W0, W_star, mass, rng
+
+
+def _inputs(rng):
     t = np.arange(N) * DT
     w = 2 * np.pi * 7.0
     xd = 50.0 + 45.0 * np.sin(w * t)
@@ -99,6 +109,14 @@ def run():
     y = ref[:, :, 0] + 0.5 * np.sin(2 * np.pi * 3.0 * t)[:, None] + 0.05 * rng.standard_normal((N, 2))
     y[1500:1600, 0] += 150.0
     y[2500:2550, 1] -= 150.0
+    return np.ascontiguousarray(y), np.ascontiguousarray(ref)
+
+
+@pytest.fixture(scope="module")
+def run():
+    c, g, W0, W_star, mass, rng = _controller()
+    p, s = c.setup((50.0, 50.0))
+    y, ref = _inputs(rng)
     log = np.zeros((N, len(c.log_names)))
     v = np.zeros((N, 2))
     W = np.zeros((N, 2, 4, L + 1))
@@ -108,7 +126,7 @@ def run():
     resums = []      # the steps that began with a re-sum (the countdown went up)
     for n in range(N):
         before = s[countdown]
-        c.kernel(p, s, n * DT, np.ascontiguousarray(y[n]), np.ascontiguousarray(ref[n]), vk, log[n])
+        c.kernel(p, s, n * DT, y[n], ref[n], vk, log[n])
         v[n] = vk
         W[n] = [c.weights(s, i) for i in range(2)]
         if s[countdown] > before:
@@ -158,3 +176,44 @@ def test_packing_refuses_what_the_scaled_form_cannot_hold():
     fast = g.with_options(sigma_mod_per_s=1.0 / (DT * 40.0))     # dt K sigma = 1 for K = 40
     with pytest.raises(ConfigError, match=r"leakage per period dt_s K\[2\]"):
         SlidingModeController((linear, linear), (fast, fast), DT).setup((50.0, 50.0))
+
+
+def test_the_generated_c_keeps_to_the_python_step_where_every_bound_acts(tmp_path):
+    """The C port of the scaled law (export/pz_step.c.in) on the same run, through the guard: 1e-12."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc, "a C compiler (cc or gcc) is needed: apt-get install -y gcc"
+    c, _, _, _, _, rng = _controller()
+    y, ref = _inputs(rng)
+    # a guard that lets the measurement's wanderings through (the spells saturate the output)
+    rt = runtime.RuntimeController(c, GuardConfig(measurement_range_um=(-500.0, 500.0)))
+    for name, text in c_sources(rt).items():
+        (tmp_path / name).write_text(text)
+    lib = tmp_path / "libpz.so"
+    subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Werror", "-pedantic", "-shared",
+                    "-fPIC", "-o", str(lib), str(tmp_path / "pz_step.c"), "-lm"], check=True)
+    dll = ctypes.CDLL(str(lib))
+    dp = ctypes.POINTER(ctypes.c_double)
+    dll.pz_step.argtypes = [dp, dp, dp]
+    dll.pz_state.restype = dp
+    dll.pz_state_size.restype = ctypes.c_int
+    dll.pz_log_values.restype = dp
+    rt.start(y[0])
+    state = np.ctypeslib.as_array(dll.pz_state(), shape=(dll.pz_state_size(),))
+    state[:] = rt.state
+    v_c = np.zeros(2)
+    out_py, out_c = np.zeros((N, 2)), np.zeros((N, 2))
+    log_c = np.ctypeslib.as_array(dll.pz_log_values(), shape=(len(rt.guarded.log_names),))
+    w_dist = list(rt.guarded.log_names).index("W_dist_x")
+    g = c.gains[0]
+    on_ball = at_box = 0
+    for k in range(N):
+        out_py[k] = rt.step(y[k], ref[k])
+        yk, rk = y[k].copy(), ref[k].copy()
+        dll.pz_step(yk.ctypes.data_as(dp), rk.ctypes.data_as(dp), v_c.ctypes.data_as(dp))
+        out_c[k] = v_c
+        on_ball += abs(log_c[w_dist] - g.w_radius_um) < 1e-9
+        at_box += int(np.sum(np.isclose(np.abs(rt.weights()[0]), g.w_max_um, rtol=1e-12, atol=0.0)))
+    # the projection held on this run and weights sat on the box; the output saturated
+    assert on_ball > 50 and at_box > 50 and rt.status.saturated_steps > 50 and not rt.status.fault_latched
+    np.testing.assert_allclose(out_c, out_py, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(state, rt.state, rtol=0, atol=1e-12)
