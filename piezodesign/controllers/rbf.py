@@ -18,7 +18,7 @@ import numpy as np
 
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
-from piezodesign.kernels.rbf import rbf_outputs
+from piezodesign.kernels.rbf import rbf_outputs, uniform_spacing
 
 __all__ = ["SubNetwork", "fit_offline", "weight_set_radius", "SUBNETS", "SUBNET_INPUTS"]
 
@@ -157,7 +157,8 @@ class SubNetwork:
         if not bias:
             w[0] = 0.0
         out = np.empty(z.size)
-        rbf_outputs(z, np.ascontiguousarray(self.centres, dtype=float), float(self.width), w, out)
+        mu = np.ascontiguousarray(self.centres, dtype=float)
+        rbf_outputs(z, mu, float(self.width), *uniform_spacing(mu, self.width), w, out)
         return out
 
     def coverage_gap(self, z):
