@@ -107,21 +107,36 @@ def assert_bound_holds(design):
         raise AssertionError(f"{len(failed)} stability condition(s) fail:\n" + "\n".join(lines))
 
 
-def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, boundary_um_per_s=None):
-    """The Lyapunov function logged in ``result`` does not increase outside the boundary.
+def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, zeta, delay_samples, dw_um, noise_peak_um,
+                               gain=1.0, settle_s=None):
+    """The Lyapunov function of the certified sampled loop falls outside its ultimate level set along ``result``.
+
+    ``V = x' P x`` of :func:`~piezodesign.controllers.certificate.loop_lyapunov`, ``x_k``
+    read from the run's signals (:func:`~piezodesign.controllers.stability.lyapunov_check`).
 
     Parameters
     ----------
     result : SimulationResult
-        A run of an SMC controller that logs its Lyapunov function.
+        A run of the SMC+RBF law (``S``, ``u`` and ``G_hat`` logged).
     axis : int
         0 (X) or 1 (Y).
     gains : SMCGains
-        The controller's gains (for the boundary band ``2 w^2 eta2 dt``).
+        The gains that ran.
     w_rad_s : float
-        The axis' natural frequency (rad/s).
-    boundary_um_per_s : float, optional
-        Judge only samples with ``|S|`` above this; default from ``gains`` and ``w_rad_s``.
+        The identified natural frequency (rad/s).
+    zeta : float
+        The identified damping ratio.
+    delay_samples : int
+        The computation delay (periods).
+    dw_um : float
+        Bound on the plant's needed input's change per period (um), e.g. the certificate's
+        ``parts["dw_per_period_um"]``.
+    noise_peak_um : float
+        The sensor noise's peak (um).
+    gain : float, optional
+        Compensated-plant static gain.
+    settle_s : float, optional
+        Samples before this are not judged.
 
     Returns
     -------
@@ -131,21 +146,27 @@ def assert_lyapunov_decreasing(result, axis, *, gains, w_rad_s, boundary_um_per_
     Raises
     ------
     AssertionError
-        Saying on how many samples V increased, when first and by how much; or that no
-        sample lay outside the boundary (nothing judged, which is not a pass).
+        When the loop has no Lyapunov function (unstable), when ``V`` rises outside the level
+        set (how often, first when, by how much), or when no sample lay outside the level set
+        (nothing judged, which is not a pass).
     """
+    from piezodesign.controllers.certificate import loop_lyapunov
     from piezodesign.controllers.stability import lyapunov_check
-    c = lyapunov_check(result, axis, boundary_um_per_s=boundary_um_per_s, gains=gains, w_rad_s=w_rad_s)
+    dt = float(result.t_s[1] - result.t_s[0])
+    lyap = loop_lyapunov(gains, w_rad_s=w_rad_s, zeta=zeta, dt_s=dt, delay_samples=delay_samples, gain=gain)
+    c = lyapunov_check(result, axis, gains=gains, lyap=lyap, w_rad_s=w_rad_s, zeta=zeta, gain=gain, dw_um=dw_um,
+                       noise_peak_um=noise_peak_um, settle_s=settle_s)
+    if c.reason is not None:
+        raise AssertionError(c.reason)
     if c.ok is None:
         raise AssertionError(
-            f"nothing judged: no sample had |S| > {c.boundary_um_per_s:.4g} um/s after t = "
-            f"{c.settle_s:.4g} s, so the Lyapunov check is empty (not a pass); run a scenario "
-            "that leaves the boundary (an initial offset, a disturbance step)")
+            f"nothing judged: V stayed inside its ultimate level set {c.level:.4g} after t = {c.settle_s:.4g} s,"
+            " so the Lyapunov check is empty (not a pass); run a scenario that leaves it (an initial offset,"
+            " a disturbance step)")
     if not c.ok:
         raise AssertionError(
-            f"V increased on {c.n_increasing} of {c.n_outside} samples with |S| > "
-            f"{c.boundary_um_per_s:.4g} um/s, first at t = {c.first_failure_s:.6g} s, by up to "
-            f"{c.max_increase:.4g}")
+            f"V rose over {c.horizon} periods on {c.n_increasing} of {c.n_judged} samples outside its level set"
+            f" {c.level:.4g}, first at t = {c.first_failure_s:.6g} s, V_k+N / V_k up to {c.max_ratio:.4g}")
     return c
 
 

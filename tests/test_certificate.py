@@ -6,6 +6,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from piezodesign.cli import main
@@ -59,8 +60,15 @@ def test_certificate_holds_and_is_informative_on_every_default_task(validation, 
                   f" {e['band']['n_judged']} judged, |S| at {e['band']['s_over_allowed']:.3f},"
                   f" |e| at {e['band']['e_over_allowed']:.3f} of the allowed; Lyapunov {e['lyapunov']['n_judged']} judged")
             assert e["max_s_um_per_s"] > 10 * e["s_bound_um_per_s"] and e["n_outside_band"] > 100
-            assert e["band"]["n_judged"] > 1000 and e["lyapunov"]["n_judged"] > 100
-            assert e["band"]["ok"] is True and 0.25 < e["band"]["s_over_allowed"] <= 1.0
+            assert e["band"]["n_judged"] > 1000 and e["band"]["ok"] is True and 0.25 < e["band"]["s_over_allowed"] <= 1.0
+            # the sampled loop's Lyapunov function, x read from the run: it falls outside its level set over the
+            # horizon on every judged sample, and the level set's |e| bound lies beside the l1 bound (looser)
+            ly = e["lyapunov"]
+            print(f"  Lyapunov: {ly['n_judged']} judged, V_k+N/V_k up to {ly['max_ratio']:.3f}, level {ly['level']:.4g},"
+                  f" |e| on the set {ly['error_bound_um']:.3g} um; one-period rises {ly['n_step_increasing']}")
+            assert ly["n_judged"] > 100 and ly["ok"] is True and ly["max_ratio"] < 0.9
+            assert ly["error_bound_um"] >= e["error_bound_um"]
+    assert all(v["ok"] is True for v in validation.lyapunov_verdicts().values())
 
 
 @pytest.mark.slow
@@ -95,6 +103,9 @@ def test_unstable_sampled_loop_fails_and_the_run_oscillates_at_the_amplifier_lim
         assert e["diverged"] is not None or e["max_error_um"] > 5 * designed
     f = _failed(v)
     assert "sampled loop poles, max |z|" in f and "measured error within the bound" in f
+    for per in v.scenarios.values():                            # an unstable loop has no Lyapunov function
+        for e in per.values():
+            assert e["lyapunov"]["ok"] is False
     for n, e in v.certificate["circle"].items():
         assert e["error_bound_um"] is None and e["s_bound_um_per_s"] is None     # no bound for an unstable loop
         assert "unstable" in e["bound_reason"] and e["bound_over_measured"] is None
@@ -115,12 +126,9 @@ def test_thin_layer_fails_the_band_condition_and_the_run_leaves_the_band(study):
     f = _failed(v)
     assert "band inside the layer: s_bound < phi (um/s)" in f
     assert "reaching: eta2 > |P| + delta_eps (um)" in f
-    # the consequence: |S| leaves the layer on the task, so the linear bound's premise is gone, and outside
-    # it the switching term (eta2 below |P| + delta_eps) does not drive S back: V increases there
+    # the consequence: |S| leaves the layer on the task, so the linear bound's premise is gone
     for n, e in v.certificate["circle"].items():
         assert e["measured_max_s_um_per_s"] > 2 * 50.0
-    for n, c in v.lyapunov:
-        assert c.boundary_um_per_s == 50.0 and c.n_outside > 10000 and c.n_increasing > 0.2 * c.n_outside
 
 
 @pytest.mark.slow
@@ -212,3 +220,75 @@ def test_design_smc_takes_phi_from_the_error_spec_where_the_loop_allows_it_and_s
     # the linear reaching gain the loop was designed for is kept: eta1 + eta2 / phi unchanged
     assert gw.eta1_s + gw.eta2_um / gw.boundary_layer_um_per_s == pytest.approx(g.eta1_s + g.eta2_um / g.boundary_layer_um_per_s)
     assert (gw.lambda_per_s, gw.K) == (g.lambda_per_s, g.K)
+
+
+def _with_gains_fast(study, **kw):
+    """The study running other gains, for a simulation only (no margins recomputed)."""
+    axes = tuple(dataclasses.replace(a, smc=dataclasses.replace(a.smc, gains=a.smc.gains.with_options(**kw)))
+                 for a in study.axes)
+    return dataclasses.replace(study, axes=axes)
+
+
+@pytest.mark.slow
+def test_a_loop_without_margin_fails_the_lyapunov_check_and_the_reaching_run_overshoots(study, validation):
+    from piezodesign.study.experiments import controllers_of
+    from piezodesign.study.scenarios import SCENARIOS, scenario_band, run_scenario
+    from piezodesign.testing import assert_lyapunov_decreasing
+    # eta1 x 100: the certified sampled loop is still stable (max |z| 0.993, so V = x' P x exists) but below
+    # the margin specification; on the stage V does not fall as the certified loop's does
+    hot = with_gains(study, [a.smc.gains.with_options(eta1_s=100 * a.smc.gains.eta1_s) for a in study.axes])
+    reach = SCENARIOS[0]
+    out = run_scenario(hot, controllers_of(hot, ["SMC+RBF"])["SMC+RBF"], reach, seed=study.spec.seed)
+    for i, (n, e) in enumerate(out.items()):
+        ly = e["lyapunov"]
+        assert ly["reason"] is None and ly["ok"] is False
+        assert ly["n_increasing"] > 100 and ly["max_ratio"] > 1.0
+        assert any("Lyapunov function rises" in f for f in e["failed"])
+        # the consequence: the stage swings past the held reference (the designed law does not overshoot it)
+        designed = validation.scenarios["reaching"][n]
+        assert e["max_error_um"] > 1.5 * abs(e["offset_um"]) and designed["max_error_um"] <= 1.05 * abs(designed["offset_um"])
+    # the pytest helper fails on the same run
+    from piezodesign.stage.simulate import simulate
+    from piezodesign.study.scenarios import _hold_reference, HOLD_FRACTION
+    res = simulate(hot.stage, controllers_of(hot, ["SMC+RBF"])["SMC+RBF"],
+                   _hold_reference([HOLD_FRACTION * hot.stage.travel_um] * 2), reach.duration_s,
+                   seed=study.spec.seed, start="rest")
+    a = hot.axes[0]
+    p = scenario_band(hot, 0).parts
+    with pytest.raises(AssertionError, match="V rose over 50 periods on"):
+        assert_lyapunov_decreasing(res, 0, gains=a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz,
+                                   zeta=a.dynamics.damping_ratio, delay_samples=hot.stage.delay_samples,
+                                   dw_um=p["dw_per_period_um"], noise_peak_um=p["noise_peak_um"], gain=a.smc.gain)
+
+
+@pytest.mark.slow
+def test_eta2_above_the_bound_is_not_what_rejects_the_perturbation_of_the_sampled_law(study):
+    """eta2 > |P| + delta_eps has no consequence for the law in use: with the networks' integral action the
+    perturbation is rejected with eta2 at half the bound as at twice it, and without it eta2 at twice the bound
+    does not reject it (the layer any stable sampled loop allows is too wide for the switching to saturate)."""
+    from piezodesign.study.experiments import controllers_of
+    from piezodesign.study.scenarios import Scenario, _hold_reference, HOLD_FRACTION
+    from piezodesign.stage.simulate import simulate
+    a = study.axes[0]
+    g = a.smc.gains
+    bound = a.bound.perturbation.total_um + a.bound.delta_eps_um
+    eta = g.eta1_s + g.eta2_um / g.boundary_layer_um_per_s
+    phi = 2.0 * bound / (10 * eta)                 # the reaching gain at 10x the designed at eta2 = 2 bound
+    travel = study.stage.travel_um
+    sc = Scenario("step", "reference", bound / travel, 0.05, 0.3, "an input step of |P| + delta_eps")
+    late = {}
+    for name, kw in (("integral, eta2 0.5x", dict(eta2_um=0.5 * bound)), ("integral, eta2 2x", dict(eta2_um=2 * bound)),
+                     ("no integral, eta2 2x", dict(eta2_um=2 * bound, K=(0.0,) * 4, gamma_bias=0.0))):
+        s = _with_gains_fast(study, boundary_layer_um_per_s=phi, **kw)
+        dist = np.zeros((int(round(sc.duration_s / study.stage.control_period_s)), 2))
+        dist[int(round(sc.step_s / study.stage.control_period_s)):] = bound
+        r = simulate(s.stage, controllers_of(s, ["SMC+RBF"])["SMC+RBF"], _hold_reference([HOLD_FRACTION * travel] * 2),
+                     sc.duration_s, seed=study.spec.seed, start="reference", disturbance_um=dist)
+        keep = r.t_s > 0.2
+        late[name] = (float(np.max(np.abs(r.error_um[keep, 0]))), float(np.max(np.abs(r.signal("S_x")[keep]))))
+        print(name, "late max |e| %.4g um, |S| %.4g um/s (phi %.4g)" % (*late[name], phi))
+    for name in ("integral, eta2 0.5x", "integral, eta2 2x"):       # rejected either way: the integral action
+        assert late[name][0] < 0.05 and late[name][1] < phi
+    # without the integral action eta2 = 2 (|P| + delta_eps) leaves most of the step as error: S stays in the
+    # (wide) layer, where the switching term is a small linear gain
+    assert late["no integral, eta2 2x"][0] > 0.5 * bound and late["no integral, eta2 2x"][1] < phi

@@ -7,6 +7,7 @@ import pytest
 
 from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
+from piezodesign.controllers.certificate import loop_lyapunov
 from piezodesign.controllers.stability import (BoundReport, Check, LyapunovCheck, PerturbationBound,
                                                combine_ok, lyapunov_check)
 from piezodesign.stage.plant import p615_like
@@ -37,19 +38,30 @@ def test_combine_ok_false_wins_then_none():
     assert combine_ok([]) is None
 
 
-def test_lyapunov_check_inside_the_layer_is_not_judged(smc_run):
-    g, r = smc_run
-    chk = lyapunov_check(r, 0, gains=g, w_rad_s=W_N)
-    assert np.max(np.abs(r.signal("S_x"))) < g.boundary_layer_um_per_s     # |S| never left the layer
-    assert chk.n_outside == 0 and chk.ok is None and not chk.judged
-    judged = lyapunov_check(r, 0, boundary_um_per_s=1.0, settle_s=0.0)     # a boundary |S| does cross
-    assert judged.n_outside > 0 and judged.ok is not None
+LOOP = dict(w_rad_s=W_N, zeta=0.05, delay_samples=1)
 
 
-def test_assert_lyapunov_decreasing_fails_on_an_empty_check(smc_run):
+def _check(g, r, dw_um, noise_um=0.0, **kw):
+    lyap = loop_lyapunov(g, dt_s=r.t_s[1] - r.t_s[0], **LOOP)
+    return lyapunov_check(r, 0, gains=g, lyap=lyap, w_rad_s=W_N, zeta=0.05, dw_um=dw_um, noise_peak_um=noise_um, **kw)
+
+
+def test_lyapunov_check_inside_its_level_set_is_not_judged(smc_run):
     g, r = smc_run
-    with pytest.raises(AssertionError, match="nothing judged: no sample had"):
-        assert_lyapunov_decreasing(r, 0, gains=g, w_rad_s=W_N)
+    chk = _check(g, r, dw_um=1e6)                         # a level set no state leaves
+    assert chk.level > 1e6 and chk.n_judged == 0 and chk.ok is None and not chk.judged
+    judged = _check(g, r, dw_um=0.0, settle_s=0.0)         # the level set {0}: every sample with V > 0
+    assert judged.n_judged > 0 and judged.ok is not None
+
+
+def test_assert_lyapunov_decreasing_fails_on_an_empty_check_and_on_an_unstable_loop(smc_run):
+    g, r = smc_run
+    with pytest.raises(AssertionError, match="nothing judged: V stayed inside its ultimate level set"):
+        assert_lyapunov_decreasing(r, 0, gains=g, dw_um=1e6, noise_peak_um=0.0, **LOOP)
+    hot = g.with_options(eta1_s=1000 * g.eta1_s)             # the sampled loop unstable: no Lyapunov function
+    assert loop_lyapunov(hot, dt_s=r.t_s[1] - r.t_s[0], **LOOP) is None
+    with pytest.raises(AssertionError, match="no Lyapunov function: the certified sampled loop is unstable"):
+        assert_lyapunov_decreasing(r, 0, gains=hot, dw_um=0.0, noise_peak_um=0.0, **LOOP)
 
 
 def test_assert_bound_holds_fails_on_an_empty_report():
@@ -63,13 +75,13 @@ def _validation(lyap_ok, n_outside):
     P = PerturbationBound(1.0, 0.0, 0.0)
     rep = BoundReport((Check("x: eta2 > |P| + delta_eps (um)", 3.0, 2.0, True),), P, 0.5)
     axis = AxisDesign(None, None, (), (), 0.0, None, None, rep, ())
-    lyap = LyapunovCheck(1e5, 0.0, n_outside, 0, 0.0, None, lyap_ok)
+    lyap = LyapunovCheck(1.0, 0.0, n_outside, 0, None, None, lyap_ok)
     return Validation(StudyDesign(None, (axis, axis)), "circle", (("x", lyap),), {})
 
 
 def test_validation_ok_is_none_when_a_check_judged_nothing():
     assert _validation(None, 0).ok is None
-    assert _validation(None, 0).not_judged() == ["x: Lyapunov function (26)"]
+    assert _validation(None, 0).not_judged() == ["x: Lyapunov function of the sampled loop"]
     assert _validation(True, 10).ok is True
     assert _validation(False, 10).ok is False
 
@@ -78,7 +90,7 @@ def _stability_metrics(ok, n_outside):
     checks = [{"name": "x: eta2 > |P| + delta_eps (um)", "value": 3.0, "sense": ">", "limit": 2.0,
                "margin": 1.0, "ok": True, "detail": ""}]
     axis = {"ok": True, "checks": checks, "eta2_um": 3.0, "bound_um": 2.0}
-    lyap = {"boundary_um_per_s": 3.4e5, "n_outside": n_outside, "n_increasing": 0, "max_increase": 0.0,
+    lyap = {"level": 1.3, "n_judged": n_outside, "n_increasing": 0, "max_ratio": None,
             "first_failure_s": None, "ok": ok}
     return {"stability": {"ok": ok, "task": "circle", "axes": {"x": axis, "y": axis},
                           "lyapunov": {"x": lyap, "y": lyap}}}

@@ -128,9 +128,9 @@ def test_metrics_file_schema(built):
         assert s["bound_um"] == pytest.approx(s["perturbation"]["total_um"] + s["delta_eps_um"])
         assert s["eta2_um"] == s["checks"][0]["value"]
         lyapunov = M["stability"]["lyapunov"][a]
-        # ok: V never increased outside the layer; None (not judged) when no sample was outside it
-        assert lyapunov["ok"] is (None if lyapunov["n_outside"] == 0 else lyapunov["n_increasing"] == 0)
-        assert 0 <= lyapunov["n_increasing"] <= lyapunov["n_outside"]
+        # ok: V never rose outside its level set; None (not judged) when no sample was outside it
+        assert lyapunov["ok"] is (None if lyapunov["n_judged"] == 0 else lyapunov["n_increasing"] == 0)
+        assert 0 <= lyapunov["n_increasing"] <= lyapunov["n_judged"]
     for t, per in M["stability"]["certificate"].items():
         for a, e in per.items():            # the certificate's bound beside the measured error, per task
             assert e["n_judged"] > 0 and e["bound_over_measured"] == pytest.approx(

@@ -68,7 +68,7 @@ def _validation(task_lyap, scenario_lyap, band_ok=True):
     rep = BoundReport((Check("x: eta2 > |P| + delta_eps (um)", 3.0, 2.0, True),), P, 0.5)
     axis = AxisDesign(None, None, (), (), 0.0, None, None, rep, ())
     n_task, ok_task = task_lyap
-    lyap = LyapunovCheck(100.0, 0.0, n_task, 0, 0.0, None, ok_task)
+    lyap = LyapunovCheck(100.0, 0.0, n_task, 0, None, None, ok_task)
     n_sc, ok_sc = scenario_lyap
     sc = {"reaching": {"x": {"lyapunov": {"n_judged": n_sc, "n_increasing": 0 if ok_sc else 3, "ok": ok_sc},
                              "band": {"n_judged": 500, "ok": band_ok}}}}
@@ -84,6 +84,6 @@ def test_the_lyapunov_check_is_judged_on_the_scenarios_when_the_task_has_nothing
                                      "band": {"reaching": 500}}
     assert _validation((0, None), (352, False)).ok is False
     nothing = _validation((0, None), (0, None))
-    assert nothing.ok is None and nothing.not_judged() == ["x: Lyapunov function (26)"]
+    assert nothing.ok is None and nothing.not_judged() == ["x: Lyapunov function of the sampled loop"]
     assert _validation((0, None), (352, True), band_ok=None).not_judged() == ["x: band on reaching"]
     assert _validation((0, None), (352, True), band_ok=False).ok is False

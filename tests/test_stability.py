@@ -11,7 +11,7 @@ from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.stage.simulate import circle, simulate
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
 from piezodesign.controllers.stability import (check_design, estimate_delta_eps, estimate_perturbation,
-                                   identified_G, lyapunov_check)
+                                   identified_G, paper_lyapunov_check as lyapunov_check)
 
 W_N = 2 * np.pi * 450.0
 ZETA = 0.05
@@ -108,7 +108,7 @@ def test_uncovered_operating_set_and_unstable_sampling_fail(fit):
     assert rep.failed()[0].value > 1.0                       # a closed-loop pole outside the unit circle
 
 
-# ---------------------------------------------------------------- Lyapunov function (26)
+# ---------------------------------------------------------------- the paper's Lyapunov function (26), information only
 # A slow (20 Hz) stage, so that the reaching phase lasts long after the first resonance
 # period, where Eq. (23) does not hold yet because the mass has not answered.
 W_SLOW = 2 * np.pi * 20.0

@@ -69,8 +69,8 @@ def recorded(monkeypatch_module):
 
 
 @pytest.mark.slow
-def test_validate_default_config_judges_every_check_and_exits_1_on_what_fails(default_study, recorded, capsys):
-    assert main(["validate", str(DEFAULT)]) == 1
+def test_validate_default_config_judges_every_check_and_exits_0(default_study, recorded, capsys):
+    assert main(["validate", str(DEFAULT)]) == 0
     out = capsys.readouterr().out
     assert "x: eta2 > |P| + delta_eps (um)" in out and "y: sampling" in out
     assert "certificate of the sampled law" in out and "scenarios that make S leave the band" in out
@@ -84,17 +84,18 @@ def test_validate_default_config_judges_every_check_and_exits_1_on_what_fails(de
         assert judged["lyapunov"]["reaching"] > 0 and judged["lyapunov"]["disturbance_step"] > 0
         assert judged["band"]["reaching"] > 0 and judged["band"]["disturbance_step"] > 0
         assert all(k > 100000 for k in judged["certificate"].values())
-    # what fails on the default stage is Eq. (26) outside the band (not a Lyapunov function of the law in use):
-    # the certificate's conditions, its bounds and the scenarios' band all hold
-    fails = [line for line in out.splitlines() if "FAILS" in line and "exit 1" not in line]
-    assert fails and all("Lyapunov function (26) increases" in line or "increase V" in line for line in fails)
-    assert all(e["band"]["ok"] is True for per in v.scenarios.values() for e in per.values())
+    # the sampled loop's Lyapunov function falls outside its level set on both scenarios, the certificate's
+    # conditions, its bounds and the scenarios' band all hold: nothing fails on the default stage
+    fails = [line for line in out.splitlines() if "FAILS" in line]
+    assert not fails, fails
+    assert all(e["band"]["ok"] is True and e["lyapunov"]["ok"] is True
+               for per in v.scenarios.values() for e in per.values())
     assert all(e["ok"] is True for per in v.certificate.values() for e in per.values())
-    assert v.ok is False and "a condition FAILS (exit 1)" in out
+    assert v.ok is True and "all conditions hold" in out
     capsys.readouterr()
-    assert main(["validate", str(DEFAULT), "--task", "circle", "--json"]) == 1
+    assert main(["validate", str(DEFAULT), "--task", "circle", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["ok"] is False
+    assert doc["ok"] is True
     for n in "xy":
         c = doc["certificate"][n]
         for key in ("error_bound_um", "s_bound_um_per_s", "measured_max_error_um", "n_judged", "p_estimated_um",
@@ -102,7 +103,7 @@ def test_validate_default_config_judges_every_check_and_exits_1_on_what_fails(de
             assert key in c, key
         assert c["ok"] is True and c["n_judged"] > 0
         assert c["samples_judged"]["lyapunov"]["reaching"] > 0 and c["samples_judged"]["band"]["disturbance_step"] > 0
-        assert doc["lyapunov_judged"][n]["ok"] is False and doc["lyapunov_judged"][n]["n_judged"] > 0
+        assert doc["lyapunov_judged"][n]["ok"] is True and doc["lyapunov_judged"][n]["n_judged"] > 100
         assert doc["scenarios"]["reaching"][n]["band"]["n_judged"] > 0
         layer = doc["axes"][n]["boundary_layer"]
         assert layer["source"] == "designed" and "not allowed" in layer["reason"]
@@ -119,8 +120,8 @@ def test_validate_exit_codes_follow_ok_true_false_and_null(default_study, record
         main(["validate", str(DEFAULT), "--task", "circle", "--json"])
     capsys.readouterr()
     base = recorded[-1]
-    holds = LyapunovCheck(100.0, 0.0, 50, 0, 0.0, None, True)
-    empty = LyapunovCheck(100.0, 0.0, 0, 0, 0.0, None, None)
+    holds = LyapunovCheck(1.0, 0.0, 50, 0, 0.5, None, True)
+    empty = LyapunovCheck(1.0, 0.0, 0, 0, None, None, None)
     variants = {"holds": dataclasses.replace(base, lyapunov=(("x", holds), ("y", holds)), scenarios={}),
                 "empty": dataclasses.replace(base, lyapunov=(("x", empty), ("y", holds)), scenarios={})}
     mp = pytest.MonkeyPatch()
@@ -133,7 +134,7 @@ def test_validate_exit_codes_follow_ok_true_false_and_null(default_study, record
         mp.setattr(experiments, "validate_study", lambda *a, **kw: variants["empty"])
         assert main(["validate", str(DEFAULT), "--task", "circle"]) == 1
         out = capsys.readouterr().out
-        assert "not judged: x: Lyapunov function (26)" in out and "all conditions hold" not in out
+        assert "not judged: x: Lyapunov function of the sampled loop" in out and "all conditions hold" not in out
     finally:
         mp.undo()
 

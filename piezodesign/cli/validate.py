@@ -20,10 +20,13 @@ every condition of its stability argument with its margin:
   sampling: the linearised discrete loop's poles inside the unit circle
   the smallest gain and phase margins and the largest sensitivity peak of the SMC+RBF,
   PD and PI loops over the corners of the [uncertainty] set
-  Lyapunov function (26) does not increase outside the narrower of the boundary
-  layer and the certificate's quasi-sliding band, along a simulated run of --task
-  (default circle) and two scenarios that leave the band: a reaching phase from
-  rest to a held reference, and a disturbance step on it
+  the Lyapunov function V = x' P x of the certified sampled loop (plant, delay,
+  velocity and resonance filters, the networks' integral action), x read from the
+  run's own signals: outside its ultimate level set V must fall over 5 ms
+  (V_k+N < V_k), along a simulated run of --task (default circle) and two scenarios
+  that leave the set: a reaching phase from rest to a held reference, and a
+  disturbance step on it (the paper's Eq. (26) is not a Lyapunov function of the
+  sampled law and is not judged)
   the band check on those scenarios: |S| and |e| within what the certified loop
   allows along the transient (its prediction plus the residual through the loop)
   the certificate of the sampled law (piezodesign.controllers.certificate), on every
@@ -35,8 +38,8 @@ every condition of its stability argument with its margin:
 --controller-file F validates the gains of an SMC+RBF artefact written by
 `piezodesign design` (its margins and conditions recomputed), not the designed ones.
 
-A check with nothing to judge (e.g. the Lyapunov check when |S| never leaves the
-boundary layer) is "not judged": it never counts as holding.  The JSON's "ok" is true,
+A check with nothing to judge (e.g. the Lyapunov check when V never leaves its
+ultimate level set) is "not judged": it never counts as holding.  The JSON's "ok" is true,
 false, or null when nothing failed but something was not judged.
 
 Exit 0 when every condition holds, 1 when one fails or one was not judged (unless
@@ -186,16 +189,22 @@ def _validate_table(config, v):
     rows.append("")
     rows += _scenario_rows(v)
     rows.append("")
-    rows.append("Lyapunov function (26): V must not increase while |S| is outside the narrower of the boundary"
-                " layer and the certificate's band, on every run:")
+    rows.append("Lyapunov function of the sampled loop, V = x' P x (x read from the run): outside its ultimate"
+                " level set V must fall over the horizon (V_k+N < V_k), on every run:")
+
+    def _ly(c):
+        if c.get("reason"):
+            return c["reason"]
+        if not c["n_judged"]:
+            lvl = c.get("level")
+            return ("V stayed inside its level set on every sample: nothing to judge" if lvl is None
+                    else f"V stayed inside its level set {lvl:.4g} on every sample: nothing to judge")
+        return (f"{c['n_increasing']} of {c['n_judged']} samples outside V <= {c['level']:.4g} rise over"
+                f" {c['horizon_samples']} periods (V_k+N / V_k up to {c['max_ratio']:.3g}; over one period V rose"
+                f" on {c['n_step_increasing']}); on the level set |e| <= {c['error_bound_um']:.3g} um")
     for name, c in v.lyapunov:
-        judged = (f"{c.n_increasing} of {c.n_outside} samples outside |S| <= "
-                  f"{c.boundary_um_per_s:.4g} um/s increase V")
-        if c.n_outside == 0:
-            judged = (f"|S| stayed inside {c.boundary_um_per_s:.4g} um/s on every sample: nothing outside to judge")
-        where = f", first at t = {c.first_failure_s:.4g} s" if c.first_failure_s is not None else ""
         verdict = "not judged" if c.ok is None else ("ok" if c.ok else "FAILS")
-        rows.append(f"  {name} on task {v.task}: {verdict}: {judged}{where}")
+        rows.append(f"  {name} on task {v.task}: {verdict}: {_ly(c.to_dict())}")
     for sc, per in v.scenarios.items():
         for name, e in per.items():
             ly = e["lyapunov"]
@@ -203,11 +212,10 @@ def _validate_table(config, v):
             if e.get("diverged"):
                 rows.append(f"  {name} on {sc}: FAILS: the run diverged")
                 continue
-            rows.append(f"  {name} on {sc}: {verdict}: {ly['n_increasing']} of {ly['n_judged']} samples outside"
-                        f" |S| <= {ly['boundary_um_per_s']:.4g} um/s increase V")
+            rows.append(f"  {name} on {sc}: {verdict}: {_ly(ly)}")
     for name, lv in v.lyapunov_verdicts().items():
         verdict = "not judged" if lv["ok"] is None else ("holds" if lv["ok"] else "FAILS")
-        rows.append(f"  {name}: {verdict}: {lv['n_increasing']} of {lv['n_judged']} samples judged increase V ("
+        rows.append(f"  {name}: {verdict}: {lv['n_increasing']} of {lv['n_judged']} samples judged rise ("
                     + ", ".join(f"{k} on {run}" for run, k in lv["runs"].items()) + ")")
     if v.ok is None:
         rows += ["", "no condition fails, but not judged: " + "; ".join(v.not_judged())

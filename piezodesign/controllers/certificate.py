@@ -60,7 +60,8 @@ from piezodesign.stage.plant import zoh_second_order
 
 __all__ = ["NOISE_PEAK_SIGMAS", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
            "certify_axis", "layer_from_error_spec", "finite_or_none", "json_parts", "json_check",
-           "linear_transient", "residual_impulses"]
+           "linear_transient", "residual_impulses", "LoopLyapunov",
+           "loop_lyapunov", "loop_state_names"]
 
 #: The sensor noise's peak, in RMS: 5 sigma (exceeded on a Gaussian sample with probability 6e-7).
 NOISE_PEAK_SIGMAS = 5.0
@@ -590,3 +591,247 @@ def residual_impulses(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n)
     plant, _, V, C, L, z = _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
     R = plant / (1 + L) / (1 - z ** -1)
     return _response(R, n, dt_s, impulse=True), _response((V + gains.lambda_per_s) * R, n, dt_s, impulse=True)
+
+
+@dataclass(frozen=True)
+class LoopLyapunov:
+    """A quadratic Lyapunov function ``V(x) = x' P x`` of the certified sampled loop of one axis.
+
+    The state ``x`` (see :data:`state_names`) is the loop as it runs, each part scaled to um
+    (a velocity divided by ``w``, a sliding variable by ``lambda``): the plant's error and
+    error rate, the commands held back by the delay, the velocity filter's last input and
+    output, the resonance filter's last two inputs and outputs (``S`` and ``F S``), and the
+    networks' output less what the plant needs (their integral action, gain ``K_I``).  The
+    commands and the networks' output are counted from ``W``, the input the plant needs
+    (the reference's and ``P``), so a constant ``W`` is the origin and only its change
+    ``dW`` per period drives the loop, with the sensor noise ``n``:
+
+        x_{k+1} = A x_k + b_w dW_k + b_n n_k
+
+    ``P`` solves the discrete Lyapunov equation of ``A / r0`` (``r0`` between the spectral
+    radius and 1), so ``||A||_P = r <= r0 < 1`` and
+
+        sqrt(V_{k+1}) <= r sqrt(V_k) + beta,   beta = ||b_w||_P max|dW| + ||b_n||_P n_max
+
+    (squared: ``V_{k+1} <= rho V_k + gamma max|dW|^2``, ``rho = r (1 + epsilon)``...): outside the
+    level set ``V > c = (beta / (1 - r))^2`` V decreases, and the loop ends inside it, where
+    ``|e| <= sqrt(c (P^-1)_ee)``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+        The closed loop, scaled state.
+    P : ndarray, shape (n, n)
+        The Lyapunov matrix.
+    scale : ndarray, shape (n,)
+        Physical units per scaled unit of each state.
+    state_names : tuple of str
+        What each state is.
+    r : float
+        ``||A||_P``, the contraction per period.
+    bw_P, bn_P : float
+        ``||b_w||_P`` and ``||b_n||_P`` (per um).
+    spectral_radius : float
+        The loop's largest pole radius.
+    delay_samples : int
+        The delay the loop holds the commands back by.
+    """
+
+    A: np.ndarray
+    P: np.ndarray
+    scale: np.ndarray
+    state_names: tuple
+    r: float
+    bw_P: float
+    bn_P: float
+    spectral_radius: float
+    delay_samples: int
+
+    def beta(self, dw_um, noise_peak_um):
+        """``beta = ||b_w||_P dw + ||b_n||_P n``: the most the inputs move ``sqrt(V)`` in one period.
+
+        Parameters
+        ----------
+        dw_um : float or ndarray
+            Bound on the plant's needed input's change per period (um).
+        noise_peak_um : float
+            The sensor noise's peak (um).
+
+        Returns
+        -------
+        float or ndarray
+        """
+        return self.bw_P * np.asarray(dw_um, float) + self.bn_P * float(noise_peak_um)
+
+    def level(self, dw_um, noise_peak_um):
+        """The ultimate level set ``c = (beta / (1 - r))^2``: outside it V decreases.
+
+        Parameters
+        ----------
+        dw_um : float
+            Bound on the needed input's change per period (um).
+        noise_peak_um : float
+            The sensor noise's peak (um).
+
+        Returns
+        -------
+        float
+        """
+        return float((self.beta(dw_um, noise_peak_um) / (1.0 - self.r)) ** 2)
+
+    def error_bound_um(self, level):
+        """The largest ``|e|`` on the level set ``V <= level`` (um).
+
+        Parameters
+        ----------
+        level : float
+
+        Returns
+        -------
+        float
+        """
+        return float(np.sqrt(level * np.linalg.inv(self.P)[0, 0]))
+
+    def values(self, x_phys):
+        """``V`` of states in physical units (rows).
+
+        Parameters
+        ----------
+        x_phys : ndarray, shape (N, n)
+
+        Returns
+        -------
+        ndarray, shape (N,)
+        """
+        xs = np.asarray(x_phys, float) / self.scale
+        return np.einsum("ki,ij,kj->k", xs, self.P, xs)
+
+
+def _plant_zoh(w_rad_s, zeta, dt_s, gain):
+    """Exact ZOH of ``e'' = -w^2 e - 2 zeta w e' + gain w^2 u`` in the state ``(e, e' / w)``."""
+    from scipy.linalg import expm
+    w = w_rad_s
+    M = np.zeros((3, 3))
+    M[:2, :2] = [[0.0, w], [-w, -2 * zeta * w]]       # (e, e'/w)
+    M[1, 2] = gain * w
+    E = expm(M * dt_s)
+    return E[:2, :2], E[:2, 2]
+
+
+def loop_state_names(delay_samples, filtered):
+    """Names of the states of :func:`loop_lyapunov`, in order.
+
+    Parameters
+    ----------
+    delay_samples : int
+        Commands held back.
+    filtered : bool
+        Whether a resonance filter acts on ``S``.
+
+    Returns
+    -------
+    tuple of str
+    """
+    names = ["e_um", "e_dot_um_per_s"] + [f"u_minus_W_k-{j}_um" for j in range(1, int(delay_samples) + 1)]
+    names += ["velocity_filter_um_per_s"]
+    if filtered:
+        names += ["F_state_1_um_per_s", "F_state_2_um_per_s"]
+    return tuple(names + ["G_hat_minus_W_um"])
+
+
+def loop_lyapunov(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
+    """The Lyapunov function of the certified sampled loop (:class:`LoopLyapunov`), or None when unstable.
+
+    The loop is the one :func:`loop_norms` certifies (the law linear inside its layer, the
+    networks one integrator of gain ``K_I``, the delay, the velocity filter, the resonance
+    filter on ``S``), written state by state in the order the kernel runs a period, in a
+    minimal realisation: the velocity filter's state ``(1 - a) v_{k-1} - (a / dt) e_{k-1}``,
+    the resonance filter's two transposed-direct-form states.  ``P`` is modal: with
+    ``A = T diag(z_i) T^-1`` (unit eigenvectors, scaled state), ``V = sum |(T^-1 x)_i|^2``,
+    so ``||A||_P`` is the spectral radius and a mode that rings at another frequency than the
+    model's (a stage whose resonance differs) turns in its own plane without moving ``V``.
+
+    Parameters
+    ----------
+    gains : SMCGains
+        The gains certified.
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    dt_s : float
+        Control period (s).
+    delay_samples : int
+        Computation delay (periods).
+    gain : float, optional
+        Compensated-plant static gain.
+
+    Returns
+    -------
+    LoopLyapunov or None
+        None when the loop has a pole on or outside the unit circle (or is not
+        diagonalisable): it has no such Lyapunov function.
+    """
+    from piezodesign.controllers.smc_design import lumped_integral_gain
+    d = int(delay_samples)
+    lam = gains.lambda_per_s
+    phi = gains.boundary_layer_um_per_s
+    eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
+    K_I = lumped_integral_gain(gains)
+    filt = gains.resonance_filter
+    fb = None if filt is None else filt.coefficients(dt_s)
+    a = dt_s / (gains.velocity_filter_s + dt_s)
+    Ad, Bd = _plant_zoh(w_rad_s, zeta, dt_s, gain)
+    names = loop_state_names(d, filt is not None)
+    n = len(names)
+    w = w_rad_s
+    scale = np.ones(n)
+    scale[1] = w
+    scale[2 + d] = w                                    # the velocity filter's state
+    if filt is not None:
+        scale[3 + d:5 + d] = lam
+
+    def step(x, noise):
+        """One period of the loop, physical units: x -> x_next (W constant)."""
+        e, ed = x[0], x[1]
+        q = x[2:2 + d]
+        em = e + noise
+        vf = x[2 + d] + a / dt_s * em
+        S = vf + lam * em
+        nx = np.zeros(n)
+        if fb is not None:
+            b0, b1, b2, a1, a2 = fb
+            s1, s2 = x[3 + d:5 + d]
+            Sf = b0 * S + s1
+            nx[3 + d:5 + d] = [b1 * S - a1 * Sf + s2, b2 * S - a2 * Sf]
+        else:
+            Sf = S
+        iota = x[-1]
+        du = iota - eta * Sf                             # u_k - W
+        applied = q[d - 1] if d else du
+        nx[0:2] = (Ad @ np.array([e, ed / w]) + Bd * applied) * np.array([1.0, w])
+        if d:
+            nx[2] = du
+            nx[3:2 + d] = q[:d - 1]
+        nx[2 + d] = (1 - a) * vf - a / dt_s * em
+        nx[-1] = iota - dt_s * K_I * Sf
+        return nx
+    A_phys = np.column_stack([step(np.eye(n)[i], 0.0) for i in range(n)])
+    bn = step(np.zeros(n), 1.0)
+    bw = np.zeros(n)
+    bw[2:2 + d] = -1.0                                   # the commands and the networks are counted from W
+    bw[-1] = -1.0
+    A = A_phys * scale[None, :] / scale[:, None]
+    z, T = np.linalg.eig(A)
+    rho = float(np.max(np.abs(z)))
+    if not rho < 1.0 or np.linalg.cond(T) > 1e12:
+        return None
+    T = T / np.linalg.norm(T, axis=0)
+    Ti = np.linalg.inv(T)
+    P = (Ti.conj().T @ Ti).real
+    P = 0.5 * (P + P.T)
+    Lc = np.linalg.cholesky(P)
+    r = float(np.linalg.norm(Lc.T @ A @ np.linalg.inv(Lc.T), 2))      # ||A||_P
+
+    def normP(v):
+        v = v / scale
+        return float(np.sqrt(v @ P @ v))
+    return LoopLyapunov(A, P, scale, names, r, normP(bw), normP(bn), rho, d)

@@ -9,9 +9,13 @@
   positive definite, the centres covering the operating set, and the sampling
   condition (the linearised discrete loop's poles inside the unit circle), each with
   its margin.
-* :func:`lyapunov_check`: Eq. (26) along a simulated trajectory: outside a boundary of
-  the order of one control period's reach, ``V`` must not increase.  With no sample
-  outside the boundary the check is "not judged" (``ok`` is None), never a pass.
+* :func:`lyapunov_check`: the Lyapunov function ``V = x' P x`` of the certified sampled loop
+  (:func:`~piezodesign.controllers.certificate.loop_lyapunov`) along a simulated run, ``x_k``
+  read from the run's own signals (:func:`loop_state_from_run`): outside its ultimate level
+  set ``V`` must fall.  With no sample outside the set the check is "not judged" (``ok`` is
+  None), never a pass.  (The paper's Eq. (26), which the kernel still logs as ``V_x``/``V_y``,
+  is not a Lyapunov function of the sampled, delayed, filtered, reference-fed law, and is not
+  judged.)
 * :func:`combine_ok`: how True / False / None verdicts add up (False wins, then None).
 """
 
@@ -27,6 +31,7 @@ from piezodesign.controllers.rbf import SUBNETS, fit_offline
 
 __all__ = ["PerturbationBound", "estimate_perturbation", "NetworkFit", "estimate_delta_eps",
            "identified_G", "Check", "BoundReport", "check_design", "LyapunovCheck", "lyapunov_check",
+           "loop_state_from_run", "LYAPUNOV_HORIZON_S", "PaperLyapunovCheck", "paper_lyapunov_check",
            "combine_ok"]
 
 
@@ -386,7 +391,239 @@ def check_design(gains, perturbation, delta_eps_um, visited, *, w_rad_s, zeta, d
 
 @dataclass(frozen=True)
 class LyapunovCheck:
-    """Where ``V`` increased while ``|S|`` was outside the boundary.
+    """Where the sampled loop's Lyapunov function increased outside its ultimate level set.
+
+    ``V(x) = x' P x`` is the Lyapunov function of the certified sampled loop
+    (:func:`~piezodesign.controllers.certificate.loop_lyapunov`), ``x_k`` read from the
+    run's own signals (:func:`loop_state_from_run`).  Outside the level set ``V > level``
+    the certificate says ``V`` decreases: every sample there is judged.
+
+    Parameters
+    ----------
+    level : float or None
+        The ultimate level set ``c = (beta / (1 - r))^2`` (None: the loop has no Lyapunov function).
+    settle_s : float
+        Samples before this time were not judged (s).
+    n_judged : int
+        Samples judged (``V_k > level``, after ``settle_s``).
+    n_increasing : int
+        Samples judged where ``V_{k+N} > V_k``.
+    max_ratio : float or None
+        Largest ``V_{k+N} / V_k`` on the judged samples (below 1 when the check holds).
+    first_failure_s : float or None
+        Time of the first increase, or None.
+    ok : bool or None
+        No increase outside the level set; None ("not judged") when no sample was outside it,
+        False when the loop has no Lyapunov function (unstable).
+    error_bound_um : float or None
+        The largest ``|e|`` inside the level set: the Lyapunov function's ultimate bound on the error.
+    r : float or None
+        ``||A||_P``, the contraction per period.
+    beta : float or None
+        ``beta = ||b_w||_P max|dW| + ||b_n||_P n_max`` used for the level.
+    max_v : float
+        Largest ``V`` on the judged samples (0 when none).
+    reason : str or None
+        Why there is no Lyapunov function, None when there is one.
+    horizon : int
+        ``N``: ``V_{k+N}`` is judged against ``V_k``.
+    n_step_increasing : int
+        Judged samples where ``V`` rose over one period (information: the residual's
+        bound holds over the horizon, not sample by sample).
+    """
+
+    level: object
+    settle_s: float
+    n_judged: int
+    n_increasing: int
+    max_ratio: object
+    first_failure_s: object
+    ok: object
+    error_bound_um: object = None
+    r: object = None
+    beta: object = None
+    max_v: float = 0.0
+    reason: object = None
+    horizon: int = 1
+    n_step_increasing: int = 0
+
+    @property
+    def judged(self):
+        """Whether any sample was judged (``n_judged > 0``)."""
+        return self.n_judged > 0
+
+    def to_dict(self):
+        """The check as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+        """
+        return {"function": "sampled loop V = x' P x", "level": self.level, "settle_s": self.settle_s,
+                "n_judged": self.n_judged, "n_increasing": self.n_increasing, "max_ratio": self.max_ratio,
+                "first_failure_s": self.first_failure_s, "ok": self.ok, "error_bound_um": self.error_bound_um,
+                "r": self.r, "beta": self.beta, "max_v": self.max_v, "reason": self.reason,
+                "horizon_samples": self.horizon, "n_step_increasing": self.n_step_increasing}
+
+
+def loop_state_from_run(result, axis, gains, lyap, *, w_rad_s, zeta, gain=1.0):
+    """The state ``x_k`` of the certified sampled loop, read from a simulated run.
+
+    Every part comes from the run, none from the linear model: the *true* position error and
+    its rate (central differences of the true position), the commands ``u`` the law logged,
+    held back ``delay_samples`` periods, the velocity filter's last input (the measured error)
+    and output (``S - lambda e_meas``), ``S`` as logged and ``F S`` (the kernel's resonance
+    filter run on it), and the networks' logged output ``G_hat``.  The commands and the
+    networks are counted from ``W_k``, the input the plant needed in period ``k``: the
+    constant input that takes the true error state from ``k`` to ``k + 1`` through the
+    identified plant (least squares over position and rate).  A stage that moves otherwise
+    than the model, a network that does not integrate as ``K_I``, a delay longer than the
+    model's, all show up as ``x_{k+1} - A x_k`` beyond what ``dW`` and the noise explain.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of the SMC+RBF law (``S``, ``u`` and ``G_hat`` logged).
+    axis : int
+        0 (X) or 1 (Y).
+    gains : SMCGains
+        The gains that ran.
+    lyap : LoopLyapunov
+        The loop's Lyapunov function.
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    gain : float, optional
+        Compensated-plant static gain.
+
+    Returns
+    -------
+    k : ndarray of int
+        The samples a state was read for.
+    x : ndarray, shape (len(k), n)
+        The states, physical units (:attr:`LoopLyapunov.state_names`).
+    W_um : ndarray
+        The input the plant needed at those samples (um).
+    """
+    from scipy.signal import lfilter, lfilter_zi
+    from piezodesign.controllers.certificate import _plant_zoh
+    name = "xy"[axis]
+    d = lyap.delay_samples
+    t = result.t_s
+    dt = float(t[1] - t[0])
+    lam = gains.lambda_per_s
+    r = result.ref_um[:, axis, 0]
+    e = result.x_um[:, axis] - r
+    ed = np.gradient(result.x_um[:, axis], dt) - result.ref_um[:, axis, 1]
+    em = result.y_meas_um[:, axis] - r
+    S = result.signal(f"S_{name}")
+    u = result.signal(f"u_{name}")
+    ghat = result.signal(f"G_hat_{name}")
+    filt = gains.resonance_filter
+    if filt is not None:
+        b, a = filt.discrete(dt)
+        Sf = lfilter(b, a, S, zi=lfilter_zi(b, a) * S[0])[0]
+    vf = S - lam * em
+    Ad, Bd = _plant_zoh(w_rad_s, zeta, dt, gain)
+    xi = np.column_stack([e, ed / w_rad_s])
+    res = xi[1:] - xi[:-1] @ Ad.T
+    v = res @ Bd / float(Bd @ Bd)                     # the input that moved the true state, in the model
+    k = np.arange(max(d, 2), len(t) - 1)
+    W = u[k - d] - v[k] if d else u[k] - v[k]
+    a_v = dt / (gains.velocity_filter_s + dt)
+    mu = (1 - a_v) * vf[k - 1] - a_v / dt * em[k - 1]      # the velocity filter's state
+    cols = [e[k], ed[k]] + [u[k - j] - W for j in range(1, d + 1)] + [mu]
+    if filt is not None:
+        b0, b1, b2 = b
+        a1, a2 = a[1], a[2]
+        cols += [b1 * S[k - 1] - a1 * Sf[k - 1] + b2 * S[k - 2] - a2 * Sf[k - 2], b2 * S[k - 1] - a2 * Sf[k - 1]]
+    cols.append(ghat[k] - W)
+    return k, np.column_stack(cols), W
+
+
+#: The horizon the Lyapunov function is judged over (s): the window the certificate's residual rates are
+#: measured over (the hold record's 5 ms smoothing), within which the residual's change is bounded on
+#: average, not sample by sample.
+LYAPUNOV_HORIZON_S = 0.005
+
+
+def lyapunov_check(result, axis, *, gains, lyap, w_rad_s, zeta, gain=1.0, dw_um, noise_peak_um,
+                   settle_s=None, horizon_s=LYAPUNOV_HORIZON_S, rtol=1e-9):
+    """Check that the sampled loop's Lyapunov function decreases outside its ultimate level set.
+
+    ``V_k = x_k' P x_k`` with ``x_k`` read from the run (:func:`loop_state_from_run`);
+    the level ``c = (beta / (1 - r))^2``, ``beta = ||b_w||_P dw + ||b_n||_P n_max``
+    (:class:`~piezodesign.controllers.certificate.LoopLyapunov`).  Over ``N`` periods,
+    ``sqrt(V_{k+N}) <= r^N sqrt(V_k) + beta (1 - r^N) / (1 - r)``, so outside the level set
+    ``V_{k+N} < V_k``: every sample after ``settle_s`` with ``V_k > c`` (and ``N`` samples
+    after it in the run) is judged on that.  ``N`` is ``horizon_s`` in periods (the window
+    the residual's rates are measured over); ``N = 1`` is the one-period statement.  How
+    often ``V`` rose from one period to the next on those samples is reported beside it.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of the SMC+RBF law.
+    axis : int
+        0 (X) or 1 (Y).
+    gains : SMCGains
+        The gains that ran.
+    lyap : LoopLyapunov or None
+        The certified loop's Lyapunov function; None (an unstable loop) fails the check.
+    w_rad_s, zeta : float
+        Identified natural frequency (rad/s) and damping ratio.
+    gain : float, optional
+        Compensated-plant static gain.
+    dw_um : float
+        The certificate's bound on the needed input's change per period (um).
+    noise_peak_um : float
+        The sensor noise's peak (um).
+    settle_s : float, optional
+        Samples before this are not judged (default one period of ``w_rad_s``: the mass has
+        not answered the first command).
+    horizon_s : float, optional
+        The horizon ``N dt`` (s).
+    rtol : float, optional
+        An increase counts when above ``rtol`` times ``V_k``.
+
+    Returns
+    -------
+    LyapunovCheck
+        ``ok`` None when no sample lay outside the level set.
+    """
+    number("dw_um", dw_um, nonneg=True)
+    number("noise_peak_um", noise_peak_um, nonneg=True)
+    number("horizon_s", horizon_s, nonneg=True)
+    if settle_s is None:
+        settle_s = 2 * np.pi / w_rad_s
+    dt = float(result.t_s[1] - result.t_s[0])
+    N = max(int(round(horizon_s / dt)), 1)
+    if lyap is None:
+        return LyapunovCheck(None, float(settle_s), 0, 0, None, None, False, horizon=N,
+                             reason="no Lyapunov function: the certified sampled loop is unstable")
+    k, x, _ = loop_state_from_run(result, axis, gains, lyap, w_rad_s=w_rad_s, zeta=zeta, gain=gain)
+    V = lyap.values(x)
+    beta = float(lyap.beta(dw_um, noise_peak_um))
+    level = lyap.level(dw_um, noise_peak_um)
+    t = result.t_s[k]
+    if V.size <= N:
+        judged = np.zeros(0, bool)
+        ratio = step_up = np.zeros(0)
+    else:
+        judged = (t[:-N] >= settle_s) & (V[:-N] > level) & np.isfinite(V[:-N])
+        ratio = V[N:] / np.maximum(V[:-N], 1e-300)
+        step_up = V[1:V.size - N + 1] > V[:-N] * (1.0 + rtol)
+    inc = judged & ~(V[N:] <= V[:-N] * (1.0 + rtol)) if judged.size else judged
+    first = float(t[:-N][np.argmax(inc)]) if inc.any() else None
+    return LyapunovCheck(float(level), float(settle_s), int(judged.sum()), int(inc.sum()),
+                         float(ratio[judged].max()) if judged.any() else None, first,
+                         (not inc.any()) if judged.any() else None, lyap.error_bound_um(level), float(lyap.r), beta,
+                         float(V[:-N][judged].max()) if judged.any() else 0.0, None, N,
+                         int((judged & step_up).sum()) if judged.size else 0)
+
+
+@dataclass(frozen=True)
+class PaperLyapunovCheck:
+    """Where the paper's ``V`` (Eq. 26) increased while ``|S|`` was outside the boundary (information only).
 
     Parameters
     ----------
@@ -433,9 +670,14 @@ class LyapunovCheck:
                 "first_failure_s": self.first_failure_s, "ok": self.ok}
 
 
-def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=None, rtol=1e-9,
+def paper_lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=None, rtol=1e-9,
                    settle_s=None):
-    """Check that ``V`` (logged by the SMC kernel) does not increase outside a boundary on ``|S|``.
+    """The paper's Eq. (26), logged by the SMC kernel, judged outside a boundary on ``|S|``.
+
+    Information, not part of any verdict: Eq. (26) is the Lyapunov function of the paper's
+    continuous-time argument (it holds for ``sgn(S)`` with a model-based ``G`` on a slow
+    stage, where ``eta2 > |P| + delta_eps`` is what makes it fall), not of the sampled law in
+    use (:func:`lyapunov_check` judges that one).
 
     The boundary defaults to the boundary layer, or, for ``sgn(S)``, to one period's reach
     ``w^2 (eta2 + |P|) dt`` approximated by ``2 w^2 eta2 dt``.  Samples before
@@ -461,7 +703,7 @@ def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=N
 
     Returns
     -------
-    LyapunovCheck
+    PaperLyapunovCheck
         Samples judged, samples where ``V`` increased, the first and the largest; its
         ``ok`` is None ("not judged") when no sample lay outside the boundary.
 
@@ -486,6 +728,6 @@ def lyapunov_check(result, axis=0, boundary_um_per_s=None, gains=None, w_rad_s=N
     dV = np.diff(V)
     inc = outside & (dV > rtol * np.maximum(np.abs(V[:-1]), 1e-300))
     first = float(t[np.argmax(inc)]) if inc.any() else None
-    return LyapunovCheck(float(boundary_um_per_s), float(settle_s), int(outside.sum()), int(inc.sum()),
+    return PaperLyapunovCheck(float(boundary_um_per_s), float(settle_s), int(outside.sum()), int(inc.sum()),
                          float(dV[inc].max()) if inc.any() else 0.0, first,
                          (not inc.any()) if outside.any() else None)

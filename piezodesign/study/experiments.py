@@ -814,7 +814,7 @@ class Validation:
         from piezodesign.controllers.stability import combine_ok
         runs = {}
         for n, c in self.lyapunov:
-            runs.setdefault(n, {})[f"task {self.task}"] = (c.n_outside, c.n_increasing, c.ok)
+            runs.setdefault(n, {})[f"task {self.task}"] = (c.n_judged, c.n_increasing, c.ok)
         for sc, per in self.scenarios.items():
             for n, e in per.items():
                 ly = e["lyapunov"]
@@ -871,7 +871,8 @@ class Validation:
         list of str
         """
         return ([f"{n}: stability conditions" for n, a in zip("xy", self.study.axes) if a.bound.ok is None]
-                + [f"{n}: Lyapunov function (26)" for n, v in self.lyapunov_verdicts().items() if v["ok"] is None]
+                + [f"{n}: Lyapunov function of the sampled loop" for n, v in self.lyapunov_verdicts().items()
+                   if v["ok"] is None]
                 + [f"{n}: certificate on {t}" for t, per in self.certificate.items() for n, e in per.items()
                    if e["ok"] is None]
                 + [f"{n}: band on {sc}" for sc, per in self.scenarios.items() for n, e in per.items()
@@ -959,9 +960,8 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True):
     -------
     Validation
     """
-    from piezodesign.controllers.stability import lyapunov_check
     from piezodesign.study.certify import certify_study, diverged_entry, judge_entry, observe
-    from piezodesign.study.scenarios import SCENARIOS, lyapunov_boundary, run_scenario
+    from piezodesign.study.scenarios import SCENARIOS, axis_lyapunov_check, run_scenario
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
     certs = certify_study(study, certify_tasks)
@@ -980,9 +980,7 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True):
     checks = []
     for i, name in enumerate("xy"):
         if res.controlled[i]:
-            a = study.axes[i]
-            checks.append((name, lyapunov_check(res, i, boundary_um_per_s=lyapunov_boundary(a.smc.gains, band[name]),
-                                                gains=a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz)))
+            checks.append((name, axis_lyapunov_check(study, res, i, band[name], settle_s=TASKS[task].settle_s)))
     sc = {s.name: run_scenario(study, controllers_of(study, ["SMC+RBF"])["SMC+RBF"], s, seed=study.spec.seed)
           for s in (SCENARIOS if scenarios else ())}
     return Validation(study, task, tuple(checks), metrics, certificate, sc)

@@ -17,12 +17,16 @@ On each run and axis two checks judge samples, and say how many:
   certificate's band (``s_bound`` of the held reference, its reference rate zero), ``|S|`` must stay
   within ``s_bound`` plus what is left of the predicted transient, and ``|e|`` within
   ``error_bound`` plus the same for the error.  Every sample from there on is judged;
-* the *Lyapunov check* (:func:`~piezodesign.controllers.stability.lyapunov_check`) of Eq. (26)
-  on the samples after the step where ``|S|`` is outside the narrower of the boundary layer and the
-  band: there the reaching law is to drive ``S`` back.
+* the *Lyapunov check* (:func:`~piezodesign.controllers.stability.lyapunov_check`): the quadratic
+  Lyapunov function ``V = x' P x`` of the same certified sampled loop
+  (:func:`~piezodesign.controllers.certificate.loop_lyapunov`), ``x_k`` read from the run's own
+  signals, judged on every sample after the transient's start where ``V_k`` is outside the
+  loop's ultimate level set (the held reference's residual rate and noise): there
+  ``V_{k+N} < V_k`` must hold (``N`` periods of
+  :data:`~piezodesign.controllers.stability.LYAPUNOV_HORIZON_S`).
 
-The boundary layer itself cannot be left within the travel by the designed law (``phi / lambda`` is
-millimetres), so the band is the boundary the Lyapunov check judges against; both are stated.
+The paper's Eq. (26) (``m/2 S^2 + 1/2 Wt' Gamma^-1 Wt``, still logged by the kernel as ``V_x``/``V_y``)
+is not a Lyapunov function of this sampled, delayed, filtered, reference-fed law and judges nothing here.
 """
 
 from __future__ import annotations
@@ -31,14 +35,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodesign.controllers.certificate import (certify_axis, finite_or_none, linear_transient, loop_norms,
-                                                 residual_impulses)
+from piezodesign.controllers.certificate import (certify_axis, finite_or_none, linear_transient, loop_lyapunov,
+                                                 loop_norms, residual_impulses)
 from piezodesign.controllers.stability import lyapunov_check
 from piezodesign.errors import SimulationError
 from piezodesign.stage.simulate import Reference, simulate
 
 __all__ = ["Scenario", "SCENARIOS", "HOLD_FRACTION", "DISTURBANCE_FRACTION", "STEP_TIME_S", "scenario_band",
-           "run_scenario", "band_allowance", "judge_band", "lyapunov_boundary"]
+           "run_scenario", "band_allowance", "judge_band", "axis_lyapunov_check"]
 
 #: The held reference, as a fraction of the travel (both axes).
 HOLD_FRACTION = 0.1
@@ -129,23 +133,34 @@ def scenario_band(study, axis):
                         error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg)
 
 
-def lyapunov_boundary(gains, certificate):
-    """The boundary outside which the Lyapunov check judges: the narrower of the boundary layer and
-    the certificate's band (None, the layer's default, when neither exists).
+def axis_lyapunov_check(study, result, axis, certificate, settle_s=None):
+    """The sampled loop's Lyapunov check of one axis on one run of the study's SMC+RBF law.
 
     Parameters
     ----------
-    gains : SMCGains
+    study : StudyDesign
+    result : SimulationResult
+        The run.
+    axis : int
+        0 (X) or 1 (Y).
     certificate : AxisCertificate
-        Of the run's reference (its ``s_bound_um_per_s``, None without a bound).
+        Of the run's reference: its residual change per period and noise peak set the level.
+    settle_s : float, optional
+        Samples before this are not judged (default one natural period).
 
     Returns
     -------
-    float or None
+    LyapunovCheck
     """
-    phi = gains.boundary_layer_um_per_s
-    cands = [b for b in (phi if phi > 0 else None, certificate.s_bound_um_per_s) if b is not None]
-    return min(cands) if cands else None
+    a = study.axes[axis]
+    g = a.smc.gains
+    w = 2 * np.pi * a.dynamics.natural_freq_Hz
+    zeta = a.dynamics.damping_ratio
+    lyap = loop_lyapunov(g, w_rad_s=w, zeta=zeta, dt_s=study.stage.control_period_s,
+                         delay_samples=study.stage.delay_samples, gain=a.smc.gain)
+    p = certificate.parts
+    return lyapunov_check(result, axis, gains=g, lyap=lyap, w_rad_s=w, zeta=zeta, gain=a.smc.gain,
+                          dw_um=p["dw_per_period_um"], noise_peak_um=p["noise_peak_um"], settle_s=settle_s)
 
 
 def _smooth(y, n):
@@ -262,8 +277,8 @@ def run_scenario(study, controller, scenario, seed=0):
                           "n_outside_band": 0, "diverged": str(err),
                           "band": {"n_judged": 0, "s_over_allowed": None, "e_over_allowed": None, "worst_s_sample": None,
                                    "ok": False, "reason": "the run diverged", "judged_from_s": None, "worst_s_at_s": None},
-                          "lyapunov": {"n_judged": 0, "n_increasing": None, "boundary_um_per_s": None,
-                                       "max_increase": None, "ok": False},
+                          "lyapunov": {"n_judged": 0, "n_increasing": None, "level": None,
+                                       "max_ratio": None, "ok": False},
                           "ok": False, "failed": [f"{'xy'[i]}: {scenario.name}: the run diverged: {err}"]}
                 for i in range(2)}
     out = {}
@@ -296,16 +311,17 @@ def run_scenario(study, controller, scenario, seed=0):
             allowed_s, allowed_e = allowed_s[j0:], allowed_e[j0:]
         band = judge_band(S[j0:], e[j0:], allowed_s, allowed_e)
         layer = a.smc.gains.boundary_layer_um_per_s
-        lyap = lyapunov_check(res, i, boundary_um_per_s=lyapunov_boundary(a.smc.gains, ce), gains=a.smc.gains,
-                              w_rad_s=w, settle_s=settle)
+        lyap = axis_lyapunov_check(study, res, i, ce, settle_s=settle)
         failed = []
         if band["ok"] is False:
             failed.append(f"{name}: {scenario.name}: |S| or |e| beyond what the certified loop allows"
                           f" (|S| at {band['s_over_allowed']:.3g}, |e| at {band['e_over_allowed']:.3g} of it)"
                           if band["s_over_allowed"] is not None else f"{name}: {scenario.name}: no band")
         if lyap.ok is False:
-            failed.append(f"{name}: {scenario.name}: Lyapunov function (26) increases on {lyap.n_increasing} of"
-                          f" {lyap.n_outside} samples outside |S| <= {lyap.boundary_um_per_s:.4g} um/s")
+            failed.append(f"{name}: {scenario.name}: " + (lyap.reason or
+                          f"the sampled loop's Lyapunov function rises over {lyap.horizon} periods on"
+                          f" {lyap.n_increasing} of {lyap.n_judged} samples outside its level set"
+                          f" (V_k+N / V_k up to {lyap.max_ratio:.3g})"))
         outside = np.abs(S) > ce.s_bound_um_per_s if ce.s_bound_um_per_s is not None else np.ones(S.size, bool)
         out[name] = {
             "scenario": scenario.name, "description": scenario.description,
@@ -317,6 +333,6 @@ def run_scenario(study, controller, scenario, seed=0):
             "n_outside_band": int(outside.sum()),
             "band": {**band, "judged_from_s": settle,
                      "worst_s_at_s": None if band["worst_s_sample"] is None else settle + band["worst_s_sample"] * dt},
-            "lyapunov": {**lyap.to_dict(), "n_judged": lyap.n_outside}, "diverged": None,
+            "lyapunov": lyap.to_dict(), "diverged": None,
             "ok": combine_ok([band["ok"], lyap.ok]), "failed": failed}
     return out

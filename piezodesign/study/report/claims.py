@@ -596,8 +596,8 @@ def pi_bursts(judge):
 
 
 def stability(judge):
-    """Section 3.3: every stability condition of the designed gains holds, and the Lyapunov function does
-    not increase outside the boundary layer (``metrics["stability"]["ok"]``); "not judged" (None)
+    """Section 3.3: every stability condition of the designed gains holds, and the Lyapunov function of the
+    sampled loop in use falls outside its ultimate level set (``metrics["stability"]["ok"]``); "not judged" (None)
     when a check had nothing to judge, with the number of samples each judged.
 
     Parameters
@@ -621,21 +621,22 @@ def stability(judge):
         lyap = checked["lyapunov_judged"]
         key = "n_judged"
         runs = " (" + ", ".join(next(iter(lyap.values()))["runs"]) + ")" if lyap else ""
-        where, prefix = "outside the narrower of the layer and the quasi-sliding band", ("stability", "lyapunov_judged")
+        where, prefix = "outside its ultimate level set", ("stability", "lyapunov_judged")
     else:
         lyap = checked["lyapunov"]
-        key, runs, where, prefix = "n_outside", f" on {checked['task']}", "outside the layer", ("stability", "lyapunov")
+        key, runs, where, prefix = "n_judged", f" on {checked['task']}", "outside its ultimate level set", ("stability",
+                                                                                                         "lyapunov")
     judged = {a: v[key] for a, v in lyap.items()}
-    text += (f"; the Lyapunov check{runs} judged "
+    text += (f"; the Lyapunov check of the sampled loop{runs} judged "
              + ", ".join(f"{num(*prefix, a, key, fmt='d')} samples on {a.upper()}" for a in lyap))
     if all(v["ok"] is None for v in lyap.values()):
-        text += ": not judged, |S| never left the boundary layer."
+        text += ": not judged, V never left its ultimate level set."
     else:
         increases = [a for a, v in lyap.items() if v["ok"] is False]
-        text += (": V does not increase " + where + "." if not increases else
-                 ": V increases " + where + " on " + ", ".join(
+        text += (": V falls " + where + "." if not increases else
+                 ": V rises " + where + " on " + ", ".join(
                      f"{num(*prefix, a, 'n_increasing', fmt='d')} of them on {a.upper()}" for a in increases)
-                 + " (Eq. 26 is not a Lyapunov function of the law in use).")
+                 + " (the loop does not behave as the certified one).")
         if any(n == 0 for n in judged.values()):
             text += " Unjudged: " + ", ".join(a.upper() for a, n in judged.items() if n == 0) + "."
     bands = [(sc, a, e["band"]) for sc, per in checked.get("scenarios", {}).items() for a, e in per.items()]

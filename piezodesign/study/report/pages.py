@@ -403,26 +403,25 @@ def _stability_page(ctx, page):
 def _stability_runs_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     stability = metrics["stability"]
-    page.heading("Lyapunov function (26) on every run (experiments.validate_study): samples judged outside the boundary")
+    page.heading("Lyapunov function of the sampled loop on every run (experiments.validate_study): samples judged"
+                 " outside its ultimate level set, V_k+N < V_k required")
     rows, bad = [], []
+
+    def lrow(run, a, k, ly):
+        def opt(key, fmt):
+            return "-" if ly.get(key) is None else num(*k, key, fmt=fmt)
+        return [run, a.upper(), opt("level", ".4g"), opt("n_judged", "d"), opt("n_increasing", "d"),
+                opt("max_ratio", ".3g"), opt("error_bound_um", ".3g"),
+                "not judged" if ly["ok"] is None else ("yes" if ly["ok"] else "NO")]
     for a, c in stability["lyapunov"].items():
-        rows.append([f"task {stability['task']}", a.upper(), num("stability", "lyapunov", a, "boundary_um_per_s", fmt=".4g"),
-                     num("stability", "lyapunov", a, "n_outside", fmt="d"),
-                     num("stability", "lyapunov", a, "n_increasing", fmt="d"),
-                     num("stability", "lyapunov", a, "max_increase", fmt=".3g"),
-                     "not judged" if c["ok"] is None else ("yes" if c["ok"] else "NO")])
+        rows.append(lrow(f"task {stability['task']}", a, ("stability", "lyapunov", a), c))
         bad.append(c["ok"] is not True)
     for sc, per in stability.get("scenarios", {}).items():
         for a, e in per.items():
-            k = ("stability", "scenarios", sc, a, "lyapunov")
-            ly = e["lyapunov"]
-            rows.append([sc, a.upper(), "-" if ly.get("boundary_um_per_s") is None else num(*k, "boundary_um_per_s", fmt=".4g"),
-                         num(*k, "n_judged", fmt="d"), "-" if ly.get("n_increasing") is None else num(*k, "n_increasing", fmt="d"),
-                         "-" if ly.get("max_increase") is None else num(*k, "max_increase", fmt=".3g"),
-                         "not judged" if ly["ok"] is None else ("yes" if ly["ok"] else "NO")])
-            bad.append(ly["ok"] is not True)
-    page.table(["run", "axis", "boundary |S| (um/s)", "samples judged", "of them V increasing", "largest increase",
-                "ok"], rows, highlight=bad)
+            rows.append(lrow(sc, a, ("stability", "scenarios", sc, a, "lyapunov"), e["lyapunov"]))
+            bad.append(e["lyapunov"]["ok"] is not True)
+    page.table(["run", "axis", "level set V", "samples judged", "of them V_k+N > V_k", "largest V_k+N / V_k",
+                "|e| on the set (um)", "ok"], rows, highlight=bad)
     if stability.get("scenarios"):
         page.heading("Scenarios that leave the band: |S| and |e| against what the certified loop allows")
         rows, bad = [], []
