@@ -38,13 +38,24 @@ Conditions (each a :class:`~piezodesign.controllers.stability.Check`):
 
 * the sampled loop's poles inside the unit circle, and its gain and phase margins at
   least the design's specification (recomputed for whatever gains are certified);
-* ``eta2 > |P| + delta_eps``: outside the layer ``S`` is driven back into it;
+* ``eta2 > |P| + delta_eps``: the paper's reaching condition, outside the layer ``S`` is driven back
+  into it.  The bounds do not rest on it: the band lies inside the layer, where the networks'
+  integral action (not ``eta2``) rejects ``P``, and a perturbation of ``|P| + delta_eps`` cannot take
+  ``S`` out of any layer the sampled loop tolerates (docs/method.md, 7.4); it is kept as the paper
+  states it;
 * the band of ``F S`` below ``phi``: the law stays in its linear layer, so the linear analysis applies;
 * the bias weights' projection bound leaves room for the input the reference needs;
 * ``error_bound`` within the error specification (default 1 % of the travel).
 
 :func:`layer_from_error_spec` chooses ``phi`` from an error specification where the
 sampled loop allows it, and says why not where it does not.
+
+:func:`loop_lyapunov` gives the same sampled loop's quadratic Lyapunov function
+``V = x' P x`` (:class:`LoopLyapunov`): ``sqrt(V_{k+1}) <= r sqrt(V_k) + beta`` with ``beta``
+from the residual's change per period and the noise, so ``V`` falls outside the ultimate level
+set ``(beta / (1 - r))^2``, on which ``|e| <= sqrt(c (P^-1)_ee)`` (a looser bound than the l1 one).
+:func:`~piezodesign.controllers.stability.lyapunov_check` judges it along a run, the state read
+from the run's signals.
 """
 
 from __future__ import annotations
@@ -414,7 +425,10 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
         Check(f"{axis}: phase margin (deg)", norms.phase_margin_deg, pm_min_deg, norms.phase_margin_deg >= pm_min_deg,
               "the design's specification"),
         Check(f"{axis}: reaching: eta2 > |P| + delta_eps (um)", gains.eta2_um, p_um + delta_eps_um,
-              gains.eta2_um > p_um + delta_eps_um, f"|P| = {p_um:.4g}, delta_eps = {delta_eps_um:.4g}"),
+              gains.eta2_um > p_um + delta_eps_um,
+              f"|P| = {p_um:.4g}, delta_eps = {delta_eps_um:.4g}; the paper's reaching condition (Eq. 29): outside"
+              " the layer the switching term overpowers P.  The bounds here do not rest on it: inside the layer"
+              " (band < phi) the networks' integral action rejects P, whatever eta2"),
     ]
     if phi > 0:
         checks.append(Check(f"{axis}: band inside the layer: s_bound < phi (um/s)", sf_bound, phi, sf_bound < phi,
@@ -597,25 +611,24 @@ def residual_impulses(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n)
 class LoopLyapunov:
     """A quadratic Lyapunov function ``V(x) = x' P x`` of the certified sampled loop of one axis.
 
-    The state ``x`` (see :data:`state_names`) is the loop as it runs, each part scaled to um
-    (a velocity divided by ``w``, a sliding variable by ``lambda``): the plant's error and
-    error rate, the commands held back by the delay, the velocity filter's last input and
-    output, the resonance filter's last two inputs and outputs (``S`` and ``F S``), and the
-    networks' output less what the plant needs (their integral action, gain ``K_I``).  The
-    commands and the networks' output are counted from ``W``, the input the plant needs
-    (the reference's and ``P``), so a constant ``W`` is the origin and only its change
-    ``dW`` per period drives the loop, with the sensor noise ``n``:
+    The state ``x`` (:attr:`state_names`) is the loop as it runs, each part scaled to um (a
+    velocity divided by ``w``, a sliding variable by ``lambda``): the plant's error and error
+    rate, the commands held back by the delay, the velocity filter's state, the resonance
+    filter's two states, and the networks' output less what the plant needs (their integral
+    action, gain ``K_I``).  The commands and the networks' output are counted from ``W``, the
+    input the plant needs (the reference's and ``P``), so a constant ``W`` is the origin and
+    only its change ``dW`` per period drives the loop, with the sensor noise ``n``::
 
         x_{k+1} = A x_k + b_w dW_k + b_n n_k
 
-    ``P`` solves the discrete Lyapunov equation of ``A / r0`` (``r0`` between the spectral
-    radius and 1), so ``||A||_P = r <= r0 < 1`` and
+    ``P`` is modal (:func:`loop_lyapunov`), so ``||A||_P = r`` is the spectral radius and::
 
         sqrt(V_{k+1}) <= r sqrt(V_k) + beta,   beta = ||b_w||_P max|dW| + ||b_n||_P n_max
 
-    (squared: ``V_{k+1} <= rho V_k + gamma max|dW|^2``, ``rho = r (1 + epsilon)``...): outside the
-    level set ``V > c = (beta / (1 - r))^2`` V decreases, and the loop ends inside it, where
-    ``|e| <= sqrt(c (P^-1)_ee)``.
+    (squared, by Young's inequality: ``V_{k+1} <= rho V_k + gamma max|dW|^2`` with any
+    ``rho`` in ``(r^2, 1)``): outside the level set ``V > c = (beta / (1 - r))^2`` V
+    decreases, over ``N`` periods too (``sqrt(V_{k+N}) <= r^N sqrt(V_k) + beta (1 - r^N) /
+    (1 - r)``), and the loop ends inside it, where ``|e| <= sqrt(c (P^-1)_ee)``.
 
     Parameters
     ----------
