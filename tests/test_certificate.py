@@ -230,7 +230,7 @@ def _with_gains_fast(study, **kw):
 
 
 @pytest.mark.slow
-def test_a_loop_without_margin_fails_the_lyapunov_check_and_the_reaching_run_overshoots(study, validation):
+def test_a_loop_without_margin_fails_the_lyapunov_check_and_the_reaching_run_does_not_settle(study):
     from piezodesign.study.experiments import controllers_of
     from piezodesign.study.scenarios import SCENARIOS, scenario_band, run_scenario
     from piezodesign.testing import assert_lyapunov_decreasing
@@ -244,21 +244,31 @@ def test_a_loop_without_margin_fails_the_lyapunov_check_and_the_reaching_run_ove
         assert ly["reason"] is None and ly["ok"] is False
         assert ly["n_increasing"] > 100 and ly["max_ratio"] > 1.0
         assert any("Lyapunov function rises" in f for f in e["failed"])
-        # the consequence: the stage swings past the held reference (the designed law does not overshoot it)
-        designed = validation.scenarios["reaching"][n]
-        assert e["max_error_um"] > 1.5 * abs(e["offset_um"]) and designed["max_error_um"] <= 1.05 * abs(designed["offset_um"])
-    # the pytest helper fails on the same run
+    # the consequence: the stage does not settle on the held reference; it keeps swinging tens of um about it
+    # (the designed law settles within nm there)
     from piezodesign.stage.simulate import simulate
     from piezodesign.study.scenarios import _hold_reference, HOLD_FRACTION
-    res = simulate(hot.stage, controllers_of(hot, ["SMC+RBF"])["SMC+RBF"],
-                   _hold_reference([HOLD_FRACTION * hot.stage.travel_um] * 2), reach.duration_s,
-                   seed=study.spec.seed, start="rest")
+
+    def reach_run(s):
+        return simulate(s.stage, controllers_of(s, ["SMC+RBF"])["SMC+RBF"],
+                        _hold_reference([HOLD_FRACTION * s.stage.travel_um] * 2), reach.duration_s,
+                        seed=study.spec.seed, start="rest")
+    res, ref = reach_run(hot), reach_run(study)
+    late = res.t_s > 0.2
+    for i in range(2):
+        assert np.max(np.abs(res.error_um[late, i])) > 10.0 > 0.01 > np.max(np.abs(ref.error_um[late, i]))
+    # the pytest helper fails on the same run, and passes on the designed one
     a = hot.axes[0]
     p = scenario_band(hot, 0).parts
     with pytest.raises(AssertionError, match="V rose over 50 periods on"):
         assert_lyapunov_decreasing(res, 0, gains=a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz,
                                    zeta=a.dynamics.damping_ratio, delay_samples=hot.stage.delay_samples,
                                    dw_um=p["dw_per_period_um"], noise_peak_um=p["noise_peak_um"], gain=a.smc.gain)
+    a, p = study.axes[0], scenario_band(study, 0).parts
+    ok = assert_lyapunov_decreasing(ref, 0, gains=a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz,
+                                    zeta=a.dynamics.damping_ratio, delay_samples=study.stage.delay_samples,
+                                    dw_um=p["dw_per_period_um"], noise_peak_um=p["noise_peak_um"], gain=a.smc.gain)
+    assert ok.ok is True and ok.n_judged > 100
 
 
 @pytest.mark.slow

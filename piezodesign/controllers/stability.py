@@ -599,7 +599,8 @@ def lyapunov_check(result, axis, *, gains, lyap, w_rad_s, zeta, gain=1.0, dw_um,
     N = max(int(round(horizon_s / dt)), 1)
     if lyap is None:
         return LyapunovCheck(None, float(settle_s), 0, 0, None, None, False, horizon=N,
-                             reason="no Lyapunov function: the certified sampled loop is unstable")
+                             reason="no Lyapunov function: the certified sampled loop is unstable (max |z| >= 1)"
+                                    " or not diagonalisable")
     k, x, _ = loop_state_from_run(result, axis, gains, lyap, w_rad_s=w_rad_s, zeta=zeta, gain=gain)
     V = lyap.values(x)
     beta = float(lyap.beta(dw_um, noise_peak_um))
