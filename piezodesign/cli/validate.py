@@ -199,9 +199,11 @@ def _validate_table(config, v):
             lvl = c.get("level")
             return ("V stayed inside its level set on every sample: nothing to judge" if lvl is None
                     else f"V stayed inside its level set {lvl:.4g} on every sample: nothing to judge")
-        return (f"{c['n_increasing']} of {c['n_judged']} samples outside V <= {c['level']:.4g} rise over"
-                f" {c['horizon_samples']} periods (V_k+N / V_k up to {c['max_ratio']:.3g}; over one period V rose"
-                f" on {c['n_step_increasing']}); on the level set |e| <= {c['error_bound_um']:.3g} um")
+        def g(key, fmt):
+            return "?" if c.get(key) is None else format(c[key], fmt)
+        return (f"{c['n_increasing']} of {c['n_judged']} samples outside V <= {g('level', '.4g')} rise over"
+                f" {g('horizon_samples', 'd')} periods (V_k+N / V_k up to {g('max_ratio', '.3g')}; over one period"
+                f" V rose on {g('n_step_increasing', 'd')}); on the level set |e| <= {g('error_bound_um', '.3g')} um")
     for name, c in v.lyapunov:
         verdict = "not judged" if c.ok is None else ("ok" if c.ok else "FAILS")
         rows.append(f"  {name} on task {v.task}: {verdict}: {_ly(c.to_dict())}")
