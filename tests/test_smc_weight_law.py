@@ -170,9 +170,15 @@ def test_packing_refuses_what_the_scaled_form_cannot_hold():
     linear = PrandtlIshlinskii([0.0], [1.0])
     g = _gains()
     W = np.zeros((2, 4, L + 1))
-    W[1, 2, 7] = 0.7       # W* outside the box |W| <= 0.6
-    with pytest.raises(ConfigError, match=r"reference_weights\[2, 7\] = 0.7 is outside the weight box"):
-        SlidingModeController((linear, linear), (g, g), DT, reference_weights=W).setup((50.0, 50.0))
+    W[1, 2, 7] = 0.7       # W* (and the start) outside the box |W| <= 0.6: clipped into it, as the weights are
+    c = SlidingModeController((linear, linear), (g, g), DT, initial_weights=W, reference_weights=W)
+    edge = W.copy()
+    edge[1, 2, 7] = 0.6
+    e = SlidingModeController((linear, linear), (g, g), DT, initial_weights=edge, reference_weights=edge)
+    (p, s), (pe, se) = c.setup((50.0, 50.0)), e.setup((50.0, 50.0))
+    np.testing.assert_array_equal(p, pe)
+    np.testing.assert_array_equal(s, se)
+    assert c.weights(s, 1)[2, 7] == 0.6
     fast = g.with_options(sigma_mod_per_s=1.0 / (DT * 40.0))     # dt K sigma = 1 for K = 40
     with pytest.raises(ConfigError, match=r"leakage per period dt_s K\[2\]"):
         SlidingModeController((linear, linear), (fast, fast), DT).setup((50.0, 50.0))

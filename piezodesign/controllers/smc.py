@@ -213,9 +213,10 @@ class SMCGains:
         Raises
         ------
         ConfigError
-            With a resonance filter and no ``dt_s``; when ``W*`` leaves the box
-            ``|W| <= w_max_um`` or the leakage per period ``dt_s K sigma_mod_per_s`` is not
-            below 1 (the kernel's scaled weights rely on both: :mod:`piezodesign.kernels.smc`).
+            With a resonance filter and no ``dt_s``; when the leakage per period
+            ``dt_s K sigma_mod_per_s`` is not below 1 (the kernel's scaled weights rely on it:
+            :mod:`piezodesign.kernels.smc`).  A ``W*`` outside the box ``|W| <= w_max_um`` is
+            clipped into it, as the weights themselves are.
         """
         if self.resonance_filter is not None and dt_s is None:
             raise ConfigError("SMCGains.pack needs dt_s for the resonance filter")
@@ -225,11 +226,9 @@ class SMCGains:
         reference_weights = np.asarray(reference_weights, float)
         if reference_weights.shape != (4, L + 1) or not np.all(np.isfinite(reference_weights)):
             raise ConfigError(f"reference_weights must be finite with shape (4, {L + 1}), got {reference_weights.shape}")
-        outside = np.argwhere(np.abs(reference_weights) > self.w_max_um)
-        if outside.size:
-            k, j = outside[0]
-            raise ConfigError(f"reference_weights[{k}, {j}] = {float(reference_weights[k, j])!r} is outside the weight box"
-                              f" |W| <= w_max_um = {self.w_max_um!r}")
+        # W* into the box: the weights never leave it, and the kernel's decay toward W* (a convex
+        # combination with W*) keeps them there; a W* outside would be clamped on every step anyway
+        reference_weights = np.clip(reference_weights, -self.w_max_um, self.w_max_um)
         if dt_s is not None:
             for k, K in enumerate(self.K):
                 if not dt_s * K * self.sigma_mod_per_s < 1.0:
@@ -316,7 +315,8 @@ class SlidingModeController(Controller):
             f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i], self.dt_s)
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         s = layout.state.pack(**{
-            f"axis_{a}": self._axis_state(layout, self.initial_weights[i]) for i, a in enumerate("xy")})
+            f"axis_{a}": self._axis_state(layout, np.clip(self.initial_weights[i], -g.w_max_um, g.w_max_um))
+            for i, (a, g) in enumerate(zip("xy", self.gains))})
         return p, s
 
     @staticmethod
