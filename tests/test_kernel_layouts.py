@@ -87,17 +87,17 @@ def test_pack_then_unpack_by_name_gives_the_inputs(which):
 def test_a_layout_refuses_missing_unknown_and_misshapen_fields():
     layout = lay.pid_layouts((6, 8)).axis
     good = dict(kp=1.0, kiT=2.0, a=3.0, b=4.0, c1=0.0, c2=0.0, filter=[1.0, 0.0, 0.0, 0.0, 0.0],
-                coupling_filter=[1.0, 0.0, 0.0, 0.0, 0.0])
+                coupling_filter=[1.0, 0.0, 0.0, 0.0, 0.0], damping=[0.0] * 5)
     with pytest.raises(ModelError, match="missing field 'b'"):
         layout.pack(**{k: v for k, v in good.items() if k != "b"})
     with pytest.raises(ModelError, match="unknown field 'kd'"):
         layout.pack(**good, kd=1.0)
     with pytest.raises(ModelError, match="'filter' needs 5 values, got 4"):
         layout.pack(**{**good, "filter": [1.0, 0.0, 0.0, 0.0]})
-    with pytest.raises(ModelError, match="'axis_x' needs 16 values, got 3"):
+    with pytest.raises(ModelError, match="'axis_x' needs 21 values, got 3"):
         lay.pid_layouts((6, 8)).params.pack(v_min_V=0, v_max_V=1, anti_windup=1, dv_max_V=1, travel_um=1,
-                                            axis_x=[1, 2, 3], axis_y=list(range(16)))
-    with pytest.raises(ModelError, match="expected 16 values"):
+                                            axis_x=[1, 2, 3], axis_y=list(range(21)))
+    with pytest.raises(ModelError, match="expected 21 values"):
         layout.unpack(np.zeros(5))
     with pytest.raises(ModelError, match="starts at 2, expected 1"):
         lay.Layout("broken", [("a", 0, None), ("b", 2, None)])

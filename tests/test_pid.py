@@ -115,6 +115,36 @@ def test_pid_discretisation_matches_python_control(stage_ideal):
     assert np.max(np.abs(r.x_um[:, 0] - y_off)) > 1e-3
 
 
+def test_tracking_tf_is_the_loop_the_kernel_runs_with_a_filter_and_a_damping_loop(stage_ideal):
+    """``tracking_tf`` of a PI with a low-pass on its error and a damping loop on the position is
+    the kernel's response: the reference reaches the command directly and through ``C F``, the
+    damping loop acts on the position only (the filter on the feedforward path too, as
+    ``tracking_tf`` once had it, is off by far more than the tolerance)."""
+    from piezodesign.controllers.resonance import DampingLoop, ResonanceFilter
+    dt = stage_ideal.control_period_s
+    F = ResonanceFilter("lowpass", 150.0)
+    K = DampingLoop("velocity", 2e-5, 4000.0)
+    res = tuning.tune_pi(axis_model(stage_ideal, 0), dt_s=dt, delay_samples=1, resonance_filter=F, damping=K)
+    assert res.gains.resonance_filter == F and res.gains.damping == K and res.stable
+    gains = (res.gains, dataclasses.replace(res.gains, name="PI_y"))
+    ctrl = PID.for_stage(stage_ideal, _models(stage_ideal), gains)
+    r = simulate(stage_ideal, ctrl, step_reference((10.0, 5.0), t_step_s=0.002), 0.06)
+    t = np.arange(r.ref_um.shape[0]) * dt
+    y = control.forced_response(res.tracking_tf(), T=t, U=r.ref_um[:, 0, 0]).outputs
+    np.testing.assert_allclose(r.x_um[:, 0], y, rtol=0, atol=1e-8)
+    # the filter on the feedforward path as well, P F (1 + C) / (1 + (C F + K) P), over the same denominator
+    a, b, kn, kd, pn, pd, den = res._char()
+    fn, _ = F.discrete(dt)
+    cn, cd = (np.ravel(x) for x in (res.controller.num[0][0], res.controller.den[0][0]))
+    wrong = control.tf(np.convolve(np.convolve(np.convolve(pn, fn), tuning._padd(cd, cn)), kd), den, dt)
+    y_wrong = control.forced_response(wrong, T=t, U=r.ref_um[:, 0, 0]).outputs
+    assert np.max(np.abs(r.x_um[:, 0] - y_wrong)) > 0.1
+    # and without the damping loop in the prediction the kernel's response is not matched either
+    no_k = dataclasses.replace(res, gains=dataclasses.replace(res.gains, damping=None))
+    y_no_k = control.forced_response(no_k.tracking_tf(), T=t, U=r.ref_um[:, 0, 0]).outputs
+    assert np.max(np.abs(r.x_um[:, 0] - y_no_k)) > 1e-4
+
+
 # ---------------------------------------------------------------- disturbance rejection
 def test_integral_removes_a_constant_disturbance_pd_leaves_a_residual(stage_ideal, comparators):
     """A model offset error delta acts as a constant input disturbance ``-delta``.

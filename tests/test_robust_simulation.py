@@ -38,7 +38,7 @@ import pytest
 from piezodesign.stage.plant import p615_like
 from piezodesign.stage.simulate import circle, simulate
 from piezodesign.stage.uncertainty import Perturbation, UncertaintySet
-from piezodesign.study.experiments import TASKS, controllers_of, design_study
+from piezodesign.study.experiments import TASKS, controllers_of, design_study, run_task
 
 LABELS = ("SMC+RBF", "PD", "PI")
 RATIO = 2.0
@@ -135,3 +135,32 @@ def test_every_controller_holds_on_every_corner_short_run(designed):
                                     f" {ratio:.2f}x its nominal {ref} um")
     print("worst corner RMS ratio, 3 s:", worst,
           "; PD against the nominal stage itself:", {g: float(np.max(r / nominal["PD"])) for g, r in same_gain.items()})
+
+
+@pytest.mark.slow
+def test_the_pi_holds_on_every_corner_on_every_paper_task_full_length(designed):
+    """The PI on each paper task at full length, at all 32 corners: within 2x its nominal RMS.
+
+    The sine task drives Y open loop by a voltage: at the slowest, least damped corners
+    (257 Hz, zeta 0.01) Y rings and the ringing reaches X through the coupling; the PI's
+    compensation reads Y as measured, and cancels it (read through the PD's low-pass it
+    missed the ringing: 2.41x at corner 15).
+    """
+    stage, study = designed
+    worst = {}
+    for task in TASKS:
+        ref = study.reference(task)
+        nominal = None
+        for corner in UncertaintySet().corners():
+            ctrl = controllers_of(study, ["PI"])["PI"]
+            _, m = run_task(corner.apply(stage), ctrl, task, reference=ref)
+            rms = np.array([v["rms_um"] for v in m.values()])
+            if nominal is None:
+                nominal = rms
+                continue
+            ratio = float(np.max(rms / nominal))
+            worst[task] = max(worst.get(task, 0.0), ratio)
+            assert np.max(rms) < BOUNDED * 60.0, f"PI diverges on {corner.label}, {task}: RMS {rms} um"
+            assert ratio <= RATIO, (f"PI on {corner.label} ({corner.to_dict()}), {task}: RMS {rms} um,"
+                                    f" {ratio:.2f}x its nominal {nominal} um")
+    print("PI, worst corner RMS ratio per task:", worst)

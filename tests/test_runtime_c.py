@@ -44,9 +44,25 @@ def _inputs(rt):
     return np.ascontiguousarray(y), np.ascontiguousarray(ref)
 
 
-@pytest.mark.parametrize("name", ["smc_rbf", "pi", "pd"])
-def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, name):
-    art = design_artefacts / f"{name}.json"
+def _pi_with_damping(design_artefacts, folder):
+    """The designed PI with a damping loop on each axis (its artefact, written and read back)."""
+    import dataclasses
+    from piezodesign.controllers.resonance import DampingLoop
+    from piezodesign.io.artefacts import load_controller, save_controller
+    c = load_controller(design_artefacts / "pi.json")
+    c.gains = tuple(dataclasses.replace(g, damping=DampingLoop("velocity", 2e-5, 4000.0)) for g in c.gains)
+    path = folder / "pi_damped.json"
+    save_controller(c, path)
+    assert load_controller(path).gains[0].damping == DampingLoop("velocity", 2e-5, 4000.0)
+    return path
+
+
+@pytest.mark.parametrize("name", ["smc_rbf", "pi", "pd", "pi_damped"])
+def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, tmp_path_factory, name):
+    if name == "pi_damped":
+        art = _pi_with_damping(design_artefacts, tmp_path_factory.mktemp("damped"))
+    else:
+        art = design_artefacts / f"{name}.json"
     assert main(["export", str(art), "--c", "-o", str(tmp_path)]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["README.md", "pz_step.c", "pz_step.h"]
     src = (tmp_path / "pz_step.c").read_text()
@@ -56,6 +72,7 @@ def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, name):
     # the designed default: the resonance filter on for SMC+RBF (on S) and PI (on the error)
     filtered = [g.resonance_filter is not None for g in rt.controller.gains]
     assert filtered == [name != "pd"] * 2
+    assert [getattr(g, "damping", None) is not None for g in rt.controller.gains] == [name == "pi_damped"] * 2
     y, ref = _inputs(rt)
     rt.start(y[0])
     s = rt.state

@@ -7,9 +7,11 @@ Per axis the controller computes the compensated command (um) and turns it into 
 voltage through the inverse hysteresis model::
 
     e_k = x_d,k - y_k                                   (um)
-    u_k = x_d,k - C_i(y_j,k) + kp e_k + I_k + D_k       (feedforward plus C(z) e)
+    u_k = x_d,k - C_i(y_j,k) + kp e_k + I_k + D_k - K(z) y_k
     v_k = clip(H^{-1}(u_k), v_min_V, v_max_V)           (V)
 
+(feedforward, plus ``C(z)`` on the error, less an optional damping loop ``K(z)`` on the
+measured position: :class:`~piezodesign.controllers.resonance.DampingLoop`, none by default),
 so that, with an exact inverse and coupling model, the plant seen by the feedback is
 Eq. (10), ``G(s) = w^2 / (s^2 + 2 zeta w s + w^2)`` from ``u`` to the position.  The
 feedforward is the one SMC+RBF's model-based ``G`` carries: the inverse hysteresis and
@@ -61,7 +63,7 @@ from piezodesign.checks import number
 from piezodesign.controllers.base import Controller
 from piezodesign.errors import ConfigError
 from piezodesign.kernels.layout import pid_layouts
-from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients
+from piezodesign.controllers.resonance import DampingLoop, ResonanceFilter, damping_coefficients, filter_coefficients
 from piezodesign.kernels.pid import pid_step
 
 __all__ = ["PIDGains", "PID", "discrete_coefficients"]
@@ -87,6 +89,9 @@ class PIDGains:
     resonance_filter : ResonanceFilter, dict or None
         A filter on the error ahead of the controller
         (:class:`~piezodesign.controllers.resonance.ResonanceFilter`); None for none.
+    damping : DampingLoop, dict or None
+        A damping loop on the measured position, subtracted from the command
+        (:class:`~piezodesign.controllers.resonance.DampingLoop`); None for none.
 
     Raises
     ------
@@ -100,6 +105,7 @@ class PIDGains:
     tf_s: float = 0.0
     name: str = "pid"
     resonance_filter: object = None
+    damping: object = None
 
     def __post_init__(self):
         owner = f"PIDGains({self.name!r})"
@@ -112,6 +118,7 @@ class PIDGains:
             raise ConfigError(f"PIDGains.name must be a string, got {self.name!r}")
         object.__setattr__(self, "resonance_filter",
                            ResonanceFilter.coerce(self.resonance_filter, f"{owner}.resonance_filter"))
+        object.__setattr__(self, "damping", DampingLoop.coerce(self.damping, f"{owner}.damping"))
 
     @property
     def kind(self):
@@ -134,7 +141,8 @@ class PIDGains:
         """
         f = self.resonance_filter
         return {"kp": self.kp, "ki": self.ki, "kd": self.kd, "tf_s": self.tf_s, "name": self.name,
-                "resonance_filter": None if f is None else f.to_dict()}
+                "resonance_filter": None if f is None else f.to_dict(),
+                "damping": None if self.damping is None else self.damping.to_dict()}
 
 
 def discrete_coefficients(gains, dt_s):
@@ -274,6 +282,7 @@ class PID(Controller):
             **{f"axis_{a}": layout.axis.pack(
                 filter=filter_coefficients(g.resonance_filter, self.dt_s), c1=c[0], c2=c[1],
                 coupling_filter=filter_coefficients(self.coupling_filter, self.dt_s),
+                damping=damping_coefficients(g.damping, self.dt_s),
                 **dict(zip(("kp", "kiT", "a", "b"), discrete_coefficients(g, self.dt_s))))
                 for a, g, c in zip("xy", self.gains, self._coefficients())})
         return p, np.zeros(layout.state.size)

@@ -32,10 +32,13 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
 __all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "design_resonance_filter", "coupling_filter",
-           "COUPLING_FILTER_FRACTION"]
+           "COUPLING_FILTER_FRACTION", "DampingLoop", "NO_DAMPING", "damping_coefficients", "damping_ratios",
+           "design_damping_loop"]
 
 #: The biquad coefficients ``(b0, b1, b2, a1, a2)`` of no filter.
 IDENTITY = (1.0, 0.0, 0.0, 0.0, 0.0)
+#: The biquad coefficients of no damping loop (its output is 0).
+NO_DAMPING = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -294,3 +297,289 @@ def coupling_filter(corners, fraction=COUPLING_FILTER_FRACTION):
     if not corners:
         raise ConfigError("coupling_filter needs at least one corner")
     return ResonanceFilter("lowpass", f * min(c.w_rad_s for c in corners) / (2 * np.pi))
+
+
+# ---------------------------------------------------------------- the damping loop
+@dataclass(frozen=True)
+class DampingLoop:
+    """A damping loop: a biquad ``K(z)`` on the measured position, subtracted from the command.
+
+    The controller's command becomes ``u - K(z) y`` (um): the loop ``K P`` adds damping to the
+    resonance whatever the reference, and the feedforward is untouched where ``K`` has no
+    gain.  Two shapes (Tustin, prewarped at ``freq_Hz``):
+
+    * ``"velocity"``: ``K(s) = gain w_h^2 s / (s^2 + 2 zeta_h w_h s + w_h^2)``, velocity feedback
+      (``gain`` in s) rolled off at ``w_h``, far above the resonances; no static gain.  On
+      ``w^2/(s^2 + 2 zeta w s + w^2)`` it adds about ``gain w / 2`` to the damping ratio,
+      wherever in the set the resonance falls; the delay caps ``gain`` at the fastest corner.
+    * ``"ppf"``: positive position feedback ``K(s) = -gain w_f^2 / (s^2 + 2 zeta_f w_f s + w_f^2)``
+      (``gain`` dimensionless) tuned to one resonance; static gain ``-gain``.
+
+    Parameters
+    ----------
+    kind : {"velocity", "ppf"}
+        The shape.
+    gain : float
+        ``kv`` (s) of the velocity feedback or the PPF gain, positive.
+    freq_Hz : float
+        Roll-off (velocity) or tuning (PPF) frequency (Hz).
+    damping_ratio : float, optional
+        Damping of the filter's poles (default 0.7).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown kind or a figure out of its range.
+    """
+
+    kind: str
+    gain: float
+    freq_Hz: float
+    damping_ratio: float = 0.7
+
+    def __post_init__(self):
+        if self.kind not in ("velocity", "ppf"):
+            raise ConfigError(f"DampingLoop.kind must be 'velocity' or 'ppf', got {self.kind!r}")
+        for f in ("gain", "freq_Hz", "damping_ratio"):
+            object.__setattr__(self, f, number(f"DampingLoop.{f}", getattr(self, f), positive=True))
+
+    def continuous(self):
+        """``K(s)``'s numerator and denominator (highest power first).
+
+        Returns
+        -------
+        (ndarray, ndarray)
+        """
+        w = 2 * np.pi * self.freq_Hz
+        den = np.array([1.0, 2 * self.damping_ratio * w, w * w])
+        num = np.array([0.0, self.gain * w * w, 0.0]) if self.kind == "velocity" else \
+            np.array([0.0, 0.0, -self.gain * w * w])
+        return num, den
+
+    def coefficients(self, dt_s):
+        """The biquad ``(b0, b1, b2, a1, a2)`` the kernel runs
+        (:func:`piezodesign.kernels.filters.damping_step`; Tustin, prewarped at ``freq_Hz``).
+
+        Parameters
+        ----------
+        dt_s : float
+            Control period (s).
+
+        Returns
+        -------
+        tuple of five float
+
+        Raises
+        ------
+        ConfigError
+            If ``freq_Hz`` is not below the Nyquist frequency.
+        """
+        return _tustin(self.continuous(), self.freq_Hz, dt_s, "DampingLoop")
+
+    def discrete(self, dt_s):
+        """``K(z)`` as numerator and denominator in ``z`` (highest power first).
+
+        Parameters
+        ----------
+        dt_s : float
+            Control period (s).
+
+        Returns
+        -------
+        (ndarray, ndarray)
+        """
+        b0, b1, b2, a1, a2 = self.coefficients(dt_s)
+        return np.array([b0, b1, b2]), np.array([1.0, a1, a2])
+
+    def describe(self):
+        """The loop in one phrase.
+
+        Returns
+        -------
+        str
+        """
+        if self.kind == "velocity":
+            return (f"velocity feedback {self.gain:.4g} s on the position, rolled off at {self.freq_Hz:.4g} Hz"
+                    f" (zeta {self.damping_ratio:g})")
+        return f"PPF gain {self.gain:.3g} at {self.freq_Hz:.4g} Hz (zeta {self.damping_ratio:g})"
+
+    def to_dict(self):
+        """The constructor's keyword arguments.
+
+        Returns
+        -------
+        dict
+        """
+        return {"kind": self.kind, "gain": self.gain, "freq_Hz": self.freq_Hz, "damping_ratio": self.damping_ratio}
+
+    @classmethod
+    def coerce(cls, value, owner="damping"):
+        """A damping loop from a loop, its dict, or None.
+
+        Parameters
+        ----------
+        value : DampingLoop, dict or None
+            What a gains object or an artefact holds.
+        owner : str, optional
+            Name for messages.
+
+        Returns
+        -------
+        DampingLoop or None
+
+        Raises
+        ------
+        ConfigError
+            For anything else, or a dict with unknown or missing keys.
+        """
+        if value is None or isinstance(value, cls):
+            return value
+        if isinstance(value, dict):
+            unknown = sorted(set(value) - {"kind", "gain", "freq_Hz", "damping_ratio"})
+            if unknown:
+                raise ConfigError(f"{owner}: unknown key {unknown[0]!r}")
+            missing = sorted({"kind", "gain", "freq_Hz"} - set(value))
+            if missing:
+                raise ConfigError(f"{owner}: missing key {missing[0]!r}")
+            return cls(**value)
+        raise ConfigError(f"{owner} must be a DampingLoop, its dict or None, got {type(value).__name__}")
+
+
+def _tustin(numden, f_Hz, dt_s, owner):
+    """Biquad coefficients of a second-order ``num/den`` (s), Tustin prewarped at ``f_Hz``."""
+    dt = number("dt_s", dt_s, positive=True)
+    if f_Hz >= 0.5 / dt:
+        raise ConfigError(f"{owner}.freq_Hz = {f_Hz:g} Hz must be below the Nyquist frequency {0.5 / dt:g} Hz")
+    w = 2 * np.pi * f_Hz
+    c = w / np.tan(w * dt / 2)
+
+    def tustin(p):
+        a2, a1, a0 = p
+        return np.array([a2 * c * c + a1 * c + a0, 2 * (a0 - a2 * c * c), a2 * c * c - a1 * c + a0])
+    num, den = numden
+    b, a = tustin(num), tustin(den)
+    b, a = b / a[0], a / a[0]
+    return float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2])
+
+
+def damping_coefficients(damping, dt_s):
+    """The biquad coefficients of a damping loop, or :data:`NO_DAMPING` for None.
+
+    Parameters
+    ----------
+    damping : DampingLoop or None
+        The loop.
+    dt_s : float
+        Control period (s).
+
+    Returns
+    -------
+    tuple of five float
+    """
+    return NO_DAMPING if damping is None else damping.coefficients(dt_s)
+
+
+def damping_ratios(damping, corners, dt_s):
+    """The least damping ratio of each corner's resonance with the damping loop closed alone.
+
+    The closed-loop poles of ``1 + K(z) ZOH{G_c}(z) z^{-d_c}`` near each corner's resonance
+    (imaginary part of ``ln(z)/T`` between 0.5 and 2 times ``w_n``), read as ``-Re s/|s|``.
+
+    Parameters
+    ----------
+    damping : DampingLoop or None
+        The loop (None: the open-loop resonances).
+    corners : sequence of CornerAxis
+        The corners.
+    dt_s : float
+        Control period (s).
+
+    Returns
+    -------
+    ndarray
+        One damping ratio per corner; ``-inf`` where the loop alone is unstable.
+    """
+    from piezodesign.controllers.tuning import loop_plant
+    kn, kd = (np.array([0.0]), np.array([1.0])) if damping is None else damping.discrete(dt_s)
+    out = []
+    for c in corners:
+        P = loop_plant(c.plant_tf(), dt_s=dt_s, delay_samples=c.delay_samples)
+        pn, pd = np.ravel(P.num[0][0]), np.ravel(P.den[0][0])
+        r = np.roots(np.polyadd(np.convolve(kd, pd), np.convolve(kn, pn)))
+        if r.size and np.max(np.abs(r)) >= 1.0:
+            out.append(-np.inf)
+            continue
+        s = np.log(r[np.abs(r) > 1e-12].astype(complex)) / dt_s
+        near = s[(np.abs(s.imag) > 0.5 * c.w_rad_s) & (np.abs(s.imag) < 2 * c.w_rad_s)]
+        out.append(float(np.min(-near.real / np.abs(near))) if near.size else np.inf)
+    return np.array(out)
+
+
+#: Velocity-feedback candidates: roll-off as a multiple of the highest resonance (held below
+#: 0.4 of the sample rate) ...
+VELOCITY_ROLLOFF = (4.0, 8.0)
+#: ... and added damping at the highest resonance, ``gain w_max / 2``.
+VELOCITY_DAMPING = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)
+#: PPF candidates: gains, tuned at the lowest resonance and at the geometric centre of the set.
+PPF_GAINS = (0.1, 0.2, 0.4)
+
+
+def design_damping_loop(corners, dt_s, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitivity=2.0):
+    """The damping loop that damps the least damped corner most, its own loop meeting the limits, measured.
+
+    Each candidate (velocity feedback: each roll-off of :data:`VELOCITY_ROLLOFF` times each
+    added damping of :data:`VELOCITY_DAMPING`; PPF: each gain of :data:`PPF_GAINS` at the
+    lowest resonance and at the centre of the set) is kept when the loop ``K P`` alone is
+    stable and meets the limits at every corner; the one with the largest least damping ratio
+    over the corners (:func:`damping_ratios`) is returned (the limits are read only for a
+    candidate that would win).  What it does for a controller
+    around it is judged where that controller is tuned (the PI: on the loop ``(C F + K) P``,
+    :func:`~piezodesign.controllers.tuning.tune_pi`).
+
+    Parameters
+    ----------
+    corners : sequence of CornerAxis
+        The corners (:func:`piezodesign.controllers.robust.corner_axes`), the nominal first.
+    dt_s : float
+        Control period (s).
+    gain_margin_dB, phase_margin_deg, max_sensitivity : float or None, optional
+        The limits on the damping loop alone.
+
+    Returns
+    -------
+    best : DampingLoop or None
+        None when no candidate meets the limits and damps better than none.
+    measured : list of (str, float)
+        Each candidate's description and its least damping ratio over the corners (``-inf``:
+        unstable somewhere, or missing a limit where it would have won).
+    """
+    from piezodesign.controllers.robust import polynomial_margins
+    from piezodesign.controllers.tuning import loop_plant
+    dt = number("dt_s", dt_s, positive=True)
+    corners = list(corners)
+    w_lo = min(c.w_rad_s for c in corners)
+    w_hi = max(c.w_rad_s for c in corners)
+    f_cap = 0.4 / dt
+    cands = []
+    for r in VELOCITY_ROLLOFF:
+        f_h = min(r * w_hi / (2 * np.pi), f_cap)
+        cands += [DampingLoop("velocity", 2 * z / w_hi, f_h) for z in VELOCITY_DAMPING]
+    for w_f in (w_lo, np.sqrt(w_lo * w_hi)):
+        cands += [DampingLoop("ppf", g, w_f / (2 * np.pi)) for g in PPF_GAINS]
+    plants = []
+    for c in corners:
+        P = loop_plant(c.plant_tf(), dt_s=dt, delay_samples=c.delay_samples)
+        plants.append((np.ravel(P.num[0][0]), np.ravel(P.den[0][0])))
+    measured, best = [], (float(np.min(damping_ratios(None, corners, dt))), None)
+    for K in cands:
+        kn, kd = K.discrete(dt)
+        z = float(np.min(damping_ratios(K, corners, dt)))
+        if z > best[0]:    # the margins only where it would win (they cost the most)
+            ok = all(polynomial_margins(np.convolve(kn, pn), np.convolve(kd, pd), dt).meets(
+                gain_margin_dB, phase_margin_deg, max_sensitivity) for pn, pd in plants)
+            if ok:
+                best = (z, K)
+            else:
+                z = -np.inf
+        measured.append((K.describe(), z))
+    return best[1], measured

@@ -197,11 +197,14 @@ class _Loop:
     every returned design is re-checked with python-control (:func:`analyze_loop`).
     """
 
-    def __init__(self, P):
+    def __init__(self, P, damping=None):
         self.P = P
         self.dt = float(P.dt)
         self.pn = np.atleast_1d(np.asarray(P.num[0][0], float))
         self.pd = np.atleast_1d(np.asarray(P.den[0][0], float))
+        # a damping loop K(z) on the position, in parallel with C(z) F(z): the loop is C P + K P_raw,
+        # with P = F P_raw; ``damping`` = (kn, kd, q), q = kn rn fd, so that K P_raw = q / (kd pd)
+        self.damping = damping
         nyq = np.pi / self.dt
         w = [np.logspace(-2, np.log10(nyq), 6000)]
         self.resonances = _resonances(P)
@@ -212,6 +215,8 @@ class _Loop:
         self.w = w
         self.z = np.exp(1j * w * self.dt)
         self.Pw = np.polyval(self.pn, self.z) / np.polyval(self.pd, self.z)
+        self.Lf = 0.0 if damping is None else \
+            np.polyval(damping[2], self.z) / (np.polyval(damping[1], self.z) * np.polyval(self.pd, self.z))
 
     def P_at(self, w):
         z = np.exp(1j * w * self.dt)
@@ -234,7 +239,11 @@ class _Loop:
         if b > 0:
             cn = _padd(np.convolve(cn, [1.0, -a]), np.convolve([b, -b], cd))
             cd = np.convolve(cd, [1.0, -a])
-        return _padd(np.convolve(cd, self.pd), np.convolve(cn, self.pn))
+        base = _padd(np.convolve(cd, self.pd), np.convolve(cn, self.pn))
+        if self.damping is None:
+            return base
+        kn, kd, q = self.damping
+        return _padd(np.convolve(kd, base), np.convolve(cd, q))
 
     def stable(self, gains):
         r = np.roots(self.char_poly(gains))
@@ -326,12 +335,16 @@ def _max_gain(loop, make, L0w, gm, ms, pm_min, floor=0.0):
     if not np.isfinite(kc):
         kc = 1e6  # no crossing of the negative real axis on the grid: cap the search
     k_hi = kc / (10 ** (gm / 20)) if gm is not None else kc
+    damped = any(lp.damping is not None for lp in loops)
+    if damped:   # the loop is k L0 + K P: the gain margin of L0 bounds nothing; search from above
+        k_hi = 30.0 * kc
     k_hi *= 1 - 1e-9
     if k_hi <= floor:
         return 0.0
     tol = 1e-3 if len(loops) > 1 else 1e-6
     order = list(range(len(loops)))
-    ok = lambda k: _feasible(loops, make(k), [k * L for L in L0s], gm, ms, pm_min, order)  # noqa: E731
+    ok = lambda k: _feasible(loops, make(k), [k * L + lp.Lf for L, lp in zip(L0s, loops)], gm, ms, pm_min,  # noqa: E731
+                             order)
     if ok(k_hi):
         return k_hi
     ks = k_hi * np.logspace(0, -4, 41)[1:]
@@ -379,7 +392,10 @@ class TuningResult:
     stable : bool
         All closed-loop poles strictly inside the unit circle.
     loop, controller, plant : control.TransferFunction
-        ``L(z)``, ``C(z)`` and ``P(z) = ZOH{G} z^{-d}``.
+        ``L(z)``, ``C(z)`` and the plant ``C`` acts on, ``P(z) = ZOH{G} z^{-d}`` (times the
+        resonance filter ``F(z)`` on the error when the gains have one).  With a damping loop
+        ``K(z)`` (``gains.damping``) the loop is the one broken at the plant's input,
+        ``L = (C F + K) ZOH{G} z^{-d}``.
     dt_s : float
         Control period (s).
     delay_samples : int
@@ -392,6 +408,8 @@ class TuningResult:
         The exact margins at every corner of the uncertainty set tuned for
         (:class:`~piezodesign.controllers.robust.CornerMargins`); None when tuned on the
         nominal loop only.
+    axis_plant : control.TransferFunction or None
+        ``ZOH{G} z^{-d}`` without the resonance filter (None: ``plant``, which then has none).
     """
 
     gains: PIDGains
@@ -410,6 +428,7 @@ class TuningResult:
     spec: dict = field(default_factory=dict)
     notes: tuple = ()
     corner_margins: object = None
+    axis_plant: object = None
 
     @property
     def gain_margin_dB(self):
@@ -434,13 +453,31 @@ class TuningResult:
         return float(np.max(np.abs(self.closed_loop_poles))) if self.closed_loop_poles.size else 0.0
 
     def _polys(self):
-        c = [np.ravel(np.asarray(x, float)) for x in (self.controller.num[0][0], self.controller.den[0][0])]
-        p = [np.ravel(np.asarray(x, float)) for x in (self.plant.num[0][0], self.plant.den[0][0])]
-        return c[0], c[1], p[0], p[1]
+        """``(a, b, k, pn, pd)``: the controller on the error ``C F = a/b``, the damping loop
+        ``K = k[0]/k[1]`` and the axis ``P = pn/pd`` (without the filter)."""
+        def pl(tf):
+            return [np.ravel(np.asarray(x, float)) for x in (tf.num[0][0], tf.den[0][0])]
+        cn, cd = pl(self.controller)
+        P = self.plant if self.axis_plant is None else self.axis_plant
+        pn, pd = pl(P)
+        f = self.gains.resonance_filter
+        if f is not None:
+            fn, fd = f.discrete(self.dt_s)
+            cn, cd = np.convolve(cn, fn), np.convolve(cd, fd)
+        k = (np.array([0.0]), np.array([1.0])) if self.gains.damping is None else self.gains.damping.discrete(self.dt_s)
+        return cn, cd, k, pn, pd
+
+    def _char(self):
+        """The closed loop's characteristic polynomial ``b kd pd + (a kd + kn b) pn`` and its parts."""
+        a, b, (kn, kd), pn, pd = self._polys()
+        den = _padd(np.convolve(np.convolve(b, kd), pd), np.convolve(_padd(np.convolve(a, kd), np.convolve(kn, b)), pn))
+        return a, b, kn, kd, pn, pd, den
 
     def tracking_tf(self):
-        """``x/x_d = P (1 + C) / (1 + P C)``: the loop with the reference feedforward (Fig. 15).
+        """``x/x_d = P (1 + C F) / (1 + (C F + K) P)``: the loop as the kernel runs it (Fig. 15).
 
+        The reference enters the command directly (the feedforward) and through the
+        controller on the error, ``C F``; the damping loop ``K`` acts on the position only.
         Built from the polynomials, so the controller's integrator pole does not appear as a
         pole-zero pair at ``z = 1``.
 
@@ -450,13 +487,12 @@ class TuningResult:
             Discrete, input ``x_d``, output ``x``.
         """
         import control
-        cn, cd, pn, pd = self._polys()
-        num = np.convolve(pn, _padd(cd, cn))
-        den = _padd(np.convolve(pd, cd), np.convolve(pn, cn))
+        a, b, kn, kd, pn, pd, den = self._char()
+        num = np.convolve(np.convolve(pn, _padd(b, a)), kd)
         return control.tf(num, den, self.dt_s, inputs="x_d", outputs="x", name="tracking")
 
     def sensitivity_tf(self):
-        """``e/x_d`` without feedforward, ``1/(1 + P C)``.
+        """``e/x_d`` without feedforward, ``1/(1 + (C F + K) P)`` (``K`` and ``F`` when the gains have them).
 
         Returns
         -------
@@ -464,9 +500,8 @@ class TuningResult:
             Discrete.
         """
         import control
-        cn, cd, pn, pd = self._polys()
-        den = _padd(np.convolve(pd, cd), np.convolve(pn, cn))
-        return control.tf(np.convolve(pd, cd), den, self.dt_s, name="sensitivity")
+        a, b, kn, kd, pn, pd, den = self._char()
+        return control.tf(np.convolve(np.convolve(b, kd), pd), den, self.dt_s, name="sensitivity")
 
     def summary(self):
         """One line: the gains, the margins with their frequencies, Ms, the pole radius.
@@ -517,12 +552,16 @@ def analyze_loop(gains, plant_tf, *, dt_s=None, delay_samples, spec=None, notes=
     return _analyze(gains, P, int(delay_samples), spec, notes)
 
 
-def _analyze(gains, P, delay_samples, spec=None, notes=()):
-    """:func:`analyze_loop` on the prepared discrete plant ``P`` (delay included)."""
+def _analyze(gains, P, delay_samples, spec=None, notes=(), damping=None, axis_plant=None):
+    """:func:`analyze_loop` on the prepared discrete plant ``P`` (delay included; the filter
+    too when there is one, and then ``axis_plant`` is the plant without it); with a damping
+    loop ``K`` (``damping``) the loop ``C P + K axis_plant``."""
     import control
     dt = float(P.dt)
     C = pid_tf(gains, dt)
     L = C * P
+    if damping is not None:
+        L = L + control.tf(*damping.discrete(dt), dt) * (P if axis_plant is None else axis_plant)
     L.name = "loop"
     poles = np.atleast_1d(control.feedback(L, 1).poles())
     stable = bool(poles.size == 0 or np.max(np.abs(poles)) < 1.0)
@@ -530,9 +569,9 @@ def _analyze(gains, P, delay_samples, spec=None, notes=()):
         warnings.simplefilter("ignore")
         gm, pm, sm, wpc, wgc, _ = control.stability_margins(L, method="poly")
     notes = list(notes)
-    loop = _Loop(P)
+    loop = _Loop(P, _damping_polys(damping, axis_plant if axis_plant is not None else P, P))
     Lw = np.polyval(np.asarray(C.num[0][0], float), loop.z) / np.polyval(
-        np.asarray(C.den[0][0], float), loop.z) * loop.Pw
+        np.asarray(C.den[0][0], float), loop.z) * loop.Pw + loop.Lf
     ms_grid = loop.ms(Lw)
     ms = 1.0 / sm if sm > 0 else np.inf
     if np.isfinite(ms) and abs(ms_grid - ms) > 0.01 * ms:
@@ -541,8 +580,27 @@ def _analyze(gains, P, delay_samples, spec=None, notes=()):
         ms = max(ms, ms_grid)
     if not stable:
         notes.append("the closed loop is unstable: the margins do not describe a working loop")
+    if damping is not None:
+        import dataclasses
+        gains = dataclasses.replace(gains, damping=damping)
     return TuningResult(gains, float(gm), float(pm), float(wpc), float(wgc), float(ms), poles,
-                        stable, L, C, P, dt, int(delay_samples), dict(spec or {}), tuple(notes))
+                        stable, L, C, P, dt, int(delay_samples), dict(spec or {}), tuple(notes),
+                        axis_plant=axis_plant)
+
+
+def _damping_polys(damping, axis_plant, P):
+    """``(kn, kd, q)`` of :class:`_Loop` for a damping loop on ``axis_plant`` (``P`` = F times it)."""
+    if damping is None:
+        return None
+    kn, kd = damping.discrete(float(P.dt))
+    rn = np.ravel(np.asarray(axis_plant.num[0][0], float))
+    rd = np.ravel(np.asarray(axis_plant.den[0][0], float))
+    pd = np.ravel(np.asarray(P.den[0][0], float))
+    # K P_raw = kn rn / (kd rd) = q / (kd pd) with q = kn rn (pd / rd); pd / rd is the filter's denominator
+    fd, rem = np.polydiv(pd, rd)
+    if np.max(np.abs(rem)) > 1e-9 * np.max(np.abs(pd)):
+        raise ConfigError("the plant with the filter is not the axis plant times the filter")
+    return kn, kd, np.convolve(np.convolve(kn, rn), fd)
 
 
 def _resonance_text(loop):
@@ -610,12 +668,16 @@ def _corner_plant(c, dt, resonance_filter=None):
     return P
 
 
-def _corner_loops(corners, dt, resonance_filter=None):
-    """A grid loop (:class:`_Loop`) per corner, the filter in series."""
-    return [_Loop(_corner_plant(c, dt, resonance_filter)) for c in corners]
+def _corner_loops(corners, dt, resonance_filter=None, damping=None):
+    """A grid loop (:class:`_Loop`) per corner, the filter in series, the damping loop in parallel."""
+    out = []
+    for c in corners:
+        P = _corner_plant(c, dt, resonance_filter)
+        out.append(_Loop(P, _damping_polys(damping, _corner_plant(c, dt), P)))
+    return out
 
 
-def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what, resonance_filter=None):
+def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what, resonance_filter=None, damping=None):
     """Re-check ``res`` exactly at every corner; lower the gains until each corner passes.
 
     Returns ``res`` with its ``corner_margins``; raises DesignError naming the corner and
@@ -626,13 +688,18 @@ def _enforce_corners(res, corners, gm, ms, pm, scale, result_fn, what, resonance
     if not corners:
         return res
     dt = res.dt_s
-    plants = [_corner_plant(c, dt, resonance_filter) for c in corners]
+    plants = [_corner_plant(c, dt) for c in corners]
+    fn, fd = (np.array([1.0]), np.array([1.0])) if resonance_filter is None else resonance_filter.discrete(dt)
+    kn, kd = (np.array([0.0]), np.array([1.0])) if damping is None else damping.discrete(dt)
 
     def margins(gains):
+        # the loop broken at the plant's input: (C F + K) P
         C = pid_tf(gains, dt)
-        cn, cd = np.ravel(C.num[0][0]), np.ravel(C.den[0][0])
+        cn, cd = np.convolve(np.ravel(C.num[0][0]), fn), np.convolve(np.ravel(C.den[0][0]), fd)
+        num = _padd(np.convolve(cn, kd), np.convolve(kn, cd))
+        den = np.convolve(cd, kd)
         return CornerMargins(tuple(
-            (c, polynomial_margins(np.convolve(cn, np.ravel(P.num[0][0])), np.convolve(cd, np.ravel(P.den[0][0])), dt))
+            (c, polynomial_margins(np.convolve(num, np.ravel(P.num[0][0])), np.convolve(den, np.ravel(P.den[0][0])), dt))
             for c, P in zip(corners, plants)))
 
     gains, f = res.gains, 1.0
@@ -712,7 +779,7 @@ def _pi_at_crossover(loop, wc, gm, ms, name):
 
 def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_dB=6.0,
             max_sensitivity=2.0, dt_s=None, delay_samples, name="PI", corners=(),
-            phase_margin_min_deg=None, resonance_filter=None):
+            phase_margin_min_deg=None, resonance_filter=None, damping=None):
     """Tune a PI controller ``kp + ki/s`` on the discrete loop with delay.
 
     Parameters
@@ -750,6 +817,11 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
         Without ``crossover_Hz``: a filter on the error in series with the PI
         (:mod:`piezodesign.controllers.resonance`), part of every loop tuned and checked
         and of the gains returned (the result's ``plant`` includes it).
+    damping : DampingLoop, optional
+        Without ``crossover_Hz``: a damping loop ``K`` on the measured position
+        (:func:`~piezodesign.controllers.resonance.design_damping_loop`), part of every loop
+        tuned and checked, which is then the loop broken at the plant's input,
+        ``(C F + K) ZOH{G} z^{-d}``, and of the gains returned.
 
     Returns
     -------
@@ -768,9 +840,10 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
     P = loop_plant(plant_tf, dt_s=dt_s, delay_samples=delay_samples)
     d = int(delay_samples)
     dt = float(P.dt)
+    P_axis = P
+    if (resonance_filter is not None or damping is not None) and crossover_Hz is not None:
+        raise ConfigError("resonance_filter and damping apply to the largest-integral-gain PI (no crossover_Hz)")
     if resonance_filter is not None:
-        if crossover_Hz is not None:
-            raise ConfigError("resonance_filter applies to the largest-integral-gain PI (no crossover_Hz)")
         P = P * control.tf(*resonance_filter.discrete(dt), dt)
     gm, ms = _gm_spec(gain_margin_dB, max_sensitivity)
     fc = None if crossover_Hz is None else _crossover("crossover_Hz", crossover_Hz, dt)
@@ -779,10 +852,11 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
         raise ConfigError(f"phase_margin_deg must be between 0 and 180, got {phase_margin_deg!r}")
     if pm is not None and fc is None:
         raise ConfigError("phase_margin_deg needs crossover_Hz (a PI is placed by crossover and margin)")
-    loop = _Loop(P)
+    loop = _Loop(P, _damping_polys(damping, P_axis, P))
     spec = {"kind": "PI", "crossover_Hz": fc, "phase_margin_deg": pm, "gain_margin_dB": gm,
             "max_sensitivity": ms}
-    analyse = lambda g, notes=(): _analyze(g, P, d, spec, notes)  # noqa: E731
+    analyse = lambda g, notes=(): _analyze(g, P, d, spec, notes, damping,  # noqa: E731
+                                           P_axis if resonance_filter is not None else None)
     scale = lambda g, f: PIDGains(kp=g.kp * f, ki=g.ki * f, name=g.name)  # noqa: E731
     res_txt = _resonance_text(loop)
     lim_txt = _limits_text(gm, ms)
@@ -797,15 +871,17 @@ def tune_pi(plant_tf, crossover_Hz=None, *, phase_margin_deg=None, gain_margin_d
         lim_txt += f" and phase margin >= {pm_min:g} deg"
 
     def max_ki():
-        k, rho = _best_pi(loop, gm, ms, name, _corner_loops(corners, dt, resonance_filter), pm_min)
+        k, rho = _best_pi(loop, gm, ms, name, _corner_loops(corners, dt, resonance_filter, damping), pm_min)
         if rho is None:
             return None
         note = f"largest ki over {len(_pi_shapes(dt))} PI shapes (kp/ki) with {lim_txt}{where}; {res_txt}"
         if resonance_filter is not None:
             note += f"; {resonance_filter.describe()} on the error"
+        if damping is not None:
+            note += f"; damping loop: {damping.describe()} (margins of the loop at the plant's input)"
         res = _enforce(lambda g: analyse(g, (note,)), _pi_gains(rho * k, k, name), gm, ms, scale)
         res = _enforce_corners(res, corners, gm, ms, pm_min, scale, lambda g: analyse(g, (note,)),
-                               f"the PI with {lim_txt}", resonance_filter)
+                               f"the PI with {lim_txt}", resonance_filter, damping)
         if resonance_filter is not None:
             import dataclasses
             res = dataclasses.replace(res, gains=dataclasses.replace(res.gains, resonance_filter=resonance_filter))

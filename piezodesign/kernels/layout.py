@@ -285,7 +285,8 @@ PID_C1 = 4            # coupling compensation: C(x_j) = travel (c1 s + c2 s^2), 
 PID_C2 = 5
 PID_FILTER = 6        # the resonance filter's coefficients (FILT_SIZE), on the error
 PID_COUPLING_FILTER = 6 + FILT_SIZE   # a low-pass (FILT_SIZE) on the other axis' position the coupling reads
-PID_AXIS_SIZE = 6 + 2 * FILT_SIZE
+PID_DAMPING = 6 + 2 * FILT_SIZE       # the damping loop's coefficients (FILT_SIZE), on the measured position
+PID_AXIS_SIZE = 6 + 3 * FILT_SIZE
 PID_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
 PID_S_INTEGRAL = 0    # relative to an axis' state: integrator I (um)
 PID_S_DERIVATIVE = 1  # filtered derivative D (um)
@@ -293,7 +294,8 @@ PID_S_ERROR = 2       # previous error (um)
 PID_S_VOLTAGE = 3     # previous voltage (V)
 PID_S_FILTER = 4      # the resonance filter's state (FILT_S_SIZE)
 PID_S_COUPLING_FILTER = 4 + FILT_S_SIZE   # the coupling input's low-pass state (FILT_S_SIZE)
-PID_S_AXIS_SIZE = 4 + 2 * FILT_S_SIZE
+PID_S_DAMPING = 4 + 2 * FILT_S_SIZE   # the damping loop's state (FILT_S_SIZE)
+PID_S_AXIS_SIZE = 4 + 3 * FILT_S_SIZE
 PID_S_STARTED = PID_S_AXES + 2 * PID_S_AXIS_SIZE   # after both axes: 0 before the first sample, then 1
 PID_S_SCRATCH = PID_S_STARTED + 1     # copies of the x then y model states (m_x + m_y)
 
@@ -573,7 +575,8 @@ def pid_layouts(state_sizes):
                                          ("a", PID_A, None), ("b", PID_B, None),
                                          ("c1", PID_C1, None), ("c2", PID_C2, None),
                                          ("filter", PID_FILTER, FILT_SIZE),
-                                         ("coupling_filter", PID_COUPLING_FILTER, FILT_SIZE)]),
+                                         ("coupling_filter", PID_COUPLING_FILTER, FILT_SIZE),
+                                         ("damping", PID_DAMPING, FILT_SIZE)]),
         Layout("PD/PI state", _two_axes(PID_S_AXES, PID_S_AXIS_SIZE) + [
             ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_sizes[0]),
             ("scratch_y", PID_S_SCRATCH + state_sizes[0], state_sizes[1])]),
@@ -581,7 +584,8 @@ def pid_layouts(state_sizes):
             ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
             ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None),
             ("filter", PID_S_FILTER, FILT_S_SIZE),
-            ("coupling_filter", PID_S_COUPLING_FILTER, FILT_S_SIZE)]))
+            ("coupling_filter", PID_S_COUPLING_FILTER, FILT_S_SIZE),
+            ("damping", PID_S_DAMPING, FILT_S_SIZE)]))
 
 
 # ---- the guard around a controller step (kernels/guard.py): its parameters, then the controller's

@@ -13,8 +13,10 @@ from piezodesign.kernels.layout import (
     PID_DV_MAX, PID_KIT, PID_KP, PID_S_AXES, PID_S_AXIS_SIZE, PID_S_DERIVATIVE, PID_S_ERROR, PID_S_INTEGRAL,
     PID_S_SCRATCH, PID_S_STARTED, PID_S_VOLTAGE, PID_TRAVEL, PID_V_MAX, PID_V_MIN,
 )
-from piezodesign.kernels.filters import biquad_step
-from piezodesign.kernels.layout import PID_COUPLING_FILTER, PID_FILTER, PID_S_COUPLING_FILTER, PID_S_FILTER
+from piezodesign.kernels.filters import biquad_step, damping_step
+from piezodesign.kernels.layout import (
+    PID_COUPLING_FILTER, PID_DAMPING, PID_FILTER, PID_S_COUPLING_FILTER, PID_S_DAMPING, PID_S_FILTER,
+)
 
 __all__ = ["pid_step"]
 
@@ -42,7 +44,9 @@ def _pid_axis(hp, hs, scratch, p, pb, s, sb, first, ref, y, y_other, travel, dt,
     # a reading is no position the coupling was identified on: held at the travel
     xo = biquad_step(p, pb + PID_COUPLING_FILTER, s, sb + PID_S_COUPLING_FILTER, y_other, first) / travel
     xo = min(1.0, max(-1.0, xo))
-    u = ref - travel * (p[pb + PID_C1] * xo + p[pb + PID_C2] * xo * xo) + kp * e + i_new + d
+    # the damping loop on the measured position (no static gain; zero when none is designed)
+    w = damping_step(p, pb + PID_DAMPING, s, sb + PID_S_DAMPING, y, first)
+    u = ref - travel * (p[pb + PID_C1] * xo + p[pb + PID_C2] * xo * xo) + kp * e + i_new + d - w
     m = hs.shape[0]
     for j in range(m):
         scratch[j] = hs[j]

@@ -120,9 +120,14 @@ def _tuned_pid(study, label, coupling=True):
         return PID.for_stage(study.stage, study.models, gains, name=label)
     # the corners the comparators were tuned on, both axes (the nominal alone without a set)
     corners = [c for a in study.axes for c, _ in a.pi.corner_margins.corners]
+    # the PD reads the other axis through the low-pass (its loop, at Ms = 2 near the resonance,
+    # oscillated through both axes' resonances without it); the PI, whose low-pass on the error
+    # leaves little loop gain there, reads it as measured: through the low-pass its compensation
+    # missed the other axis' ringing at the slowest, least damped corners (the sine task with Y
+    # driven: 2.41x the nominal RMS at corner 15 filtered, 1.70x unfiltered; pi-damp, issue 9)
     return PID.for_stage(study.stage, study.models, gains, name=label,
                          coupling=tuple(tuple(a.coupling) for a in study.axes),
-                         coupling_filter=coupling_filter(corners))
+                         coupling_filter=coupling_filter(corners) if label == "PD" else None)
 
 
 def pd(study):
