@@ -156,3 +156,79 @@ def test_the_coupling_filter_sits_below_the_lowest_resonance_of_every_axis():
         coupling_filter(cx, 1.0)
     with pytest.raises(ConfigError, match="at least one corner"):
         coupling_filter([])
+
+
+# ---------------------------------------------------------------- the damping loop
+def test_the_damping_loop_is_measured_and_damps_the_least_damped_corner_within_the_limits():
+    from piezodesign.controllers.resonance import DampingLoop, damping_ratios, design_damping_loop
+    from piezodesign.controllers.robust import polynomial_margins
+    from piezodesign.controllers.tuning import loop_plant
+    corners = corner_axes(W, 0.05, 1.05, 1, UncertaintySet())
+    best, measured = design_damping_loop(corners, DT)
+    open_loop = float(np.min(damping_ratios(None, corners, DT)))
+    assert open_loop == pytest.approx(0.01, abs=0.003)    # the set's least damped corner (ZOH and delay)
+    assert best is not None and best.kind == "velocity"
+    z = dict(measured)
+    assert z[best.describe()] == max(z.values()) == pytest.approx(float(np.min(damping_ratios(best, corners, DT))))
+    assert z[best.describe()] > open_loop
+    assert any(name.startswith("PPF") for name in z)       # PPF was measured too
+    # the kept loop meets the limits alone at every corner, read exactly (not from the design's search)
+    kn, kd = best.discrete(DT)
+    for c in corners:
+        P = loop_plant(c.plant_tf(), dt_s=DT, delay_samples=c.delay_samples)
+        m = polynomial_margins(np.convolve(kn, np.ravel(P.num[0][0])), np.convolve(kd, np.ravel(P.den[0][0])), DT)
+        assert m.meets(6.0, 30.0, 2.0), (c.describe(), m)
+    # a stronger velocity loop (four times the gain) fails somewhere in the set: the delay caps it
+    strong = DampingLoop("velocity", 4 * best.gain, best.freq_Hz)
+    assert not np.all(np.isfinite(damping_ratios(strong, corners, DT))) or not all(
+        polynomial_margins(np.convolve(strong.discrete(DT)[0], np.ravel(P.num[0][0])),
+                           np.convolve(strong.discrete(DT)[1], np.ravel(P.den[0][0])), DT).meets(6.0, 30.0, 2.0)
+        for P in (loop_plant(c.plant_tf(), dt_s=DT, delay_samples=c.delay_samples) for c in corners))
+
+
+def test_the_pi_with_a_damping_loop_meets_the_limits_on_the_loop_at_the_plant_input():
+    from piezodesign.controllers.resonance import DampingLoop
+    from piezodesign.controllers.robust import loop_margins
+    from piezodesign.controllers.tuning import loop_plant, pid_tf
+    corners = corner_axes(W, 0.05, 1.05, 1, UncertaintySet())
+    F = ResonanceFilter("lowpass", 115.0)
+    K = DampingLoop("velocity", 1.9e-5, 4000.0)
+    pi = tune_pi(corners[0].plant_tf(), gain_margin_dB=6.0, max_sensitivity=2.0, phase_margin_min_deg=30.0,
+                 dt_s=DT, delay_samples=1, corners=corners, resonance_filter=F, damping=K)
+    assert pi.gains.resonance_filter == F and pi.gains.damping == K
+    for (c, m) in pi.corner_margins.corners:
+        # (C F + K) P built with python-control's algebra, read exactly
+        P = loop_plant(c.plant_tf(), dt_s=DT, delay_samples=c.delay_samples)
+        L = (pid_tf(pi.gains, DT) * control.tf(*F.discrete(DT), DT) + control.tf(*K.discrete(DT), DT)) * P
+        ref = loop_margins(L)
+        assert ref.meets(6.0, 30.0, 2.0), (c.describe(), ref)
+        assert m.max_sensitivity == pytest.approx(ref.max_sensitivity, rel=1e-6)
+        assert m.gain_margin_dB == pytest.approx(ref.gain_margin_dB, rel=1e-6)
+    # the tuned loop without its damping loop is another loop: its margins differ at some corner
+    assert any(abs(loop_margins(pid_tf(pi.gains, DT) * control.tf(*F.discrete(DT), DT)
+                                * loop_plant(c.plant_tf(), dt_s=DT, delay_samples=c.delay_samples)).max_sensitivity
+                   - m.max_sensitivity) > 1e-3 for c, m in pi.corner_margins.corners)
+
+
+def test_the_damping_kernel_runs_the_designed_biquad_from_rest():
+    from piezodesign.controllers.resonance import DampingLoop
+    from piezodesign.kernels.filters import damping_step
+    import scipy.signal
+    for K in (DampingLoop("velocity", 2e-5, 4000.0), DampingLoop("ppf", 0.2, 300.0)):
+        p = np.array(K.coefficients(DT))
+        s = np.zeros(4)
+        x0 = 30.0
+        x = x0 + np.random.default_rng(0).normal(size=500)
+        y = np.array([damping_step(p, 0, s, 0, xi, k == 0) for k, xi in enumerate(np.r_[x0, x])])
+        num, den = K.discrete(DT)
+        # at rest at x0 the output is the static gain times x0 (0 for velocity feedback, -0.2 x0 for the PPF)
+        k_dc = float(np.sum(num) / np.sum(den))
+        assert y[0] == pytest.approx(k_dc * x0, abs=1e-9)
+        zi = scipy.signal.lfiltic(num, den, [k_dc * x0] * 2, [x0] * 2)
+        np.testing.assert_allclose(y[1:], scipy.signal.lfilter(num, den, x, zi=zi)[0], rtol=1e-9, atol=1e-9)
+    b0, b1, b2, _, _ = DampingLoop("velocity", 2e-5, 4000.0).coefficients(DT)
+    assert b1 == 0.0 and b0 == -b2                                  # a zero at z = 1: no static gain
+    with pytest.raises(ConfigError, match="DampingLoop.kind"):
+        DampingLoop("irc", 1.0, 100.0)
+    with pytest.raises(ConfigError, match="missing key 'gain'"):
+        DampingLoop.coerce({"kind": "velocity", "freq_Hz": 100.0})
