@@ -569,6 +569,14 @@ def _analyze(gains, P, delay_samples, spec=None, notes=(), damping=None, axis_pl
         warnings.simplefilter("ignore")
         gm, pm, sm, wpc, wgc, _ = control.stability_margins(L, method="poly")
     notes = list(notes)
+    if damping is not None:
+        # the sum C P + K P crosses 0 dB near the resonance, where stability_margins reads the
+        # unwrapped phase: the margins are read exactly instead (robust.loop_margins)
+        from piezodesign.controllers.robust import loop_margins
+        lm = loop_margins(L)
+        gm = 10 ** (lm.gain_margin_dB / 20) if np.isfinite(lm.gain_margin_dB) else np.inf
+        pm = lm.phase_margin_deg
+        notes.append("gain and phase margins read exactly (robust.loop_margins): a loop with a damping loop")
     loop = _Loop(P, _damping_polys(damping, axis_plant if axis_plant is not None else P, P))
     Lw = np.polyval(np.asarray(C.num[0][0], float), loop.z) / np.polyval(
         np.asarray(C.den[0][0], float), loop.z) * loop.Pw + loop.Lf
