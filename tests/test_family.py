@@ -22,10 +22,6 @@ STAGES = Path(__file__).parent / "stages"
 
 #: Stages that miss a family target today, with what was measured (scripts/family_table.py).
 KNOWN_FAILURES = {
-    "fast_light_50k": "SMC+RBF oscillates at 1.95 kHz on the tasks with Y driven open loop (11.9 um RMS on "
-                      "sine_y_driven, 1.73 um on multisine, 0.94 V steps): its coupling sub-network, fed the "
-                      "measured position of the undamped open-loop Y, puts Y's ringing into X's command; with "
-                      "those weights at zero, or the coupling off, 0.009 um",
     "slow_light_50k": "refused: the dynamics identification cannot fit the 100 Hz, zeta 0.005 resonance at 80 % "
                       "of the span (the step to the operating voltage rings for seconds; fit 988 Hz, zeta 5.5)",
 }

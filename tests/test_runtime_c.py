@@ -56,6 +56,8 @@ def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, name):
     # the designed default: the resonance filter on for SMC+RBF (on S) and PI (on the error)
     filtered = [g.resonance_filter is not None for g in rt.controller.gains]
     assert filtered == [name != "pd"] * 2
+    if name == "smc_rbf":   # and the coupling sub-network's input read through its low-pass
+        assert all(g.coupling_filter is not None for g in rt.controller.gains)
     y, ref = _inputs(rt)
     rt.start(y[0])
     s = rt.state

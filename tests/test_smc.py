@@ -94,10 +94,11 @@ def runs(comparison):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", list(TASKS))
 def test_designed_smc_rbf_meets_the_targets(runs, task):
+    # issue 9's targets on the default stage: at most 0.1 um RMS on every paper task and 0.05 V per period
     _, m = runs["SMC+RBF", task]
     for axis, v in m.items():
-        assert v["rms_um"] <= 0.3, f"{task} {axis}: RMS {v['rms_um']:.3f} um"
-        assert v["max_dv_V"] <= 0.1, f"{task} {axis}: {v['max_dv_V']:.3f} V in one period"
+        assert v["rms_um"] <= 0.1, f"{task} {axis}: RMS {v['rms_um']:.3f} um"
+        assert v["max_dv_V"] <= 0.05, f"{task} {axis}: {v['max_dv_V']:.3f} V in one period"
 
 
 @pytest.mark.slow
@@ -150,6 +151,47 @@ def test_weights_start_at_zero_and_adapt(study):
     assert W[-1] > 1.0
     assert W[0] < 0.01 * W[-1]
     assert np.all(c.weights(c.setup((40.0, 0.0))[1], 0) == 0)
+
+
+def test_the_coupling_network_reads_the_other_axis_through_a_low_pass(study):
+    # fed the raw measurement, the coupling sub-network put an open-loop axis' ringing into the other
+    # axis' command (fast_light_50k: 11.9 um RMS); it reads the comparators' low-pass, below every resonance
+    from piezodesign.controllers.resonance import COUPLING_FILTER_FRACTION
+    corners = [c for a in study.axes for c, _ in a.smc.corner_margins.corners]
+    f_low_Hz = min(c.w_rad_s for c in corners) / (2 * np.pi)
+    for a in study.axes:
+        f = a.smc.gains.coupling_filter
+        assert f is not None and f.kind == "lowpass"
+        assert f.freq_Hz == pytest.approx(COUPLING_FILTER_FRACTION * f_low_Hz)
+        assert "coupling_filter" in a.smc.mapping
+
+
+def test_the_coupling_filter_is_what_the_coupling_network_reads():
+    # the kernel: a step of the other axis reaches the coupling sub-network's estimate through the
+    # low-pass (slowly), and at once without it
+    from piezodesign.controllers.resonance import ResonanceFilter
+    st = p615_like().without("noise", "creep", "perturbation", "delay")
+    nets = _nets()
+    W = np.zeros((2, 4, nets[0].centres.size + 1))
+    W[:, 3, 1:] = np.linspace(0.0, 1.0, nets[0].centres.size)     # G_co rises with the other axis
+    out = {}
+    for label, cf in (("raw", None), ("filtered", ResonanceFilter("lowpass", 50.0))):
+        g = SMCGains(300.0, 1e-5, 0.0, (0, 0, 0, 0), nets, gamma_bias=0.0, coupling_filter=cf)
+        c = SlidingModeController([a.hysteresis for a in st.axes], (g, g), st.control_period_s,
+                                  initial_weights=W)
+        p, s = c.setup((40.0, 40.0))
+        ref = np.array([[40.0, 0.0, 0.0], [40.0, 0.0, 0.0]])
+        v, log = np.zeros(2), np.zeros(12)
+        g_hat = []
+        for k in range(40):
+            c.kernel(p, s, k * st.control_period_s, np.array([40.0, 40.0 if k < 5 else 140.0]), ref, v, log)
+            g_hat.append(log[4])
+        out[label] = np.array(g_hat)
+    jump = out["raw"][-1] - out["raw"][4]
+    assert abs(jump) > 0.1
+    assert out["raw"][5] - out["raw"][4] == pytest.approx(jump)       # raw: all of it in one period
+    assert abs(out["filtered"][5] - out["filtered"][4]) < 0.01 * abs(jump)   # filtered: a little
+    assert abs(out["filtered"][-1] - out["filtered"][4]) < abs(jump)
 
 
 # ---------------------------------------------------------------- design procedure and bad input

@@ -99,6 +99,10 @@ class SMCGains:
     resonance_filter : ResonanceFilter, dict or None
         A filter on ``S`` ahead of the reaching terms and the adaptation
         (:class:`~piezodesign.controllers.resonance.ResonanceFilter`); None for none.
+    coupling_filter : ResonanceFilter, dict or None
+        A filter on the other axis' measured position ahead of the coupling sub-network
+        (:func:`~piezodesign.controllers.resonance.coupling_filter`, a low-pass well below the
+        resonances); None: the raw measurement.
     notes : dict
         Free-form notes of the design that produced the gains (not compared).
 
@@ -126,6 +130,7 @@ class SMCGains:
     freeze_on_saturation: bool = False
     reference_inputs: bool = False
     resonance_filter: object = None
+    coupling_filter: object = None
     notes: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
@@ -149,6 +154,7 @@ class SMCGains:
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "resonance_filter", ResonanceFilter.coerce(self.resonance_filter))
+        object.__setattr__(self, "coupling_filter", ResonanceFilter.coerce(self.coupling_filter))
 
     @property
     def n_centres(self):
@@ -214,8 +220,8 @@ class SMCGains:
         ConfigError
             With a resonance filter and no ``dt_s``.
         """
-        if self.resonance_filter is not None and dt_s is None:
-            raise ConfigError("SMCGains.pack needs dt_s for the resonance filter")
+        if (self.resonance_filter is not None or self.coupling_filter is not None) and dt_s is None:
+            raise ConfigError("SMCGains.pack needs dt_s for the resonance and coupling filters")
         L = self.n_centres
         if reference_weights is None:
             reference_weights = np.zeros((4, L + 1))
@@ -231,7 +237,8 @@ class SMCGains:
             travel_um=travel, gamma_bias=self.gamma_bias, reference_inputs=float(self.reference_inputs),
             K=self.K, widths=[n.width for n in self.nets], centres=np.concatenate([n.centres for n in self.nets]),
             reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2,
-            filter=filter_coefficients(self.resonance_filter, dt_s))
+            filter=filter_coefficients(self.resonance_filter, dt_s),
+            coupling_filter=filter_coefficients(self.coupling_filter, dt_s))
 
 
 class SlidingModeController(Controller):
@@ -300,7 +307,8 @@ class SlidingModeController(Controller):
         s = layout.state.pack(**{
             f"axis_{a}": layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0,
                                                 adaptation_hold=0.0,
-                                                weights=self.initial_weights[i], filter=np.zeros(4))
+                                                weights=self.initial_weights[i], filter=np.zeros(4),
+                                                coupling_filter=np.zeros(4))
             for i, a in enumerate("xy")})
         return p, s
 

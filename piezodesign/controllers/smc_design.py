@@ -411,7 +411,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                n_centres=120, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=None,
                v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False,
-               error_spec_um=None, travel_um=None):
+               error_spec_um=None, travel_um=None, coupling_filter=None):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
     See the module docstring for the mapping.  The search runs ``lambda`` over
@@ -476,6 +476,11 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
     travel_um : float, optional
         The positions the networks may have to hold span ``[0, travel_um]`` (um), for the
         weights' ball; default the upper end of the operating set's position interval.
+    coupling_filter : ResonanceFilter, optional
+        The low-pass the coupling sub-network reads the other axis' measured position through
+        (:func:`~piezodesign.controllers.resonance.coupling_filter`); None: the raw measurement.
+        Outside the axis' own loop (the Gaussians of that sub-network are held at ``W*``), so
+        it leaves the margins as they are.
 
     Returns
     -------
@@ -608,7 +613,8 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                      boundary_layer_um_per_s=phi, velocity_filter_s=tau,
                      sigma_mod_per_s=sigma_mod, w_radius_um=radius, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
                      freeze_on_saturation=True, reference_inputs=True,
-                     resonance_filter=resonance_filter, notes={"source": "design_smc"})
+                     resonance_filter=resonance_filter, coupling_filter=coupling_filter,
+                     notes={"source": "design_smc"})
     mapping = {
         "lambda_per_s": f"{lam / w_rad_s:.3g} w",
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
@@ -632,6 +638,9 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "gain": f"designed for a compensated-plant gain up to {gain:.3g}",
         "corners": (f"{cm.summary()} (exact)"),
         "resonance_filter": "none" if resonance_filter is None else resonance_filter.describe() + " on S",
+        "coupling_filter": ("none: the coupling sub-network reads the other axis' raw measurement"
+                            if coupling_filter is None else coupling_filter.describe()
+                            + " on the other axis' position, the coupling sub-network's input"),
         "search": "; ".join(ends) if ends else "inside its grid",
         "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
     }

@@ -100,6 +100,7 @@ def _smc_gains_to_dict(g):
     d["w_max_um"] = None if not np.isfinite(g.w_max_um) else g.w_max_um
     d["w_radius_um"] = None if not np.isfinite(g.w_radius_um) else g.w_radius_um
     d["resonance_filter"] = None if g.resonance_filter is None else g.resonance_filter.to_dict()
+    d["coupling_filter"] = None if g.coupling_filter is None else g.coupling_filter.to_dict()
     d["nets"] = [{"centres": n.centres.tolist(), "width": n.width} for n in g.nets]
     return d
 
@@ -199,9 +200,10 @@ def controller_from_dict(d, source="<artefact>"):
                        coupling=d["coupling"], travel_um=d["travel_um"], coupling_filter=d["coupling_filter"])
         gains = []
         for i, g in enumerate(d["gains"]):
+            # absent: written before the filters existed
+            g = {"resonance_filter": None, "coupling_filter": None, **g} if isinstance(g, dict) else g
             _keys(g, _SMC_FIELDS + ("nets",), f"{source}: gains[{i}]")
-            kw = {f: g[f] for f in _SMC_FIELDS if f != "resonance_filter"}
-            kw["resonance_filter"] = g.get("resonance_filter")   # absent: written before filters existed
+            kw = {f: g[f] for f in _SMC_FIELDS}
             kw["K"] = tuple(kw["K"])
             kw["model"] = tuple(kw["model"])
             kw["w_max_um"] = float("inf") if kw["w_max_um"] is None else kw["w_max_um"]

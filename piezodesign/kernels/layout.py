@@ -241,7 +241,7 @@ def smc_axis_blocks(L):
     """
     ws = SMC_CENTRES + 4 * L
     mass = ws + 4 * (L + 1)
-    return ws, mass, mass + 1 + FILT_SIZE, SMC_S_WEIGHTS + 4 * (L + 1) + FILT_S_SIZE
+    return ws, mass, mass + 1 + 2 * FILT_SIZE, SMC_S_WEIGHTS + 4 * (L + 1) + 2 * FILT_S_SIZE
 
 
 @njit(cache=True)
@@ -260,6 +260,25 @@ def smc_filter_blocks(L):
         its state (:data:`FILT_S_SIZE`, after the weights).
     """
     return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_WEIGHTS + 4 * (L + 1)
+
+
+@njit(cache=True)
+def smc_coupling_filter_blocks(L):
+    """Where the coupling input's low-pass sits in an SMC axis block and axis state (at their ends).
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    params, state : int
+        Offsets of the low-pass coefficients (:data:`FILT_SIZE`, after the resonance filter's)
+        and of its state (:data:`FILT_S_SIZE`, after the resonance filter's state).
+    """
+    fp, fs = smc_filter_blocks(L)
+    return fp + FILT_SIZE, fs + FILT_S_SIZE
 
 
 SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
@@ -537,18 +556,20 @@ def smc_layouts(L):
     """
     ws, mass, pb, sb = smc_axis_blocks(L)
     fp, fs = smc_filter_blocks(L)
+    cp, cs = smc_coupling_filter_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
     return AxisLayouts(
         Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
         Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
             ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
             ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None),
-            ("filter", fp, FILT_SIZE)]),
+            ("filter", fp, FILT_SIZE), ("coupling_filter", cp, FILT_SIZE)]),
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
             ("started", SMC_S_STARTED, None), ("adaptation_hold", SMC_S_HOLD, None),
-            ("weights", SMC_S_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE)]))
+            ("weights", SMC_S_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE),
+            ("coupling_filter", cs, FILT_S_SIZE)]))
 
 
 def pid_layouts(state_sizes):
@@ -680,5 +701,6 @@ def guard_layouts(state_sizes, controller_sizes):
 __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
            "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "smc_filter_blocks",
+           "smc_coupling_filter_blocks",
            "guard_layouts"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

@@ -16,7 +16,7 @@ from piezodesign.kernels.layout import (
     SMC_VELOCITY_FILTER, SMC_W_MAX, SMC_W_RADIUS, SMC_WIDTHS, smc_axis_blocks,
 )
 from piezodesign.kernels.filters import biquad_step
-from piezodesign.kernels.layout import smc_filter_blocks
+from piezodesign.kernels.layout import smc_coupling_filter_blocks, smc_filter_blocks
 from piezodesign.kernels.rbf import rbf_activations
 
 __all__ = ["smc_step"]
@@ -54,7 +54,10 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i):
         zin[0] = xd_ddot - lam * de
         zin[1] = xdot
         zin[2] = y
-    zin[3] = y_other
+    # the coupling sub-network reads the other axis' position through a low-pass (the identity when
+    # none): fed the raw measurement, it put an open-loop axis' ringing into this axis' command
+    cfp, cfs = smc_coupling_filter_blocks(L)
+    zin[3] = biquad_step(p, cfp, s, cfs, y_other, first)
     nb = L + 1
     sig = np.empty((4, nb))
     ghat = 0.0

@@ -29,7 +29,7 @@ from piezodesign.errors import ConfigError, DesignError, SimulationError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
-from piezodesign.controllers.resonance import design_resonance_filter
+from piezodesign.controllers.resonance import coupling_filter, design_resonance_filter
 from piezodesign.controllers.robust import corner_axes
 from piezodesign.controllers.smc_design import OperatingSet, design_smc
 from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
@@ -716,6 +716,15 @@ def design_study(stage, spec=None):
                                   resonance_filter=filt)
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
+    # the coupling sub-networks read the other axis' measured position through the low-pass the
+    # comparators' coupling compensation reads (a fraction of the lowest resonance over both axes'
+    # corners): fed raw, an open-loop axis' ringing went into the other's command
+    cf = coupling_filter([c for a in axes for c, _ in a.smc.corner_margins.corners])
+    axes = [dataclasses.replace(a, smc=dataclasses.replace(
+        a.smc, gains=a.smc.gains.with_options(coupling_filter=cf),
+        mapping={**a.smc.mapping, "coupling_filter": cf.describe() + " on the other axis' position,"
+                 " the coupling sub-network's input (as the comparators' coupling compensation)"}))
+        for a in axes]
     return StudyDesign(stage, tuple(axes), spec, tasks)
 
 
