@@ -38,7 +38,7 @@ from piezodesign.controllers.smc import SMCGains
 from piezodesign.stage.plant import zoh_second_order
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
-           "smc_loop", "design_smc", "SUM_SIGMA2", "WIDTH_PER_SPACING", "lumped_integral_gain",
+           "smc_loop", "design_smc", "SUM_SIGMA2", "WIDTH_PER_SPACING", "BIAS_SHARE", "lumped_integral_gain",
            "LAMBDA_FRACTIONS", "W_S_FRACTIONS", "MIN_INTEGRAL_GAIN_PER_S"]
 
 #: Table 1 (Section 4.1): K_1..K_4, lambda, eta1, eta2 (units unstated).
@@ -47,6 +47,15 @@ PAPER_TABLE1 = {"K": (100.0, 500.0, 2000.0, 500.0), "lambda": 300.0, "eta1": 200
 PAPER_TABLE2 = {"x": (50.0, 100.0, 2500.0, 500.0), "y": (50.0, 100.0, 2000.0, 500.0)}
 #: sum_l sigma_l(z)^2 for Gaussians one width apart, away from the ends.
 SUM_SIGMA2 = float(np.sqrt(np.pi))
+#: Share of the lumped integral gain ``K_I`` the design gives the four biases (the rest goes to the
+#: Gaussians).  Both act as one integrator on ``S`` at a standstill (the margins do not see the
+#: split), but along a task a bias learns one number for the whole travel and a Gaussian learns
+#: where it is.  Measured on the default stage (``K_I`` and the leak's corner held; RMS um): bias
+#: share 0.5 / 0.3 / 0.2 / 0.1 gave the multisine 0.115 / 0.104 / 0.099 / 0.094 (x), while the
+#: short circle run on the hysteresis-gain-0.8 corners rose from 1.81x to 2.06 / 2.09 / 2.20x its
+#: nominal (the biases learn the gain error at once, the Gaussians only where the task goes), past
+#: the 2x the set allows; 0.5 is kept (docs/method.md, 5).
+BIAS_SHARE = 0.5
 #: Gaussian width of the designed sub-networks, in centre spacings.  One spacing (the first
 #: design) fits the linear ``G_k = x_d`` with end ripple proportional to the spacing: over the
 #: default stage's whole travel it left ``delta_eps`` 10.2 um; two spacings leave 0.74 um
@@ -408,7 +417,7 @@ def _k_i_max(loop, lam, eta, limits, start=1.0):
 
 
 def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um, *,
-               n_centres=120, bias_share=0.5, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
+               n_centres=120, bias_share=BIAS_SHARE, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=None,
                v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False,
                error_spec_um=None, travel_um=None, coupling_filter=None):
@@ -435,8 +444,8 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         ``|P| + delta_eps`` (um): ``eta2 = eta2_factor * eta2_bound_um``.
     n_centres : int, optional
         Gaussians per sub-network.
-    bias_share : float
-        Fraction of ``K_I`` carried by the four biases.
+    bias_share : float, optional
+        Fraction of ``K_I`` carried by the four biases (:data:`BIAS_SHARE`).
     eta2_factor : float, optional
         Safety factor on the bound: ``eta2 = eta2_factor * eta2_bound_um``.
     gm_min_dB, pm_min_deg : float, optional

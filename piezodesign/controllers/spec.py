@@ -21,7 +21,8 @@ class DesignSpec:
     max_sensitivity : float
         Largest sensitivity peak ``|1/(1 + L)|`` of every designed loop at every corner.
     bias_share : float
-        Share of the adaptation bandwidth carried by the four network biases (0 to 1).
+        Share of the adaptation bandwidth carried by the four network biases (0 to 1; default
+        :data:`~piezodesign.controllers.smc_design.BIAS_SHARE`, 0.5).
     eta2_factor : float
         ``eta2 = eta2_factor * (|P| + delta_eps)``, above 1 for a margin.
     n_centres : int
