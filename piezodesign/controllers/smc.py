@@ -100,6 +100,10 @@ class SMCGains:
     resonance_filter : ResonanceFilter, dict or None
         A filter on ``S`` ahead of the reaching terms and the adaptation
         (:class:`~piezodesign.controllers.resonance.ResonanceFilter`); None for none.
+    coupling_filter : ResonanceFilter, dict or None
+        A filter on the other axis' measured position ahead of the coupling sub-network
+        (:func:`~piezodesign.controllers.resonance.coupling_filter`, a low-pass well below the
+        resonances); None: the raw measurement.
     notes : dict
         Free-form notes of the design that produced the gains (not compared).
 
@@ -127,6 +131,7 @@ class SMCGains:
     freeze_on_saturation: bool = False
     reference_inputs: bool = False
     resonance_filter: object = None
+    coupling_filter: object = None
     notes: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
@@ -150,6 +155,7 @@ class SMCGains:
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "resonance_filter", ResonanceFilter.coerce(self.resonance_filter))
+        object.__setattr__(self, "coupling_filter", ResonanceFilter.coerce(self.coupling_filter))
 
     @property
     def n_centres(self):
@@ -218,8 +224,8 @@ class SMCGains:
             :mod:`piezodesign.kernels.smc`).  A ``W*`` outside the box ``|W| <= w_max_um`` is
             clipped into it, as the weights themselves are.
         """
-        if self.resonance_filter is not None and dt_s is None:
-            raise ConfigError("SMCGains.pack needs dt_s for the resonance filter")
+        if (self.resonance_filter is not None or self.coupling_filter is not None) and dt_s is None:
+            raise ConfigError("SMCGains.pack needs dt_s for the resonance and coupling filters")
         L = self.n_centres
         if reference_weights is None:
             reference_weights = np.zeros((4, L + 1))
@@ -248,7 +254,8 @@ class SMCGains:
             K=self.K, widths=[n.width for n in self.nets], spacings=[g[0] for g in grids], ratios=[g[1] for g in grids],
             centres=np.concatenate([n.centres for n in self.nets]),
             reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2,
-            filter=filter_coefficients(self.resonance_filter, dt_s))
+            filter=filter_coefficients(self.resonance_filter, dt_s),
+            coupling_filter=filter_coefficients(self.coupling_filter, dt_s))
 
 
 class SlidingModeController(Controller):
@@ -326,7 +333,7 @@ class SlidingModeController(Controller):
         s = layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0, adaptation_hold=0.0,
                                    resum_countdown=0.0, scales=zero, deviation_sq_sums_um2=zero,
                                    reference_deviation_sums_um2=zero, reference_sq_sums_um2=zero,
-                                   scaled_weights=np.zeros(weights.size), filter=zero)
+                                   scaled_weights=np.zeros(weights.size), filter=zero, coupling_filter=zero)
         smc_set_axis_weights(s, weights.shape[-1] - 1, weights)
         return s
 
