@@ -22,10 +22,6 @@ STAGES = Path(__file__).parent / "stages"
 
 #: Stages that miss a family target today, with what was measured (scripts/family_table.py).
 KNOWN_FAILURES = {
-    "fast_light_50k": "SMC+RBF oscillates at 1.95 kHz on the tasks with Y driven open loop (11.9 um RMS on "
-                      "sine_y_driven, 1.73 um on multisine, 0.94 V steps): its coupling sub-network, fed the "
-                      "measured position of the undamped open-loop Y, puts Y's ringing into X's command; with "
-                      "those weights at zero, or the coupling off, 0.009 um",
     "slow_light_50k": "identified and designed since the dynamics fit's grid start (the ARX start fitted the 100 Hz, "
                       "zeta 0.005 resonance at 1.3 kHz, overdamped), but the PD comparator diverges: largest error "
                       "1050 um on multisine and 2136 um on the circle (beyond half the reference's span); SMC+RBF "

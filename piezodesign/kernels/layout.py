@@ -28,10 +28,12 @@ controller state ``s``
     ``[hs_x, hs_y, own...]``.
 sliding-mode own part
     ``[L, axis x, axis y]``, an axis block holding the scalars of :data:`SMC_SCALARS`,
-    ``K (4)``, widths (4), centres ``(4 L)``, reference weights ``W* (4 (L + 1))`` and the
-    Lyapunov mass and the resonance filter's coefficients (5); its state ``[axis x, axis y]``,
-    an axis holding last position, velocity estimate, started flag, the weights
-    ``(4 (L + 1))`` and the resonance filter's state (4).
+    ``K (4)``, widths (4), grid spacings (4), recurrence ratios (4), centres ``(4 L)``,
+    reference weights ``W* (4 (L + 1))`` and the Lyapunov mass and the resonance filter's
+    coefficients (5); its state ``[axis x, axis y]``, an axis holding last position,
+    velocity estimate, started flag, adaptation hold, the scaled form of the weights
+    (re-sum countdown, scales (4), running sums (3 x 4), scaled weights ``(4 (L + 1))``)
+    and the resonance filter's state (4).
 PD/PI own part
     ``[v_min, v_max, anti_windup, dv_max, travel, axis x, axis y]``, an axis ``[kp, ki T, a, b,
     c1, c2, filter (5), coupling filter (5)]`` (``c1, c2``: the identified coupling the
@@ -220,7 +222,9 @@ SMC_SCALARS = {
 }
 SMC_K = 21            # adaptation gains K (4), one per sub-network m, c, k, co
 SMC_WIDTHS = 25       # Gaussian widths (4)
-SMC_CENTRES = 29      # centres (4 L), sub-network after sub-network
+SMC_SPACINGS = 29     # grid spacing of each sub-network's centres (4), 0: not a uniform grid (kernels/rbf.py)
+SMC_RATIOS = 33       # the activations' recurrence ratio exp(-h^2 / width^2) (4), 0 with spacing 0
+SMC_CENTRES = 37      # centres (4 L), sub-network after sub-network
 
 
 @njit(cache=True)
@@ -237,11 +241,11 @@ def smc_axis_blocks(L):
     reference_weights, lyapunov_mass, size, state_size : int
         Offsets of the reference weights ``W*`` (4 (L + 1)) and of the Lyapunov mass
         ``m/k`` (s^2), the length of the parameter block, and the length of one axis'
-        state (:data:`SMC_S_WEIGHTS` onwards).
+        state (:data:`SMC_S_LAST_Y` onwards).
     """
     ws = SMC_CENTRES + 4 * L
     mass = ws + 4 * (L + 1)
-    return ws, mass, mass + 1 + FILT_SIZE, SMC_S_WEIGHTS + 4 * (L + 1) + FILT_S_SIZE
+    return ws, mass, mass + 1 + 2 * FILT_SIZE, SMC_S_SCALED_WEIGHTS + 4 * (L + 1) + 2 * FILT_S_SIZE
 
 
 @njit(cache=True)
@@ -259,7 +263,26 @@ def smc_filter_blocks(L):
         Offsets of the filter coefficients (:data:`FILT_SIZE`, after the Lyapunov mass) and of
         its state (:data:`FILT_S_SIZE`, after the weights).
     """
-    return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_WEIGHTS + 4 * (L + 1)
+    return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_SCALED_WEIGHTS + 4 * (L + 1)
+
+
+@njit(cache=True)
+def smc_coupling_filter_blocks(L):
+    """Where the coupling input's low-pass sits in an SMC axis block and axis state (at their ends).
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    params, state : int
+        Offsets of the low-pass coefficients (:data:`FILT_SIZE`, after the resonance filter's)
+        and of its state (:data:`FILT_S_SIZE`, after the resonance filter's state).
+    """
+    fp, fs = smc_filter_blocks(L)
+    return fp + FILT_SIZE, fs + FILT_S_SIZE
 
 
 SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
@@ -267,7 +290,18 @@ SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
 SMC_S_VELOCITY = 1    # velocity estimate (um/s)
 SMC_S_STARTED = 2     # 0 before the first sample, then 1
 SMC_S_HOLD = 3        # 1: adaptation held this sample (set by the guard, kernels/guard.py)
-SMC_S_WEIGHTS = 4     # network weights (4 (L + 1)), sub-network after sub-network
+# The network weights are held in a scaled form (kernels/smc.py): per sub-network k, the bias
+# weight W_0 as it is and each Gaussian's weight as V_j with W_j = a_k V_j + (1 - a_k) W*_j,
+# with running sums that make the norms, the projection and the Lyapunov function O(1).
+# Read and write them only through kernels.smc.smc_axis_weights / smc_set_axis_weights.
+SMC_S_RESUM = 4       # steps left before the scaled form is folded back (a_k = 1) and re-summed; <= 0: now
+SMC_S_SCALES = 5      # the scale a_k of each sub-network (4)
+SMC_S_DEV_SQ = 9      # sum_j (V_j - W*_j)^2 over the Gaussians, per sub-network (4)
+SMC_S_REF_DEV = 13    # sum_j W*_j (V_j - W*_j) over the Gaussians, per sub-network (4)
+SMC_S_REF_SQ = 17     # sum_j W*_j^2 over the Gaussians, per sub-network (4)
+SMC_S_SCALED_WEIGHTS = 21   # [W_0, V_1 .. V_L] (4 (L + 1)), sub-network after sub-network
+SMC_W_BIAS = 0        # relative to one sub-network's L + 1 weights (W*, the scaled weights): the bias ...
+SMC_W_GAUSSIANS = 1   # ... then the Gaussians' L
 
 
 # ---- the PD/PI controller's own part (relative to its start)
@@ -285,7 +319,8 @@ PID_C1 = 4            # coupling compensation: C(x_j) = travel (c1 s + c2 s^2), 
 PID_C2 = 5
 PID_FILTER = 6        # the resonance filter's coefficients (FILT_SIZE), on the error
 PID_COUPLING_FILTER = 6 + FILT_SIZE   # a low-pass (FILT_SIZE) on the other axis' position the coupling reads
-PID_AXIS_SIZE = 6 + 2 * FILT_SIZE
+PID_DAMPING = 6 + 2 * FILT_SIZE       # the damping loop's coefficients (FILT_SIZE), on the measured position
+PID_AXIS_SIZE = 6 + 3 * FILT_SIZE
 PID_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
 PID_S_INTEGRAL = 0    # relative to an axis' state: integrator I (um)
 PID_S_DERIVATIVE = 1  # filtered derivative D (um)
@@ -293,7 +328,8 @@ PID_S_ERROR = 2       # previous error (um)
 PID_S_VOLTAGE = 3     # previous voltage (V)
 PID_S_FILTER = 4      # the resonance filter's state (FILT_S_SIZE)
 PID_S_COUPLING_FILTER = 4 + FILT_S_SIZE   # the coupling input's low-pass state (FILT_S_SIZE)
-PID_S_AXIS_SIZE = 4 + 2 * FILT_S_SIZE
+PID_S_DAMPING = 4 + 2 * FILT_S_SIZE   # the damping loop's state (FILT_S_SIZE)
+PID_S_AXIS_SIZE = 4 + 3 * FILT_S_SIZE
 PID_S_STARTED = PID_S_AXES + 2 * PID_S_AXIS_SIZE   # after both axes: 0 before the first sample, then 1
 PID_S_SCRATCH = PID_S_STARTED + 1     # copies of the x then y model states (m_x + m_y)
 
@@ -537,18 +573,24 @@ def smc_layouts(L):
     """
     ws, mass, pb, sb = smc_axis_blocks(L)
     fp, fs = smc_filter_blocks(L)
+    cp, cs = smc_coupling_filter_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
     return AxisLayouts(
         Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
         Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
-            ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("centres", SMC_CENTRES, 4 * L),
+            ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("spacings", SMC_SPACINGS, 4),
+            ("ratios", SMC_RATIOS, 4), ("centres", SMC_CENTRES, 4 * L),
             ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None),
-            ("filter", fp, FILT_SIZE)]),
+            ("filter", fp, FILT_SIZE), ("coupling_filter", cp, FILT_SIZE)]),
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
             ("started", SMC_S_STARTED, None), ("adaptation_hold", SMC_S_HOLD, None),
-            ("weights", SMC_S_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE)]))
+            ("resum_countdown", SMC_S_RESUM, None), ("scales", SMC_S_SCALES, 4),
+            ("deviation_sq_sums_um2", SMC_S_DEV_SQ, 4), ("reference_deviation_sums_um2", SMC_S_REF_DEV, 4),
+            ("reference_sq_sums_um2", SMC_S_REF_SQ, 4),
+            ("scaled_weights", SMC_S_SCALED_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE),
+            ("coupling_filter", cs, FILT_S_SIZE)]))
 
 
 def pid_layouts(state_sizes):
@@ -573,7 +615,8 @@ def pid_layouts(state_sizes):
                                          ("a", PID_A, None), ("b", PID_B, None),
                                          ("c1", PID_C1, None), ("c2", PID_C2, None),
                                          ("filter", PID_FILTER, FILT_SIZE),
-                                         ("coupling_filter", PID_COUPLING_FILTER, FILT_SIZE)]),
+                                         ("coupling_filter", PID_COUPLING_FILTER, FILT_SIZE),
+                                         ("damping", PID_DAMPING, FILT_SIZE)]),
         Layout("PD/PI state", _two_axes(PID_S_AXES, PID_S_AXIS_SIZE) + [
             ("started", PID_S_STARTED, None), ("scratch_x", PID_S_SCRATCH, state_sizes[0]),
             ("scratch_y", PID_S_SCRATCH + state_sizes[0], state_sizes[1])]),
@@ -581,7 +624,8 @@ def pid_layouts(state_sizes):
             ("integral_um", PID_S_INTEGRAL, None), ("derivative_um", PID_S_DERIVATIVE, None),
             ("error_um", PID_S_ERROR, None), ("voltage_V", PID_S_VOLTAGE, None),
             ("filter", PID_S_FILTER, FILT_S_SIZE),
-            ("coupling_filter", PID_S_COUPLING_FILTER, FILT_S_SIZE)]))
+            ("coupling_filter", PID_S_COUPLING_FILTER, FILT_S_SIZE),
+            ("damping", PID_S_DAMPING, FILT_S_SIZE)]))
 
 
 # ---- the guard around a controller step (kernels/guard.py): its parameters, then the controller's
@@ -680,5 +724,6 @@ def guard_layouts(state_sizes, controller_sizes):
 __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
            "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "smc_filter_blocks",
+           "smc_coupling_filter_blocks",
            "guard_layouts"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

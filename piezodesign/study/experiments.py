@@ -29,7 +29,7 @@ from piezodesign.errors import ConfigError, DesignError, SimulationError
 from piezodesign.hysteresis.model import hyst_evaluate
 from piezodesign.hysteresis.identification import fit_hysteresis
 from piezodesign.stage.simulate import Reference, circle, multisine, simulate, sine_with_y_drive, voltage_path
-from piezodesign.controllers.resonance import design_resonance_filter
+from piezodesign.controllers.resonance import coupling_filter, design_resonance_filter
 from piezodesign.controllers.robust import corner_axes
 from piezodesign.controllers.smc_design import OperatingSet, design_smc
 from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
@@ -764,6 +764,16 @@ def design_study(stage, spec=None, *, refused=None):
                                   resonance_filter=filt, refused=refused)
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
+    # the coupling sub-networks read the other axis' measured position through the low-pass the
+    # comparators' coupling compensation reads (a fraction of the lowest resonance over both axes'
+    # corners): fed raw, an open-loop axis' ringing went into the other's command
+    if all(a.smc is not None for a in axes):      # else SMC+RBF is refused (``refused``)
+        cf = coupling_filter([c for a in axes for c, _ in a.smc.corner_margins.corners])
+        axes = [dataclasses.replace(a, smc=dataclasses.replace(
+            a.smc, gains=a.smc.gains.with_options(coupling_filter=cf),
+            mapping={**a.smc.mapping, "coupling_filter": cf.describe() + " on the other axis' position,"
+                     " the coupling sub-network's input (as the comparators' coupling compensation)"}))
+            for a in axes]
     return StudyDesign(stage, tuple(axes), spec, tasks)
 
 
@@ -862,7 +872,7 @@ class Validation:
         from piezodesign.controllers.stability import combine_ok
         runs = {}
         for n, c in self.lyapunov:
-            runs.setdefault(n, {})[f"task {self.task}"] = (c.n_outside, c.n_increasing, c.ok)
+            runs.setdefault(n, {})[f"task {self.task}"] = (c.n_judged, c.n_increasing, c.ok)
         for sc, per in self.scenarios.items():
             for n, e in per.items():
                 ly = e["lyapunov"]
@@ -919,7 +929,8 @@ class Validation:
         list of str
         """
         return ([f"{n}: stability conditions" for n, a in zip("xy", self.study.axes) if a.bound.ok is None]
-                + [f"{n}: Lyapunov function (26)" for n, v in self.lyapunov_verdicts().items() if v["ok"] is None]
+                + [f"{n}: Lyapunov function of the sampled loop" for n, v in self.lyapunov_verdicts().items()
+                   if v["ok"] is None]
                 + [f"{n}: certificate on {t}" for t, per in self.certificate.items() for n, e in per.items()
                    if e["ok"] is None]
                 + [f"{n}: band on {sc}" for sc, per in self.scenarios.items() for n, e in per.items()
@@ -1010,9 +1021,8 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True, run
     -------
     Validation
     """
-    from piezodesign.controllers.stability import lyapunov_check
     from piezodesign.study.certify import certify_study, diverged_entry, judge_entry, observe
-    from piezodesign.study.scenarios import SCENARIOS, lyapunov_boundary, run_scenario
+    from piezodesign.study.scenarios import SCENARIOS, axis_lyapunov_check, run_scenario
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
     certs = certify_study(study, certify_tasks)
@@ -1033,9 +1043,7 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True, run
     checks = []
     for i, name in enumerate("xy"):
         if res.controlled[i]:
-            a = study.axes[i]
-            checks.append((name, lyapunov_check(res, i, boundary_um_per_s=lyapunov_boundary(a.smc.gains, band[name]),
-                                                gains=a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz)))
+            checks.append((name, axis_lyapunov_check(study, res, i, band[name], settle_s=TASKS[task].settle_s)))
     sc = {s.name: run_scenario(study, controllers_of(study, ["SMC+RBF"])["SMC+RBF"], s, seed=study.spec.seed)
           for s in (SCENARIOS if scenarios else ())}
     return Validation(study, task, tuple(checks), metrics, certificate, sc)
