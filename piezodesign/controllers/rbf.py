@@ -174,7 +174,9 @@ class SubNetwork:
         float
         """
         z = np.atleast_1d(np.asarray(z, float))
-        d = np.min(np.abs(z[:, None] - self.centres[None, :]), axis=1)
+        c = np.sort(np.asarray(self.centres, float))
+        i = np.searchsorted(c, z)                   # the nearest centre is c[i - 1] or c[i]
+        d = np.minimum(np.abs(z - c[np.maximum(i - 1, 0)]), np.abs(z - c[np.minimum(i, c.size - 1)]))
         return float(np.max(d) / self.width)
 
 
