@@ -8,7 +8,8 @@ started and stopped here; with ``scheduler`` an existing cluster (``dask schedul
 
 The study's context (the nominal stage and its design) reaches each worker once, in a worker
 plugin that also loads the compiled kernels from numba's disk cache on the worker, so no
-batch compiles or ships the design again.
+batch compiles or ships the design again; each worker then runs the first case once, untimed,
+in the thread its tasks run in (the first case a thread runs is slower).
 
 Files in the output folder:
 
@@ -394,6 +395,14 @@ def _run_on(client, plan, context, remaining, batch_size, finish):
     name = f"piezodesign-robustness-{uuid.uuid4().hex[:12]}"
     client.register_plugin(_ContextPlugin(name, context), name=name)
     try:
+        # one case on each worker first, in the thread its tasks run in: the first case a
+        # thread runs costs a few tenths of a second more (kernel dispatch, buffers), once
+        warm = [client.submit(_worker_batch, name, remaining[:1], plan.gain_names, pure=False, workers=[w],
+                              allow_other_workers=False, key=f"{name}-warm-{i}")
+                for i, w in enumerate(client.scheduler_info()["workers"])]
+        for fut in warm:
+            with contextlib.suppress(Exception):     # a worker that fails here fails its batches below
+                fut.result()
         t0 = time.perf_counter()
         batches = [remaining[i:i + batch_size] for i in range(0, len(remaining), batch_size)]
         futures = {client.submit(_worker_batch, name, b, plan.gain_names, pure=False,
