@@ -124,14 +124,14 @@ def _tuned_pid(study, label, coupling=True):
         return PID.for_stage(study.stage, study.models, gains, name=label)
     # the corners the comparators were tuned on, both axes (the nominal alone without a set)
     corners = [c for a in study.axes for c, _ in (a.pi or a.pd).corner_margins.corners]
-    # the PD reads the other axis through the low-pass (its loop, at Ms = 2 near the resonance,
-    # oscillated through both axes' resonances without it); the PI, whose low-pass on the error
-    # leaves little loop gain there, reads it as measured: through the low-pass its compensation
-    # missed the other axis' ringing at the slowest, least damped corners (the sine task with Y
-    # driven: 2.41x the nominal RMS at corner 15 filtered, 1.70x unfiltered; pi-damp, issue 9)
+    # both read the other axis through the low-pass: unfiltered, the PD's loop (Ms = 2 near the
+    # resonance) oscillated through both axes' resonances, and the PI put the open-loop ringing of a
+    # lightly damped other axis into its command (fast_light_50k, sine task: 13.2 um RMS unfiltered,
+    # 0.0014 um filtered); the price is the default set's slowest corners, where the filtered
+    # compensation misses the other axis' 257 Hz ringing (PI 2.41x its nominal RMS, 1.70x unfiltered)
     return PID.for_stage(study.stage, study.models, gains, name=label,
                          coupling=tuple(tuple(a.coupling) for a in study.axes),
-                         coupling_filter=coupling_filter(corners) if label == "PD" else None)
+                         coupling_filter=coupling_filter(corners))
 
 
 def pd(study):
