@@ -106,20 +106,7 @@ class ResonanceFilter:
         ConfigError
             If ``freq_Hz`` is not below the Nyquist frequency.
         """
-        dt = number("dt_s", dt_s, positive=True)
-        if self.freq_Hz >= 0.5 / dt:
-            raise ConfigError(f"ResonanceFilter.freq_Hz = {self.freq_Hz:g} Hz must be below the Nyquist"
-                              f" frequency {0.5 / dt:g} Hz")
-        w = 2 * np.pi * self.freq_Hz
-        c = w / np.tan(w * dt / 2)            # s = c (z - 1) / (z + 1), exact at w
-        num, den = self.continuous()
-
-        def tustin(p):
-            a2, a1, a0 = p                     # a2 s^2 + a1 s + a0
-            return np.array([a2 * c * c + a1 * c + a0, 2 * (a0 - a2 * c * c), a2 * c * c - a1 * c + a0])
-        b, a = tustin(num), tustin(den)
-        b, a = b / a[0], a / a[0]
-        return float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2])
+        return _tustin(self.continuous(), self.freq_Hz, dt_s, "ResonanceFilter")
 
     def discrete(self, dt_s):
         """The filter the kernel runs as numerator and denominator in ``z`` (highest power first).
@@ -133,8 +120,7 @@ class ResonanceFilter:
         -------
         (ndarray, ndarray)
         """
-        b0, b1, b2, a1, a2 = self.coefficients(dt_s)
-        return np.array([b0, b1, b2]), np.array([1.0, a1, a2])
+        return _in_z(self.coefficients(dt_s))
 
     def describe(self):
         """The filter in one phrase.
@@ -388,8 +374,7 @@ class DampingLoop:
         -------
         (ndarray, ndarray)
         """
-        b0, b1, b2, a1, a2 = self.coefficients(dt_s)
-        return np.array([b0, b1, b2]), np.array([1.0, a1, a2])
+        return _in_z(self.coefficients(dt_s))
 
     def describe(self):
         """The loop in one phrase.
@@ -445,16 +430,22 @@ class DampingLoop:
         raise ConfigError(f"{owner} must be a DampingLoop, its dict or None, got {type(value).__name__}")
 
 
+def _in_z(coefficients):
+    """A biquad ``(b0, b1, b2, a1, a2)`` as numerator and denominator in ``z`` (highest power first)."""
+    b0, b1, b2, a1, a2 = coefficients
+    return np.array([b0, b1, b2]), np.array([1.0, a1, a2])
+
+
 def _tustin(numden, f_Hz, dt_s, owner):
     """Biquad coefficients of a second-order ``num/den`` (s), Tustin prewarped at ``f_Hz``."""
     dt = number("dt_s", dt_s, positive=True)
     if f_Hz >= 0.5 / dt:
         raise ConfigError(f"{owner}.freq_Hz = {f_Hz:g} Hz must be below the Nyquist frequency {0.5 / dt:g} Hz")
     w = 2 * np.pi * f_Hz
-    c = w / np.tan(w * dt / 2)
+    c = w / np.tan(w * dt / 2)            # s = c (z - 1) / (z + 1), exact at w
 
     def tustin(p):
-        a2, a1, a0 = p
+        a2, a1, a0 = p                     # a2 s^2 + a1 s + a0
         return np.array([a2 * c * c + a1 * c + a0, 2 * (a0 - a2 * c * c), a2 * c * c - a1 * c + a0])
     num, den = numden
     b, a = tustin(num), tustin(den)
