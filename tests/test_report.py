@@ -353,7 +353,8 @@ def test_cli_parser_and_command(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(report_cli, "build_report", fake)
     assert report_cli.run(args) == 0
     out = capsys.readouterr().out
-    assert "(2 pages)" in out and "1 agree with the paper" in out and "claim B" in out
+    assert "(2 pages)" in out and "claim B" in out
+    assert "2 statements are checked against the paper: 1 agrees, 0 differ, 1 is not judged." in out
     assert seen == {"config": None, "out": str(report.DEFAULT_OUT), "tasks": None, "dbo_dir": None,
                     "ablation": True, "quiet": False, "robustness": None}
     assert parser.parse_args(["report", "--robustness", "s/cases.parquet"]).robustness == "s/cases.parquet"

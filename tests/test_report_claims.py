@@ -112,6 +112,17 @@ def test_summary_counts_every_verdict():
     assert [claims.VERDICTS[v].short for v in (True, False, None)] == ["agrees ", "differs", "n/j    "]
 
 
+def test_count_phrase_agrees_in_number():
+    one = {"n_agree": 1, "n_differ": 1, "n_not_judged": 1}
+    assert claims.count_phrase(one) == ("3 statements are checked against the paper: 1 agrees, 1 differs, "
+                                        "1 is not judged.")
+    many = {"n_agree": 5, "n_differ": 0, "n_not_judged": 2}
+    assert claims.count_phrase(many) == ("7 statements are checked against the paper: 5 agree, 0 differ, "
+                                         "2 are not judged.")
+    shown = claims.count_phrase(one, fmt=lambda key: f"<{key}>")
+    assert shown.startswith("3 statements are") and "<n_differ> differs" in shown
+
+
 # ---------------------------------------------------------------- Fig. 18: the comparison, whichever way it falls
 def test_proposed_best_states_the_closest_rival_whichever_way_it_falls():
     s = claims.judge(claims.proposed_best, _metrics({"SMC+RBF": 0.040, "PD": 2.2, "PI": 0.041}))

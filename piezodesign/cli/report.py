@@ -9,7 +9,7 @@ from piezodesign.cli.common import EXIT_OK, EXIT_PARTIAL
 from piezodesign.errors import DataError
 from piezodesign.io import files as fileio
 from piezodesign.study.experiments import TASKS
-from piezodesign.study.report import DEFAULT_OUT, VERDICTS, build_report
+from piezodesign.study.report import DEFAULT_OUT, VERDICTS, build_report, count_phrase
 
 HELP = """\
 Run the paper's study on a stage and write a multi-page PDF report with a metrics file
@@ -88,8 +88,7 @@ def run(args) -> int:
         for label, e in refused.items():
             if e["design"] == label:
                 print(f"  refused: {label} (axis {e['axis']}): {e['error']}")
-        print(f"summary: {S['n_agree']} agree with the paper, {S['n_differ']} differ, "
-              f"{S['n_not_judged']} not judged")
+        print(f"summary: {count_phrase(S)}")
         for s in S["statements"]:
             print(f"  [{VERDICTS[s['agrees']].short}] {s['paper']}")
     return EXIT_PARTIAL if refused else EXIT_OK

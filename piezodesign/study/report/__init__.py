@@ -36,14 +36,14 @@ same bytes.  The command line is :mod:`piezodesign.cli.report`::
 
 from __future__ import annotations
 
-from piezodesign.study.report.claims import CLAIMS, THRESHOLDS, VERDICTS, summarise
+from piezodesign.study.report.claims import CLAIMS, THRESHOLDS, VERDICTS, count_phrase, summarise
 from piezodesign.study.report.compute import SCHEMA, ReportData, compute_report, dbo_identification, source_date
 from piezodesign.study.report.numbers import get_path
 from piezodesign.study.report.progress import Progress
 from piezodesign.study.report.render import DEFAULT_OUT, ReportResult, render_report, resolve_outputs
 
 __all__ = ["build_report", "compute_report", "render_report", "resolve_outputs", "dbo_identification",
-           "ReportData", "ReportResult", "Progress", "THRESHOLDS", "VERDICTS", "CLAIMS", "SCHEMA",
+           "ReportData", "ReportResult", "Progress", "THRESHOLDS", "VERDICTS", "CLAIMS", "count_phrase", "SCHEMA",
            "DEFAULT_OUT", "get_path", "summarise"]
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from piezodesign.study.registry import LABELS as CONTROLLERS
 from piezodesign.study.report.numbers import Numbers, ok_run, run_axes
 
-__all__ = ["THRESHOLDS", "VERDICTS", "Verdict", "FEEDFORWARD", "Judge", "CLAIMS", "summarise", "judge"]
+__all__ = ["THRESHOLDS", "VERDICTS", "Verdict", "FEEDFORWARD", "Judge", "CLAIMS", "summarise", "judge", "count_phrase"]
 
 #: Thresholds of the summary's judgements (written into ``metrics["summary"]["thresholds"]``).
 THRESHOLDS = {
@@ -727,6 +727,33 @@ def summarise(metrics, numbers=None):
                                "n_differ": sum(s["agrees"] is False for s in statements),
                                "n_not_judged": sum(s["agrees"] is None for s in statements)})
     return statements
+
+
+def count_phrase(summary, fmt=None):
+    """The summary's counts as a sentence, each verb agreeing with its count.
+
+    Parameters
+    ----------
+    summary : dict
+        ``metrics["summary"]`` as :func:`summarise` writes it.
+    fmt : callable, optional
+        ``fmt(key)`` gives the text of the count ``summary[key]`` (the report passes its
+        :class:`Numbers`, which records what it prints); default ``str`` of the count.
+
+    Returns
+    -------
+    str
+        For example "7 statements are checked against the paper: 5 agree, 1 differs, 1 is not
+        judged."
+    """
+    fmt = fmt or (lambda key: str(summary[key]))
+
+    def count(key, one, many):
+        return f"{fmt(key)} {one if summary[key] == 1 else many}"
+    n_all = summary["n_agree"] + summary["n_differ"] + summary["n_not_judged"]
+    return (f"{n_all} {'statement is' if n_all == 1 else 'statements are'} checked against the paper: "
+            f"{count('n_agree', 'agrees', 'agree')}, {count('n_differ', 'differs', 'differ')}, "
+            f"{count('n_not_judged', 'is not judged', 'are not judged')}.")
 
 
 def judge(claim, metrics, thresholds=None):

@@ -13,7 +13,7 @@ from typing import Callable
 
 from piezodesign import plotting
 from piezodesign.study.registry import LABELS as CONTROLLERS
-from piezodesign.study.report.claims import FEEDFORWARD, VERDICTS
+from piezodesign.study.report.claims import FEEDFORWARD, VERDICTS, count_phrase
 from piezodesign.study.report.compute import FIG3_SETTLE_S
 from piezodesign.study.report.layout import MAX_POINTS
 from piezodesign.study.report.numbers import ok_run
@@ -160,9 +160,7 @@ def _refused_page(labels):
 def _summary_page(ctx, page):
     metrics, num = ctx.metrics, ctx.numbers
     _partial_banner(ctx, page)
-    page.text(f"{num('summary', 'n_agree', fmt='d')} statements agree with the paper, "
-           f"{num('summary', 'n_differ', fmt='d')} differ, {num('summary', 'n_not_judged', fmt='d')} are not "
-           "judged.", size=10, weight="bold")
+    page.text(count_phrase(metrics["summary"], lambda key: num("summary", key, fmt="d")), size=10, weight="bold")
     for statement in metrics["summary"]["statements"]:
         verdict = VERDICTS[statement["agrees"]]
         page.gap(0.3)
