@@ -49,6 +49,27 @@ STATE_FORMAT = "piezodesign.runtime-state/1"
 
 _clock_ns = time.perf_counter_ns
 _STEPS = GUARD_STATE["steps"]
+_NDARRAY = np.ndarray
+_FLOAT64 = np.dtype(np.float64)
+_SHAPE_Y = (2,)
+_SHAPE_REF = (2, 3)
+
+
+def _compiled_entry(kernel, args):
+    """The compiled overload of numba dispatcher ``kernel`` for ``args``, called without dispatch.
+
+    ``kernel`` is run once on ``args`` (copies: nothing of the caller's changes) to compile or
+    load it.  The entry point does not check its arguments' types: call it only with arrays of
+    exactly these types.  A plain function (numba's JIT off) is returned as it is.
+    """
+    kernel(*[a.copy() if isinstance(a, np.ndarray) else a for a in args])
+    overloads = getattr(kernel, "overloads", None)
+    if not overloads:
+        return kernel
+    from numba import typeof
+    sig = tuple(typeof(a) for a in args)
+    cres = overloads.get(sig)
+    return kernel if cres is None else cres.entry_point
 
 
 @dataclass(frozen=True)
@@ -160,6 +181,7 @@ class RuntimeController:
         self._log = np.zeros(len(self.guarded.log_names))
         self._overruns = 0
         self._dt_ns = int(self.dt_s * 1e9)
+        self._entry = _compiled_entry(self._kernel, (self._p, s, 0.0, self._y, self._ref, self._v, self._log))
 
     # ---------------------------------------------------------------- arrays
     @property
@@ -261,17 +283,31 @@ class RuntimeController:
         Returns
         -------
         ndarray, shape (2,)
-            Finite, within the output range and the slew limit.
+            A new array: finite, within the output range and the slew limit.
+
+        Notes
+        -----
+        A float64 C-contiguous aligned writeable ndarray of the right shape (what
+        ``np.zeros(2)``, ``ref[k]`` of a C-ordered ``(N, 2, 3)`` array give) goes to the compiled
+        step as it is; anything else is copied into the controller's own arrays first (about
+        0.3 us per argument).  The compiled step is called without numba's dispatch.  Either
+        way the guard checks every value before anything enters the state.
         """
-        clock = _clock_ns
-        t0 = clock()
-        self._y[:] = measured_um
-        self._ref[:] = reference
+        t0 = _clock_ns()
+        y = measured_um
+        if not (y.__class__ is _NDARRAY and y.dtype is _FLOAT64 and y.shape == _SHAPE_Y and y.flags.carray):
+            y = self._y
+            y[:] = measured_um
+        r = reference
+        if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.shape == _SHAPE_REF and r.flags.carray):
+            r = self._ref
+            r[:] = reference
         s = self._s
-        self._kernel(self._p, s, s[_STEPS] * self.dt_s, self._y, self._ref, self._v, self._log)
-        if clock() - t0 > self._dt_ns:
+        v = self._v
+        self._entry(self._p, s, s[_STEPS] * self.dt_s, y, r, v, self._log)
+        if _clock_ns() - t0 > self._dt_ns:
             self._overruns += 1
-        return self._v.copy()
+        return v.copy()
 
     def freeze_adaptation(self):
         """Hold what adapts until :meth:`resume_adaptation`.

@@ -21,7 +21,7 @@ from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.errors import ConfigError
 from piezodesign.kernels.guard import guarded_step
 from piezodesign.kernels.layout import (
-    GUARD_KIND_FEEDFORWARD, GUARD_KIND_PID, GUARD_KIND_SMC, controller_layouts, guard_layouts,
+    FILT_S_SIZE, GUARD_KIND_FEEDFORWARD, GUARD_KIND_PID, GUARD_KIND_SMC, controller_layouts, guard_layouts,
     hysteresis_layouts, pid_layouts,
 )
 
@@ -261,9 +261,9 @@ class GuardedController:
         layout, sizes = self._layouts(cp, cs)
         p = layout.params.pack(**self._guard, state_offset=float(layout.state.slot("controller").start),
                                controller=cp)
-        zeros = {f: 0.0 for f in layout.state.names if f not in ("scratch_x", "scratch_y", "controller")}
+        zeros = {f: 0.0 for f in layout.state.names if f not in ("filter_copy", "scratch_x", "scratch_y", "controller")}
         zeros.update(v_x_V=v0[0], v_y_V=v0[1], frozen_value_x_um=float(y0_um[0]),
                      frozen_value_y_um=float(y0_um[1]))
-        s = layout.state.pack(**zeros, scratch_x=np.zeros(sizes[0]), scratch_y=np.zeros(sizes[1]),
-                              controller=cs)
+        s = layout.state.pack(**zeros, filter_copy=np.zeros(FILT_S_SIZE), scratch_x=np.zeros(sizes[0]),
+                              scratch_y=np.zeros(sizes[1]), controller=cs)
         return p, s

@@ -321,7 +321,8 @@ class SlidingModeController(Controller):
         p = layout.params.pack(n_centres=L, **{
             f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i], self.dt_s)
             for i, (a, g) in enumerate(zip("xy", self.gains))})
-        s = layout.state.pack(**{
+        work = layout.state.slot("work")     # the step's scratch (kernels.layout.smc_work_blocks)
+        s = layout.state.pack(work=np.zeros(work.stop - work.start), **{
             f"axis_{a}": self._axis_state(layout, np.clip(self.initial_weights[i], -g.w_max_um, g.w_max_um))
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         return p, s

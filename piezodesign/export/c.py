@@ -122,15 +122,12 @@ def c_sources(runtime_controller):
     """
     rt = runtime_controller
     p, s = rt.params, rt.state
-    L = 0
-    if hasattr(rt.controller, "gains") and hasattr(rt.controller.gains[0], "n_centres"):
-        L = rt.controller.gains[0].n_centres
     src = TEMPLATE.read_text()
     for key, val in (("@SOURCE@", Path(rt.source).name), ("@HASH@", rt.artefact_hash),
                      ("@P_SIZE@", str(p.size)), ("@S_SIZE@", str(s.size)),
                      ("@LOG_SIZE@", str(len(rt.guarded.log_names))),
                      ("@RBF_EXP_CUTOFF@", repr(RBF_EXP_CUTOFF)),
-                     ("@RESUM_PERIOD_STEPS@", repr(float(RESUM_PERIOD_STEPS))), ("@SCALE_MIN@", repr(SCALE_MIN)), ("@NB4@", str(max(4 * (L + 1), 1))),
+                     ("@RESUM_PERIOD_STEPS@", repr(float(RESUM_PERIOD_STEPS))), ("@SCALE_MIN@", repr(SCALE_MIN)),
                      ("@P@", _array(p)), ("@S@", _array(s)), ("@OFFSETS@", _offsets())):
         src = src.replace(key, val)
     fmt = {"source": Path(rt.source).name, "hash": rt.artefact_hash, "dt": rt.dt_s, "rate": 1.0 / rt.dt_s}

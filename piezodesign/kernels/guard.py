@@ -46,7 +46,7 @@ from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.hysteresis import hyst_step
 from piezodesign.kernels.layout import (
     CTRL_DT, CTRL_OWN, FILT_S_SIZE, GS_BAD_RUN, GS_CTRL_FAULT, GS_FAULTS, GS_FROZEN, GS_FZ_MOVE_X,
-    GS_FZ_RUN_X, GS_FZ_Y_X, GS_GAP, GS_LATCHED, GS_MEAS_FAULT, GS_REF_FAULT, GS_SAT_COUNT, GS_SATURATED, GS_SCRATCH, GS_STEPS,
+    GS_FILTER_COPY, GS_FZ_RUN_X, GS_FZ_Y_X, GS_GAP, GS_LATCHED, GS_MEAS_FAULT, GS_REF_FAULT, GS_SAT_COUNT, GS_SATURATED, GS_SCRATCH, GS_STEPS,
     GS_USER_HOLD, GS_V_X, GS_V_Y, GUARD_BURST_MAX, GUARD_DV_MAX, GUARD_FREEZE_ON_SAT, GUARD_FROZEN_DV,
     GUARD_FROZEN_SAMPLES, GUARD_FROZEN_TOL, GUARD_KIND, GUARD_KIND_PID, GUARD_KIND_SMC, GUARD_LOG,
     GUARD_RAMP, GUARD_REF_MAX, GUARD_REF_MIN, GUARD_SIZE, GUARD_STATE_OFFSET, GUARD_V_MAX,
@@ -166,7 +166,7 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
             # the error the step will act on: the resonance filter's next output, from a copy
             # of its state (the step itself then advances the filter)
             first = cs[so + PID_S_STARTED] == 0.0
-            fs = np.empty(FILT_S_SIZE)
+            fs = s[GS_FILTER_COPY:GS_FILTER_COPY + FILT_S_SIZE]     # no array allocated per step
             for i in range(2):
                 sb = so + PID_S_AXES + i * PID_S_AXIS_SIZE
                 for j in range(FILT_S_SIZE):

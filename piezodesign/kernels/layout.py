@@ -30,10 +30,11 @@ sliding-mode own part
     ``[L, axis x, axis y]``, an axis block holding the scalars of :data:`SMC_SCALARS`,
     ``K (4)``, widths (4), grid spacings (4), recurrence ratios (4), centres ``(4 L)``,
     reference weights ``W* (4 (L + 1))`` and the Lyapunov mass and the resonance filter's
-    coefficients (5); its state ``[axis x, axis y]``, an axis holding last position,
+    coefficients (5); its state ``[axis x, axis y, work]``, an axis holding last position,
     velocity estimate, started flag, adaptation hold, the scaled form of the weights
     (re-sum countdown, scales (4), running sums (3 x 4), scaled weights ``(4 (L + 1))``)
-    and the resonance filter's state (4).
+    and the resonance filter's state (4); the work area is the step's scratch
+    (:func:`smc_work_blocks`: activations ``(4 L)``, network inputs (4), active windows (8)).
 PD/PI own part
     ``[v_min, v_max, anti_windup, dv_max, travel, axis x, axis y]``, an axis ``[kp, ki T, a, b,
     c1, c2, filter (5), coupling filter (5)]`` (``c1, c2``: the identified coupling the
@@ -43,7 +44,7 @@ resonance filter
     ``[b0, b1, b2, a1, a2]`` (the identity is ``[1, 0, 0, 0, 0]``); its state ``[x1, x2, y1, y2]``.
 guard (the runtime's safety layer, :mod:`piezodesign.kernels.guard`)
     parameters ``[the scalars of GUARD_SCALARS, controller parameters...]``; state
-    ``[the slots of GUARD_STATE, scratch x (m_x), scratch y (m_y), controller state...]``,
+    ``[the slots of GUARD_STATE, filter copy (4), scratch x (m_x), scratch y (m_y), controller state...]``,
     the controller's state starting at ``p[GUARD_STATE_OFFSET]``.
 """
 
@@ -267,6 +268,28 @@ def smc_filter_blocks(L):
 
 
 @njit(cache=True)
+def smc_work_blocks(L):
+    """Where the sliding-mode step's work area sits in the sliding-mode own state, and its parts.
+
+    Parameters
+    ----------
+    L : int
+        Number of Gaussians per sub-network.
+
+    Returns
+    -------
+    start, inputs, windows, size : int
+        Offset of the work area in the own state (after the two axes' states); offsets in it
+        of the four network inputs and of the active windows (per sub-network the first
+        active Gaussian (4), then one past the last (4), held as floats); and its length
+        (activations at :data:`SMC_WORK_ACTIVATIONS` ``(4 L)``, inputs (4), windows (8)).
+    """
+    start = SMC_S_AXES + 2 * smc_axis_blocks(L)[3]
+    inputs = SMC_WORK_ACTIVATIONS + 4 * L
+    return start, inputs, inputs + 4, inputs + 12
+
+
+@njit(cache=True)
 def smc_coupling_filter_blocks(L):
     """Where the coupling input's low-pass sits in an SMC axis block and axis state (at their ends).
 
@@ -285,7 +308,11 @@ def smc_coupling_filter_blocks(L):
     return fp + FILT_SIZE, fs + FILT_S_SIZE
 
 
-SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows
+SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows; then the work area
+# The work area after the two axes' states (its parts: smc_work_blocks): what one sample of the
+# step writes and reads back within the same sample, shared by the two axes, so that the step
+# allocates no array.  Nothing in it carries from one sample to the next.
+SMC_WORK_ACTIVATIONS = 0    # relative to the work area: the activations (4 L), sub-network k's Gaussian j at k L + j
 SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
 SMC_S_VELOCITY = 1    # velocity estimate (um/s)
 SMC_S_STARTED = 2     # 0 before the first sample, then 1
@@ -574,6 +601,7 @@ def smc_layouts(L):
     ws, mass, pb, sb = smc_axis_blocks(L)
     fp, fs = smc_filter_blocks(L)
     cp, cs = smc_coupling_filter_blocks(L)
+    work, _, _, work_size = smc_work_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
     return AxisLayouts(
         Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
@@ -582,7 +610,7 @@ def smc_layouts(L):
             ("ratios", SMC_RATIOS, 4), ("centres", SMC_CENTRES, 4 * L),
             ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None),
             ("filter", fp, FILT_SIZE), ("coupling_filter", cp, FILT_SIZE)]),
-        Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb)),
+        Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb) + [("work", work, work_size)]),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
             ("started", SMC_S_STARTED, None), ("adaptation_hold", SMC_S_HOLD, None),
@@ -679,7 +707,8 @@ GS_FZ_Y_X = 16            # the value repeated (um)
 GS_FZ_Y_Y = 17
 GS_FZ_MOVE_X = 18         # summed |dv| of the output meanwhile (V)
 GS_FZ_MOVE_Y = 19
-GS_SCRATCH = 20           # copies of the two hysteresis states (m_x + m_y), then the controller's state
+GS_FILTER_COPY = 20       # a PD/PI axis' resonance-filter state, copied to read its next error (FILT_S_SIZE)
+GS_SCRATCH = GS_FILTER_COPY + FILT_S_SIZE   # copies of the two hysteresis states (m_x + m_y), then the controller's state
 #: The guard's state slots, by name, at their offsets.
 GUARD_STATE = {
     "v_x_V": GS_V_X, "v_y_V": GS_V_Y, "measurement_fault": GS_MEAS_FAULT,
@@ -707,7 +736,7 @@ def guard_layouts(state_sizes, controller_sizes):
     -------
     ControllerLayouts
         ``params``: the guard's scalars, then ``controller``; ``state``: the guard's slots,
-        the scratch copies, then ``controller``.
+        the filter copy, the scratch copies, then ``controller``.
     """
     scalars = sorted(GUARD_SCALARS.items(), key=lambda kv: kv[1])
     slots = sorted(GUARD_STATE.items(), key=lambda kv: kv[1])
@@ -716,7 +745,7 @@ def guard_layouts(state_sizes, controller_sizes):
         Layout("guard parameters", [(f, k, None) for f, k in scalars]
                + [("controller", GUARD_SIZE, controller_sizes[0])]),
         Layout("guard state", [(f, k, None) for f, k in slots] + [
-            ("scratch_x", GS_SCRATCH, state_sizes[0]),
+            ("filter_copy", GS_FILTER_COPY, FILT_S_SIZE), ("scratch_x", GS_SCRATCH, state_sizes[0]),
             ("scratch_y", GS_SCRATCH + state_sizes[0], state_sizes[1]),
             ("controller", scratch, controller_sizes[1])]))
 
@@ -724,6 +753,6 @@ def guard_layouts(state_sizes, controller_sizes):
 __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
            "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "smc_filter_blocks",
-           "smc_coupling_filter_blocks",
+           "smc_coupling_filter_blocks", "smc_work_blocks",
            "guard_layouts"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

@@ -47,6 +47,7 @@ from piezodesign.kernels.layout import (
     SMC_RATIOS, SMC_S_DEV_SQ, SMC_S_REF_DEV, SMC_S_REF_SQ, SMC_S_RESUM, SMC_S_SCALED_WEIGHTS, SMC_S_SCALES,
     SMC_SIGMA_MOD, SMC_SPACINGS, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
     SMC_VELOCITY_FILTER, SMC_W_BIAS, SMC_W_GAUSSIANS, SMC_W_MAX, SMC_W_RADIUS, SMC_WIDTHS, smc_axis_blocks,
+    smc_work_blocks,
 )
 from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.layout import smc_coupling_filter_blocks, smc_filter_blocks
@@ -92,9 +93,10 @@ def _resum(p, s, L):
 def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scratch, window):
     """One axis of the sliding-mode step on its parameter block ``p`` and state ``s``; returns the voltage.
 
-    ``scratch`` (4 L + 4 floats) and ``window`` (8 ints) are work space shared by the two axes
-    (allocated once per step): the active Gaussians' activations (sub-network ``k``'s at
-    ``k L + j``), the network inputs, the active ranges ``[lo_k, hi_k)``.
+    ``scratch`` and ``window`` are the step's work area shared by the two axes (a region of the
+    state, :func:`~piezodesign.kernels.layout.smc_work_blocks`): the active Gaussians'
+    activations (sub-network ``k``'s at ``k L + j``) and the network inputs, then the active
+    ranges ``[lo_k, hi_k)`` (held as floats).
     """
     lam = p[SMC_LAMBDA]
     first = s[SMC_S_STARTED] == 0.0
@@ -116,7 +118,8 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
     # the resonance filter: the reaching terms and the adaptation act on S filtered
     fp, fs = smc_filter_blocks(L)
     Sf = biquad_step(p, fp, s, fs, S, first)
-    zin = scratch[4 * L:4 * L + 4]
+    _, inputs, _, _ = smc_work_blocks(L)
+    zin = scratch[inputs:inputs + 4]
     if p[SMC_REFERENCE_INPUTS] != 0.0:  # networks fed by the reference: no feedback through their slopes
         zin[0] = xd_ddot
         zin[1] = xd_dot
@@ -147,7 +150,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
             wb = ws + k * nb + SMC_W_GAUSSIANS
             gk = k * L                                             # sigma_j at scratch[gk + j]
             ghat += s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS]       # the bias, activation 1
-            for j in range(lo[k], hi[k]):
+            for j in range(int(lo[k]), int(hi[k])):
                 ghat += (a * s[vb + j] + b * p[wb + j]) * scratch[gk + j]
     if p[SMC_USE_MODEL] != 0.0:
         travel = p[SMC_TRAVEL]
@@ -182,7 +185,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
                 step = dt * K * Sf / a
                 e2 = s[SMC_S_DEV_SQ + k]
                 we = s[SMC_S_REF_DEV + k]
-                for j in range(lo[k], hi[k]):
+                for j in range(int(lo[k]), int(hi[k])):
                     wsj = p[wb + j]
                     e_old = s[vb + j] - wsj
                     s[vb + j] -= step * scratch[gk + j]
@@ -217,7 +220,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
                 wb = ws + k * nb + SMC_W_GAUSSIANS
                 # inside the box after the update, inside after the projection (a convex
                 # combination with W*): only a sub-network with an entry outside is looked at
-                for j in range(lo[k], hi[k] if outside & (1 << k) else lo[k]):
+                for j in range(int(lo[k]), int(hi[k] if outside & (1 << k) else lo[k])):
                     wsj = p[wb + j]
                     w = a * s[vb + j] + b * wsj
                     if w > w_max or w < -w_max:
@@ -274,8 +277,9 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
     _, _, pb, sb = smc_axis_blocks(L)
     a0 = own + SMC_AXES
     s0 = so + SMC_S_AXES
-    scratch = np.empty(4 * L + 4)
-    window = np.empty(8, np.int64)
+    w0, _, windows, w_size = smc_work_blocks(L)
+    scratch = s[so + w0:so + w0 + w_size]       # the work area: no array allocated per step
+    window = scratch[windows:windows + 8]
     v_out[0] = _smc_axis(p[a0:a0 + pb], s[s0:s0 + sb], dt, L, y_meas[0], y_meas[1],
                          ref[0, 0], ref[0, 1], ref[0, 2], hp0, hs0, log, 0, scratch, window)
     v_out[1] = _smc_axis(p[a0 + pb:a0 + 2 * pb], s[s0 + sb:s0 + 2 * sb], dt, L, y_meas[1], y_meas[0],
