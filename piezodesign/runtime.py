@@ -38,7 +38,8 @@ from piezodesign.checks import number
 from piezodesign.controllers.guard import GuardConfig, GuardedController
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.errors import ArtefactError, ConfigError
-from piezodesign.kernels.layout import GUARD_SCALARS, GUARD_STATE, smc_layouts
+from piezodesign.kernels.guard import runtime_step
+from piezodesign.kernels.layout import GUARD_OUT_LOG, GUARD_OUT_VOLTS, GUARD_SCALARS, GUARD_STATE, smc_layouts
 from piezodesign.kernels.smc import smc_axis_weights, smc_set_axis_weights
 
 __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positions", "GuardConfig",
@@ -48,7 +49,6 @@ __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positio
 STATE_FORMAT = "piezodesign.runtime-state/1"
 
 _clock_ns = time.perf_counter_ns
-_STEPS = GUARD_STATE["steps"]
 _NDARRAY = np.ndarray
 _FLOAT64 = np.dtype(np.float64)
 _SHAPE_Y = (2,)
@@ -177,11 +177,13 @@ class RuntimeController:
         self._s = s
         self._y = np.zeros(2)
         self._ref = np.zeros((2, 3))
-        self._v = np.zeros(2)
-        self._log = np.zeros(len(self.guarded.log_names))
+        self._out = np.zeros(GUARD_OUT_LOG + len(self.guarded.log_names))
+        self._v = self._out[GUARD_OUT_VOLTS:GUARD_OUT_VOLTS + 2]
+        self._log = self._out[GUARD_OUT_LOG:]
         self._overruns = 0
         self._dt_ns = int(self.dt_s * 1e9)
-        self._entry = _compiled_entry(self._kernel, (self._p, s, 0.0, self._y, self._ref, self._v, self._log))
+        # the guarded step (self._kernel) through its runtime entry: t from the state, volts and log in one array
+        self._entry = _compiled_entry(runtime_step, (self._p, s, self._y, self._ref, self._out))
 
     # ---------------------------------------------------------------- arrays
     @property
@@ -302,12 +304,10 @@ class RuntimeController:
         if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.shape == _SHAPE_REF and r.flags.carray):
             r = self._ref
             r[:] = reference
-        s = self._s
-        v = self._v
-        self._entry(self._p, s, s[_STEPS] * self.dt_s, y, r, v, self._log)
+        self._entry(self._p, self._s, y, r, self._out)
         if _clock_ns() - t0 > self._dt_ns:
             self._overruns += 1
-        return v.copy()
+        return self._v.copy()
 
     def freeze_adaptation(self):
         """Hold what adapts until :meth:`resume_adaptation`.

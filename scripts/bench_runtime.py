@@ -1,13 +1,14 @@
 """Latency of the runtime controller's two-axis step: from Python, in plain Python/numpy, and in C.
 
-    python scripts/bench_runtime.py [ARTEFACT.json] [--steps N]
+    python scripts/bench_runtime.py [ARTEFACT.json] [--steps N] [--floor-seconds S]
 
 Without an artefact, the default stage's SMC+RBF is designed first (``piezodesign design``,
 about a minute).  Three timings of the same guarded step over a paper task (the circle, with
 a measurement that follows it):
 
 * ``runtime.step()`` called from Python, one call per sample (the compiled kernel behind the
-  Python method): median and 99.9th percentile of ``time.perf_counter_ns`` around each call
+  Python method; the rows of the record are float64 C arrays, which the step passes to the
+  kernel as they are): median and 99.9th percentile of ``time.perf_counter_ns`` around each call
   (targets: median <= 10 us, stretch 3 us; p99.9 <= 50 us), once in a plain process and once
   inside ``runtime.realtime()`` (garbage collector off, pinned to the last CPU, ``SCHED_FIFO``
   where the OS allows it: what a real-time loop in Python runs under);
@@ -17,6 +18,14 @@ a measurement that follows it):
 * the generated C (``piezodesign export --c``) compiled with the system C compiler at ``-O2``,
   stepped in a C loop by its ``pz_bench`` (target <= 2 us, stretch 0.5 us): the time per step of
   the whole loop, best of five rounds.
+
+Beside them, the machine's floor in the same run: a busy loop of clock reads (the timed window
+shrunk to one clock read) and the interrupts ``/proc/interrupts`` counts meanwhile on its CPU.
+Every gap in that loop is time the CPU spent elsewhere (an interrupt, or another task); a
+``step()`` sample gets one with probability about (rate of gaps) x (its own length), so the
+step's 99.9th percentile lands on such samples once that product passes 0.1 %.  The script
+prints the rate and sizes of the gaps, that prediction and the share of step samples actually
+that slow.
 
 The machine's load shows in the numbers: say so when you report them.
 """
@@ -43,6 +52,8 @@ pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threa
 import numpy as np
 
 TARGETS = {"python median": (10.0, 3.0), "python p99.9": (50.0, None), "c": (2.0, 0.5)}
+#: A gap in the busy loop, or a step sample, this much slower than usual counts as taken away (us).
+SLOW_US = 20.0
 
 _PLAIN = r"""
 import json, sys, time
@@ -72,8 +83,88 @@ def _inputs(dt_s, n):
     return np.ascontiguousarray(y), np.ascontiguousarray(ref)
 
 
+def _interrupts(cpu):
+    """Interrupt counts per source on CPU ``cpu`` from ``/proc/interrupts`` (empty where unreadable)."""
+    try:
+        lines = Path("/proc/interrupts").read_text().splitlines()
+    except OSError:
+        return {}
+    ncpu = len(lines[0].split())
+    out = {}
+    for line in lines[1:]:
+        parts = line.split()
+        if len(parts) < 2 or not parts[0].endswith(":"):
+            continue
+        counts = parts[1:1 + ncpu]
+        if cpu < len(counts) and counts[cpu].isdigit():
+            name = parts[0][:-1]
+            label = " ".join(parts[1 + ncpu:])[-24:] if len(parts) > 1 + ncpu else ""
+            out[f"{name} {label}".strip()] = int(counts[cpu])
+    return out
+
+
+def machine_floor(seconds=2.0):
+    """The gaps in a busy loop of clock reads, and the interrupts on this CPU meanwhile.
+
+    Parameters
+    ----------
+    seconds : float
+        How long the loop runs.
+
+    Returns
+    -------
+    dict
+        ``reads``, ``read_ns`` (mean time between two reads), ``gaps_us`` (every gap above
+        5 us, sorted), ``seconds``, ``cpu`` (the one CPU the process is pinned to, else None)
+        and ``interrupts`` (per source, counted on that CPU over the loop, largest first;
+        empty when not pinned).
+    """
+    aff = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    cpu = next(iter(aff)) if len(aff) == 1 else None
+    before = _interrupts(cpu) if cpu is not None else {}
+    clock = time.perf_counter_ns
+    gaps = []
+    n = 0
+    t_start = prev = clock()
+    t_end = t_start + int(seconds * 1e9)
+    while prev < t_end:
+        t = clock()
+        if t - prev > 5000:
+            gaps.append(t - prev)
+        prev = t
+        n += 1
+    elapsed_s = (prev - t_start) / 1e9
+    after = _interrupts(cpu) if cpu is not None else {}
+    irq = {k: after[k] - before.get(k, 0) for k in after}
+    irq = dict(sorted(((k, v) for k, v in irq.items() if v > 0), key=lambda kv: -kv[1]))
+    g = np.sort(np.array(gaps, float)) / 1e3
+    return {"reads": n, "read_ns": (prev - t_start) / n, "gaps_us": g, "seconds": elapsed_s, "cpu": cpu,
+            "interrupts": irq}
+
+
+def _print_floor(fl, median_step_us, share_step, label):
+    g, sec = fl["gaps_us"], fl["seconds"]
+    irq = ", ".join(f"{k} {v / sec:.0f}/s" for k, v in list(fl["interrupts"].items())[:4]) or "not counted"
+    print(f"machine floor, {label}: a busy loop of clock reads, {sec:.1f} s on cpu {fl['cpu']}"
+          f" ({fl['read_ns']:.0f} ns a read)")
+    if g.size:
+        q = np.percentile(g, [50, 90, 99])
+        print(f"  gaps > 5 us: {g.size / sec:.0f}/s, > {SLOW_US:g} us: {np.sum(g > SLOW_US) / sec:.0f}/s;"
+              f" sizes median {q[0]:.1f} us, p90 {q[1]:.1f} us, p99 {q[2]:.1f} us, max {g[-1]:.0f} us")
+    else:
+        print("  no gap > 5 us")
+    print(f"  interrupts on that cpu meanwhile: {irq}")
+    # a step sample of length W is over SLOW_US when a gap above SLOW_US - W lands in it
+    rate = np.sum(g > SLOW_US - median_step_us) / sec
+    pred = rate * median_step_us * 1e-6 * 100
+    print(f"  predicted share of {median_step_us:.2f}-us step samples over {SLOW_US:g} us: {pred:.3f} %"
+          f" ({rate:.0f} gaps/s above {SLOW_US - median_step_us:.1f} us x {median_step_us:.2f} us);"
+          f" measured: {share_step:.3f} % -> the p99.9 {'falls on' if share_step > 0.1 else 'stays below'}"
+          f" the interrupted samples")
+
+
 def bench_python(rt, y, ref):
-    """Per-call latency of ``rt.step`` (us): median, p99.9, and the voltages."""
+    """Per-call latency of ``rt.step`` (us): median, p99.9, the share of samples slower than :data:`SLOW_US` (%), and the voltages."""
     rt.reset()
     rt.start(y[0])
     for k in range(min(2000, y.shape[0])):   # warm up (compilation, caches)
@@ -89,7 +180,8 @@ def bench_python(rt, y, ref):
         t0 = clock()
         v[k] = step(y[k], ref[k])
         lat[k] = clock() - t0
-    return float(np.median(lat)) / 1e3, float(np.percentile(lat, 99.9)) / 1e3, v
+    return (float(np.median(lat)) / 1e3, float(np.percentile(lat, 99.9)) / 1e3,
+            float(np.mean(lat > SLOW_US * 1e3)) * 100, v)
 
 
 def bench_plain(art, y, ref, n, v_compiled, tmp):
@@ -159,6 +251,8 @@ def main(argv=None):
     ap.add_argument("artefact", nargs="?", help="a controller artefact (default: design the default stage's)")
     ap.add_argument("--steps", type=int, default=100_000, help="samples timed from Python and in C")
     ap.add_argument("--plain-steps", type=int, default=2_000, help="samples of the plain Python/numpy step")
+    ap.add_argument("--floor-seconds", type=float, default=2.0,
+                    help="length of the busy loop that measures the machine's floor (s)")
     ap.add_argument("--fifo-priority", type=int, default=50,
                     help="SCHED_FIFO priority of the runtime.realtime() run (default 50)")
     args = ap.parse_args(argv)
@@ -174,16 +268,20 @@ def main(argv=None):
         y, ref = _inputs(rt.dt_s, args.steps)
         print(f"{Path(art).name}: {rt.controller.name}, guarded, two axes, {args.steps} samples of the circle"
               f" at {1 / rt.dt_s:g} Hz; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
-        med, p999, v = bench_python(rt, y, ref)
+        med, p999, slow, v = bench_python(rt, y, ref)
         print(f"runtime.step() from Python, a plain process: median {med:6.2f} us {_mark(med, 'python median')}")
         print(f"{'':45s}p99.9  {p999:6.2f} us {_mark(p999, 'python p99.9')}")
+        print(f"{'':45s}samples > {SLOW_US:g} us: {slow:.3f} %")
         cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
         with runtime.realtime(cpu=cpu, fifo_priority=args.fifo_priority) as rts:
-            med_rt, p999_rt, v_rt = bench_python(rt, y, ref)
+            med_rt, p999_rt, slow_rt, v_rt = bench_python(rt, y, ref)
+            floor = machine_floor(args.floor_seconds)
         print(f"runtime.step() in runtime.realtime():        median {med_rt:6.2f} us {_mark(med_rt, 'python median')}")
         print(f"{'':45s}p99.9  {p999_rt:6.2f} us {_mark(p999_rt, 'python p99.9')}")
+        print(f"{'':45s}samples > {SLOW_US:g} us: {slow_rt:.3f} %")
         print(f"  (garbage collector off, cpu {rts.cpu}, SCHED_FIFO {rts.fifo_priority}"
               + (f"; {'; '.join(rts.notes)})" if rts.notes else ")"))
+        _print_floor(floor, med_rt, slow_rt, "in runtime.realtime()")
         assert np.array_equal(v, v_rt)
         plain = bench_plain(art, y, ref, min(args.plain_steps, args.steps), v, tmp)
         print(f"plain Python/numpy step:    median {plain['median_us']:6.1f} us, p99.9 {plain['p999_us']:6.1f} us"

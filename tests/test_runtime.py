@@ -222,3 +222,80 @@ def test_realtime_restores_what_it_set_and_says_what_it_could_not():
         assert settings.cpu is None and settings.fifo_priority is None and gc.isenabled()
         assert [n.split(":")[0] for n in settings.notes] == [f"cpu {10 ** 6}", "SCHED_FIFO 1000"]
     assert os.sched_getaffinity(0) == affinity and os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+_NRT_SCRIPT = r"""
+import sys
+import numpy as np
+from numba.core.runtime import rtsys
+from piezodesign import runtime
+for art in sys.argv[1:]:
+    rt = runtime.load(art)
+    t = np.arange(1500) * rt.dt_s
+    ref = runtime.reference_from_positions(np.column_stack([40 + 5 * np.sin(60 * t), 40 + 5 * np.cos(60 * t)]),
+                                           rt.dt_s)
+    y = ref[:, :, 0] + 0.01
+    rt.start(y[0])
+    for k in range(100):
+        rt.step(y[k], ref[k])
+    a = rtsys.get_allocation_stats().alloc
+    for k in range(100, 600):
+        rt.step(y[k], ref[k])
+    stepping = rtsys.get_allocation_stats().alloc - a
+    assert not rt.status.fault_latched and rt.status.steps == 600
+    bad = np.array([np.nan, np.nan])
+    while not rt.status.fault_latched:
+        rt.step(bad, ref[600])
+    a = rtsys.get_allocation_stats().alloc
+    for k in range(1000, 1500):
+        rt.step(y[k], ref[k])
+    latched = rtsys.get_allocation_stats().alloc - a
+    print(stepping, latched)
+"""
+
+
+@pytest.mark.parametrize("name", ["smc_rbf", "pi"])
+def test_the_controller_step_allocates_nothing(design_artefacts, name):
+    """numba's allocation count over 500 steps of the controller equals that over 500 latched
+    steps (the guard ramps, no controller runs): the step's work space is part of the state."""
+    env = {**os.environ, "NUMBA_NRT_STATS": "1"}
+    out = subprocess.run([sys.executable, "-c", _NRT_SCRIPT, str(design_artefacts / f"{name}.json")],
+                         check=True, capture_output=True, text=True, env=env).stdout.split()
+    stepping, latched = int(out[-2]), int(out[-1])
+    assert stepping == latched, f"{stepping} allocations over 500 steps, {latched} latched"
+
+
+def test_step_takes_c_arrays_as_they_are_and_copies_the_rest(design_artefacts):
+    """A float64 C array goes to the kernel as it is; a list, a strided view, float32, a read-only
+    array are copied in first: the same voltages and state either way."""
+    a, b = runtime.load(design_artefacts / "smc_rbf.json"), runtime.load(design_artefacts / "smc_rbf.json")
+    t = np.arange(400) * a.dt_s
+    ref = runtime.reference_from_positions(np.column_stack([40 + 5 * np.sin(60 * t), 40 + 5 * np.cos(60 * t)]),
+                                           a.dt_s)
+    y = ref[:, :, 0] + 0.01
+    a.start(y[0])
+    b.start(y[0])
+    y_b = np.asfortranarray(np.repeat(y, 2, axis=1))        # y_b[k, ::2] is a strided view of y[k]
+    for k in range(400):
+        v_a = a.step(y[k], ref[k])
+        kind = k % 4
+        if kind == 0:
+            args = (y[k].tolist(), ref[k].tolist())
+        elif kind == 1:
+            args = (y_b[k, ::2], np.asfortranarray(ref[k]))
+        elif kind == 2:
+            args = (y[k].astype(np.float32).astype(np.float64, order="F")[::1], ref[k].astype(np.float32))
+        else:
+            ro_y, ro_r = y[k].copy(), ref[k].copy()
+            ro_y.flags.writeable = ro_r.flags.writeable = False
+            args = (ro_y, ro_r)
+        v_b = b.step(*args)
+        assert v_a is not v_b
+        if kind == 2:   # float32 rounding: a different input, only the path is checked
+            b._s[:] = a._s
+            continue
+        np.testing.assert_array_equal(v_a, v_b)
+    np.testing.assert_array_equal(a.state, b.state)
+    assert not np.any(a._y) and not np.any(a._ref)           # C arrays never went through the copy
+    with pytest.raises(ValueError):
+        a.step(np.zeros(3), ref[0])

@@ -49,6 +49,7 @@ from piezodesign.kernels.layout import (
     GS_FILTER_COPY, GS_FZ_RUN_X, GS_FZ_Y_X, GS_GAP, GS_LATCHED, GS_MEAS_FAULT, GS_REF_FAULT, GS_SAT_COUNT, GS_SATURATED, GS_SCRATCH, GS_STEPS,
     GS_USER_HOLD, GS_V_X, GS_V_Y, GUARD_BURST_MAX, GUARD_DV_MAX, GUARD_FREEZE_ON_SAT, GUARD_FROZEN_DV,
     GUARD_FROZEN_SAMPLES, GUARD_FROZEN_TOL, GUARD_KIND, GUARD_KIND_PID, GUARD_KIND_SMC, GUARD_LOG,
+    GUARD_OUT_LOG, GUARD_OUT_VOLTS, CTRL_SIZE_X, CTRL_SIZE_Y, controller_blocks,
     GUARD_RAMP, GUARD_REF_MAX, GUARD_REF_MIN, GUARD_SIZE, GUARD_STATE_OFFSET, GUARD_V_MAX,
     GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_AXES, PID_AXIS_SIZE, PID_FILTER, PID_KIT,
     PID_S_AXES, PID_S_AXIS_SIZE, PID_S_ERROR, PID_S_FILTER, PID_S_INTEGRAL, PID_S_STARTED, PID_S_VOLTAGE,
@@ -57,7 +58,7 @@ from piezodesign.kernels.layout import (
 from piezodesign.kernels.pid import pid_step
 from piezodesign.kernels.smc import smc_step
 
-__all__ = ["guarded_step"]
+__all__ = ["guarded_step", "runtime_step"]
 
 
 @njit(cache=True)
@@ -240,3 +241,24 @@ def guarded_step(p, s, t, y_meas, ref, v_out, log):
     log[1] = s[GS_REF_FAULT]
     log[2] = s[GS_LATCHED]
     log[3] = 1.0 if saturated else 0.0
+
+
+@njit(cache=True)
+def runtime_step(p, s, y_meas, ref, out):
+    """:func:`guarded_step` as the runtime calls it: five arguments instead of seven.
+
+    The time is ``t = steps * dt`` (the samples stepped so far, the control period from
+    ``p``), the voltages and the log share one array.  Fewer arguments make the call from
+    Python cheaper (each array costs its unboxing); the step is :func:`guarded_step`'s.
+
+    Parameters
+    ----------
+    p, s, y_meas, ref : step-kernel arguments
+        As :func:`guarded_step` takes them.
+    out : ndarray
+        Receives the voltages at ``GUARD_OUT_VOLTS`` (2) and the log from ``GUARD_OUT_LOG``.
+    """
+    cp = p[GUARD_SIZE:]
+    part = controller_blocks(int(cp[CTRL_SIZE_X]), int(cp[CTRL_SIZE_Y]))[1]
+    guarded_step(p, s, s[GS_STEPS] * cp[part + CTRL_DT], y_meas, ref,
+                 out[GUARD_OUT_VOLTS:GUARD_OUT_VOLTS + 2], out[GUARD_OUT_LOG:])

@@ -720,6 +720,9 @@ GUARD_STATE = {
     "frozen_move_x_V": GS_FZ_MOVE_X, "frozen_move_y_V": GS_FZ_MOVE_Y,
 }
 GUARD_LOG = 4             # the guard's log: measurement fault, reference fault, latched, saturated
+# the runtime's output array (kernels.guard.runtime_step): the two voltages, then the guard's log
+GUARD_OUT_VOLTS = 0
+GUARD_OUT_LOG = 2
 
 
 def guard_layouts(state_sizes, controller_sizes):
