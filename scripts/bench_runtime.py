@@ -103,6 +103,18 @@ def _interrupts(cpu):
     return out
 
 
+def _steal_ticks(cpu):
+    """The host's steal time of CPU ``cpu`` from ``/proc/stat`` (clock ticks), None where unreadable."""
+    try:
+        for line in Path("/proc/stat").read_text().splitlines():
+            parts = line.split()
+            if parts[0] == f"cpu{cpu}" and len(parts) > 8:
+                return int(parts[8])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def machine_floor(seconds=2.0):
     """The gaps in a busy loop of clock reads, and the interrupts on this CPU meanwhile.
 
@@ -116,14 +128,19 @@ def machine_floor(seconds=2.0):
     dict
         ``reads``, ``read_ns`` (mean time between two reads), ``gaps_us`` (every gap above
         5 us, sorted), ``seconds``, ``cpu`` (the one CPU the process is pinned to, else None)
-        and ``interrupts`` (per source, counted on that CPU over the loop, largest first;
-        empty when not pinned).
+        ``tick`` (the share of gaps above :data:`SLOW_US` that start in one 15 % window of the
+        local timer's period, and that period; None when not counted),
+        ``interrupts`` (per source, counted on that CPU over the loop, largest first;
+        empty when not pinned) and ``steal_ms`` (time the host ran something else on that
+        virtual CPU meanwhile, from ``/proc/stat``; None when not known).
     """
     aff = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
     cpu = next(iter(aff)) if len(aff) == 1 else None
     before = _interrupts(cpu) if cpu is not None else {}
+    steal0 = _steal_ticks(cpu) if cpu is not None else None
     clock = time.perf_counter_ns
     gaps = []
+    starts = []
     n = 0
     t_start = prev = clock()
     t_end = t_start + int(seconds * 1e9)
@@ -131,15 +148,31 @@ def machine_floor(seconds=2.0):
         t = clock()
         if t - prev > 5000:
             gaps.append(t - prev)
+            starts.append(prev)
         prev = t
         n += 1
     elapsed_s = (prev - t_start) / 1e9
     after = _interrupts(cpu) if cpu is not None else {}
+    steal1 = _steal_ticks(cpu) if cpu is not None else None
+    steal_ms = None if steal0 is None or steal1 is None else (steal1 - steal0) * 1e3 / os.sysconf("SC_CLK_TCK")
     irq = {k: after[k] - before.get(k, 0) for k in after}
     irq = dict(sorted(((k, v) for k, v in irq.items() if v > 0), key=lambda kv: -kv[1]))
-    g = np.sort(np.array(gaps, float)) / 1e3
+    g_us = np.array(gaps, float) / 1e3
+    g = np.sort(g_us)
+    # the periodic part: the slow gaps' start times modulo the tick period the interrupt count gives
+    tick = None
+    loc = next((v for k, v in irq.items() if k.startswith("LOC")), 0)
+    slow_t = np.array(starts, float)[g_us > SLOW_US]
+    if loc > 10 and slow_t.size > 10:
+        period_ns = 1e9 / round(loc / elapsed_s / 50.0) / 50.0      # 250/s -> 4 ms (rates rounded to 50/s)
+        phase = np.mod(slow_t, period_ns) / period_ns
+        hist = np.histogram(phase, bins=20, range=(0.0, 1.0))[0]
+        top = int(np.argmax(hist))
+        near = hist[top] + hist[(top - 1) % 20] + hist[(top + 1) % 20]
+        tick = {"period_ms": period_ns / 1e6, "share": float(near) / slow_t.size}
     return {"reads": n, "read_ns": (prev - t_start) / n, "gaps_us": g, "seconds": elapsed_s, "cpu": cpu,
-            "interrupts": irq}
+            "interrupts": irq, "steal_ms": steal_ms,
+            "tick": tick}
 
 
 def _print_floor(fl, median_step_us, share_step, label):
@@ -153,7 +186,20 @@ def _print_floor(fl, median_step_us, share_step, label):
               f" sizes median {q[0]:.1f} us, p90 {q[1]:.1f} us, p99 {q[2]:.1f} us, max {g[-1]:.0f} us")
     else:
         print("  no gap > 5 us")
-    print(f"  interrupts on that cpu meanwhile: {irq}")
+    print(f"  interrupts on that cpu meanwhile: {irq}"
+          + ("" if fl["steal_ms"] is None else f"; host steal time {fl['steal_ms']:.0f} ms"))
+    if fl["tick"] is not None:
+        tk = fl["tick"]
+        print(f"  of the gaps > {SLOW_US:g} us, {100 * tk['share']:.0f} % start in one 15 % window of the"
+              f" {tk['period_ms']:.1f}-ms timer period (evenly spread would be 15 %): the timer tick")
+    try:
+        rt_us = int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
+        period_us = int(Path("/proc/sys/kernel/sched_rt_period_us").read_text())
+        if 0 <= rt_us < period_us:
+            print(f"  (RT throttling: a SCHED_FIFO task that never sleeps is stopped {(period_us - rt_us) / 1e3:.0f} ms"
+                  f" every {period_us / 1e6:g} s: the largest gaps)")
+    except (OSError, ValueError):
+        pass
     # a step sample of length W is over SLOW_US when a gap above SLOW_US - W lands in it
     rate = np.sum(g > SLOW_US - median_step_us) / sec
     pred = rate * median_step_us * 1e-6 * 100
