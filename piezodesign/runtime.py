@@ -51,8 +51,6 @@ STATE_FORMAT = "piezodesign.runtime-state/1"
 _clock_ns = time.perf_counter_ns
 _NDARRAY = np.ndarray
 _FLOAT64 = np.dtype(np.float64)
-_SHAPE_Y = (2,)
-_SHAPE_REF = (2, 3)
 
 
 def _compiled_entry(kernel, args):
@@ -291,20 +289,26 @@ class RuntimeController:
         -----
         A float64 C-contiguous aligned writeable ndarray of the right shape (what
         ``np.zeros(2)``, ``ref[k]`` of a C-ordered ``(N, 2, 3)`` array give) goes to the compiled
-        step as it is; anything else is copied into the controller's own arrays first (about
-        0.3 us per argument).  The compiled step is called without numba's dispatch.  Either
-        way the guard checks every value before anything enters the state.
+        step as it is (the step checks the shapes); anything else is copied into the
+        controller's own arrays first (about 0.3 us per argument).  The compiled step is called
+        without numba's dispatch.  Either way the guard checks every value before anything
+        enters the state.
         """
         t0 = _clock_ns()
         y = measured_um
-        if not (y.__class__ is _NDARRAY and y.dtype is _FLOAT64 and y.shape == _SHAPE_Y and y.flags.carray):
+        if not (y.__class__ is _NDARRAY and y.dtype is _FLOAT64 and y.ndim == 1 and y.flags.carray):
             y = self._y
             y[:] = measured_um
         r = reference
-        if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.shape == _SHAPE_REF and r.flags.carray):
+        if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.ndim == 2 and r.flags.carray):
             r = self._ref
             r[:] = reference
-        self._entry(self._p, self._s, y, r, self._out)
+        if not self._entry(self._p, self._s, y, r, self._out):     # a shape other than (2,), (2, 3)
+            y = self._y
+            y[:] = measured_um
+            r = self._ref
+            r[:] = reference
+            self._entry(self._p, self._s, y, r, self._out)
         if _clock_ns() - t0 > self._dt_ns:
             self._overruns += 1
         return self._v.copy()

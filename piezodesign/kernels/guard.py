@@ -257,8 +257,16 @@ def runtime_step(p, s, y_meas, ref, out):
         As :func:`guarded_step` takes them.
     out : ndarray
         Receives the voltages at ``GUARD_OUT_VOLTS`` (2) and the log from ``GUARD_OUT_LOG``.
+
+    Returns
+    -------
+    bool
+        False, and nothing stepped, when ``y_meas`` is not of shape (2,) or ``ref`` of shape (2, 3).
     """
+    if y_meas.shape[0] != 2 or ref.shape[0] != 2 or ref.shape[1] != 3:
+        return False
     cp = p[GUARD_SIZE:]
     part = controller_blocks(int(cp[CTRL_SIZE_X]), int(cp[CTRL_SIZE_Y]))[1]
     guarded_step(p, s, s[GS_STEPS] * cp[part + CTRL_DT], y_meas, ref,
                  out[GUARD_OUT_VOLTS:GUARD_OUT_VOLTS + 2], out[GUARD_OUT_LOG:])
+    return True
