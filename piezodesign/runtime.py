@@ -38,7 +38,8 @@ from piezodesign.checks import number
 from piezodesign.controllers.guard import GuardConfig, GuardedController
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.errors import ArtefactError, ConfigError
-from piezodesign.kernels.layout import GUARD_SCALARS, GUARD_STATE, smc_layouts
+from piezodesign.kernels.guard import runtime_step
+from piezodesign.kernels.layout import GUARD_OUT_LOG, GUARD_OUT_VOLTS, GUARD_SCALARS, GUARD_STATE, smc_layouts
 from piezodesign.kernels.smc import smc_axis_weights, smc_set_axis_weights
 
 __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positions", "GuardConfig",
@@ -48,7 +49,25 @@ __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positio
 STATE_FORMAT = "piezodesign.runtime-state/1"
 
 _clock_ns = time.perf_counter_ns
-_STEPS = GUARD_STATE["steps"]
+_NDARRAY = np.ndarray
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _compiled_entry(kernel, args):
+    """The compiled overload of numba dispatcher ``kernel`` for ``args``, called without dispatch.
+
+    ``kernel`` is run once on ``args`` (copies: nothing of the caller's changes) to compile or
+    load it.  The entry point does not check its arguments' types: call it only with arrays of
+    exactly these types.  A plain function (numba's JIT off) is returned as it is.
+    """
+    kernel(*[a.copy() if isinstance(a, np.ndarray) else a for a in args])
+    overloads = getattr(kernel, "overloads", None)
+    if not overloads:
+        return kernel
+    from numba import typeof
+    sig = tuple(typeof(a) for a in args)
+    cres = overloads.get(sig)
+    return kernel if cres is None else cres.entry_point
 
 
 @dataclass(frozen=True)
@@ -156,10 +175,13 @@ class RuntimeController:
         self._s = s
         self._y = np.zeros(2)
         self._ref = np.zeros((2, 3))
-        self._v = np.zeros(2)
-        self._log = np.zeros(len(self.guarded.log_names))
+        self._out = np.zeros(GUARD_OUT_LOG + len(self.guarded.log_names))
+        self._v = self._out[GUARD_OUT_VOLTS:GUARD_OUT_VOLTS + 2]
+        self._log = self._out[GUARD_OUT_LOG:]
         self._overruns = 0
         self._dt_ns = int(self.dt_s * 1e9)
+        # the guarded step (self._kernel) through its runtime entry: t from the state, volts and log in one array
+        self._entry = _compiled_entry(runtime_step, (self._p, s, self._y, self._ref, self._out))
 
     # ---------------------------------------------------------------- arrays
     @property
@@ -261,15 +283,33 @@ class RuntimeController:
         Returns
         -------
         ndarray, shape (2,)
-            Finite, within the output range and the slew limit.
+            A new array: finite, within the output range and the slew limit.
+
+        Notes
+        -----
+        A float64 C-contiguous aligned writeable ndarray of the right shape (what
+        ``np.zeros(2)``, ``ref[k]`` of a C-ordered ``(N, 2, 3)`` array give) goes to the compiled
+        step as it is (the step checks the shapes); anything else is copied into the
+        controller's own arrays first (about 0.3 us per argument).  The compiled step is called
+        without numba's dispatch.  Either way the guard checks every value before anything
+        enters the state.
         """
-        clock = _clock_ns
-        t0 = clock()
-        self._y[:] = measured_um
-        self._ref[:] = reference
-        s = self._s
-        self._kernel(self._p, s, s[_STEPS] * self.dt_s, self._y, self._ref, self._v, self._log)
-        if clock() - t0 > self._dt_ns:
+        t0 = _clock_ns()
+        y = measured_um
+        if not (y.__class__ is _NDARRAY and y.dtype is _FLOAT64 and y.ndim == 1 and y.flags.carray):
+            y = self._y
+            y[:] = measured_um
+        r = reference
+        if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.ndim == 2 and r.flags.carray):
+            r = self._ref
+            r[:] = reference
+        if not self._entry(self._p, self._s, y, r, self._out):     # a shape other than (2,), (2, 3)
+            y = self._y
+            y[:] = measured_um
+            r = self._ref
+            r[:] = reference
+            self._entry(self._p, self._s, y, r, self._out)
+        if _clock_ns() - t0 > self._dt_ns:
             self._overruns += 1
         return self._v.copy()
 
