@@ -272,6 +272,20 @@ def bench_c(rt, art, y, ref, tmp, rounds=5):
     return best
 
 
+def import_times_s(tmp, rounds=5):
+    """Seconds ``import piezodesign.runtime`` takes in fresh interpreters with warm caches.
+
+    numba's kernel cache and Python's bytecode (written under ``tmp``) are warmed by one
+    import first, as in a lab; then ``rounds`` fresh interpreters each time the import.
+    """
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+    subprocess.run([sys.executable, "-c", "import piezodesign.runtime"], check=True, env=env)
+    code = "import time; t = time.perf_counter(); import piezodesign.runtime; print(time.perf_counter() - t)"
+    return sorted(float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                                       env=env).stdout) for _ in range(rounds))
+
+
 def _mark(value, key):
     target, stretch = TARGETS[key]
     if stretch is not None and value <= stretch:
@@ -343,6 +357,10 @@ def main(argv=None):
                 c_rt = bench_c(rt, art, y, ref, tmp)
             print(f"C step in a C loop (pz_bench, -O2), plain:   {c:6.3f} us per step {_mark(c, 'c')}")
             print(f"C step in a C loop, in runtime.realtime():   {c_rt:6.3f} us per step {_mark(c_rt, 'c')}")
+        t_import = import_times_s(tmp)
+        print(f"import piezodesign.runtime, fresh interpreter, warm caches: best {t_import[0]:.3f} s of "
+              f"{len(t_import)} (all: {', '.join(f'{t:.3f}' for t in t_import)}; target 0.5 s: "
+              f"{'met' if t_import[0] <= 0.5 else 'MISSED'})")
     return 0
 
 

@@ -17,27 +17,18 @@ from piezodesign.stage.plant import p615_like
 from piezodesign.stage.simulate import circle, simulate
 
 
-def test_import_is_light_and_fast(tmp_path):
-    code = ("import sys, time; t = time.perf_counter(); import piezodesign.runtime; "
-            "print(time.perf_counter() - t); print(sorted(sys.modules))")
-    # warm caches, as in a lab: numba's kernel cache and Python's bytecode (written under tmp_path
-    # even where PYTHONDONTWRITEBYTECODE is set)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    env["PYTHONPYCACHEPREFIX"] = str(tmp_path / "pycache")
-    warm = [sys.executable, "-c", "import piezodesign.runtime, piezodesign.io.artefacts, piezodesign.io.files"]
-    subprocess.run(warm, check=True, env=env)
-    runs = [subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
-                           env=env).stdout.split("\n")
-            for _ in range(5)]   # the fastest of five fresh interpreters: the machine is shared
-    out = min(runs, key=lambda r: float(r[0]))
-    mods = set(eval(out[1]))
+def test_import_is_light():
+    # what the import loads; how long it takes is scripts/bench_runtime.py's (no timed tests)
+    code = "import sys; import piezodesign.runtime; print(sorted(sys.modules))"
+    mods = set(eval(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                                   text=True).stdout))
     bare = set(eval(subprocess.run([sys.executable, "-c", "import sys, scipy; print(sorted(sys.modules))"],
                                    check=True, capture_output=True, text=True).stdout))
+    assert "piezodesign.runtime" in mods
     for heavy in ("control", "casadi", "matplotlib"):
         assert not any(m == heavy or m.startswith(heavy + ".") for m in mods), heavy
     scipy_parts = {m for m in mods if m.startswith("scipy.")}
     assert scipy_parts <= bare, scipy_parts - bare   # only what numba's bare `import scipy` loads
-    assert float(out[0]) < 0.5, sorted(float(r[0]) for r in runs)
 
 
 @pytest.mark.parametrize("name", ["smc_rbf", "pi"])
