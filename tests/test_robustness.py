@@ -75,6 +75,51 @@ def test_dask_gives_the_rows_of_the_serial_loop(serial_run, dask_run):
     assert not list((dask_run.table_path.parent / PARTS).iterdir())   # merged into the table
 
 
+def test_every_case_is_timed_where_it_ran(serial_run, dask_run, cluster):
+    plan, serial = serial_run
+    workers = set(_worker_addresses(cluster))
+    for run, where in ((serial, {""}), (dask_run, workers)):
+        t = run.timings
+        assert sorted(x["case_id"] for x in t) == [c.case_id for c in plan.cases]   # warm-up cases not counted
+        assert {x["worker"] for x in t} <= where
+        for x in t:
+            assert 0 < x["cpu_s"] <= x["process_cpu_s"] + 1e-3 and x["cpu_s"] <= x["wall_s"] + 1e-3
+            assert x["wait_s"] is not None and 0 <= x["wait_s"] <= x["wall_s"]   # Linux keeps the run-queue delay
+        assert run.client_cpu_s > 0
+    assert len({x["worker"] for x in dask_run.timings}) == 2                     # both workers ran cases
+    # in process, the loop is the process: its CPU covers the cases' CPU
+    assert serial.client_cpu_s >= sum(x["cpu_s"] for x in serial.timings) - 1e-3
+
+
+def _worker_addresses(address):
+    from distributed import Client
+    with Client(address) as c:
+        return list(c.scheduler_info()["workers"])
+
+
+def test_the_last_batches_are_single_cases_so_workers_finish_together():
+    from piezodesign.study.robustness_engine import _batches
+    cases = list(range(20))
+    b = _batches(cases, 3, 2)
+    assert [len(x) for x in b] == [3] * 4 + [1] * 8
+    assert [c for x in b for c in x] == cases                                  # every case once, in order
+    assert [len(x) for x in _batches(cases, 3, 1)] == [3] * 6 + [2]             # one thread: no tail to even out
+    assert [len(x) for x in _batches(cases[:4], 3, 2)] == [1] * 4
+    assert _batches(cases, 1, 2) == [[c] for c in cases]
+
+
+def test_the_local_cluster_runs_with_the_engines_dask_settings():
+    import dask
+    from piezodesign.study.robustness_engine import LOCAL_CLUSTER_CONFIG
+    keys = sorted(LOCAL_CLUSTER_CONFIG)
+    assert dask.config.get("distributed.worker.profile.enabled") is True          # Dask's default, here
+    with connect(workers=1) as client:
+        seen = client.run(lambda: [dask.config.get(k) for k in keys])
+        assert list(seen.values()) == [[LOCAL_CLUSTER_CONFIG[k] for k in keys]]   # in the worker process
+        assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.WORKER_SATURATION) == 1.0
+    assert dask.config.get("distributed.worker.profile.enabled") is True          # not left set in this process
+
+
 def test_one_seed_gives_the_same_cases_and_results_twice(nominal, cluster, dask_run, tmp_path):
     stage, design = nominal
     plan = _plan(stage)
@@ -99,7 +144,7 @@ def test_resume_runs_only_the_remainder(nominal, cluster, dask_run, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_study(plan, ctx, out, scheduler=cluster, batch_size=4, progress=stop_after_first_batch)
     kept = read_rows(out / TABLE)
-    assert len(kept) == seen[0] == 4          # the finished batch was kept, nothing else
+    assert 1 <= len(kept) == seen[0] < len(plan.cases)     # the finished batch was kept, nothing else
     with pytest.raises(ConfigError, match="--resume"):
         run_study(plan, ctx, out, scheduler=cluster, progress=lambda rows: None)
     with pytest.raises(ConfigError, match="seed"):
@@ -107,7 +152,7 @@ def test_resume_runs_only_the_remainder(nominal, cluster, dask_run, tmp_path):
         run_study(other, StudyContext.of(other, stage, design), out, scheduler=cluster, resume=True,
                   progress=lambda rows: None)
     done = run_study(plan, ctx, out, scheduler=cluster, batch_size=3, resume=True, progress=lambda rows: None)
-    assert done.n_run == len(plan.cases) - 4
+    assert done.n_run == len(plan.cases) - seen[0]
     assert pq.read_table(done.table_path).equals(pq.read_table(dask_run.table_path))
     finished = run_study(plan, ctx, out, scheduler=cluster, resume=True, progress=lambda rows: None)
     assert finished.n_run == 0

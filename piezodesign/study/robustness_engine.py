@@ -11,6 +11,15 @@ plugin that also loads the compiled kernels from numba's disk cache on the worke
 batch compiles or ships the design again; each worker then runs the first case once, untimed,
 in the thread its tasks run in (the first case a thread runs is slower).
 
+The local cluster runs with :data:`LOCAL_CLUSTER_CONFIG`: Dask's defaults wake every worker,
+nanny and the scheduler tens of times a second (event-loop ticks every 20 ms, the worker's
+sampling profiler every 10 ms, the memory monitors every 100 ms), which cost 15 % of a core
+on an idle 2-worker cluster here and 7-10 % of the cases' own compute during a study; with
+these settings 2 % idle and 3-4 % in a study.  Each worker takes one task at a time (so none
+holds a queued batch while another idles), and the last batches are single cases, so the
+workers finish together.  Every case's wall time, the CPU time of its thread and the time
+that thread waited for a CPU are kept in :attr:`StudyRun.timings`.
+
 Files in the output folder:
 
 * ``study.json``: what identifies the study (seed, cases, controllers, tasks, uncertainty set);
@@ -30,6 +39,7 @@ import logging
 import math
 import os
 import sys
+import threading
 import time
 import uuid
 import warnings
@@ -43,7 +53,7 @@ from piezodesign.io import files as fileio
 from piezodesign.study.robustness import METRIC_COLUMNS, PERTURBATION_COLUMNS, case_row, run_cases
 
 __all__ = ["TABLE", "MANIFEST", "PARTS", "StudyRun", "StudyProgress", "connect", "run_study", "read_rows",
-           "table_schema", "CONNECT_TIMEOUT_S"]
+           "table_schema", "CONNECT_TIMEOUT_S", "LOCAL_CLUSTER_CONFIG", "case_clock"]
 
 TABLE = "cases.parquet"
 MANIFEST = "study.json"
@@ -51,6 +61,18 @@ PARTS = "parts"
 #: How long to wait for an existing scheduler to answer (s).
 CONNECT_TIMEOUT_S = 5.0
 _MANIFEST_SCHEMA = "piezodesign.robustness/1"
+#: Dask settings of the local cluster :func:`connect` starts (an existing cluster keeps its own):
+#: each worker runs one task at a time; the diagnostics that wake every process tens of times a
+#: second (event-loop ticks, the sampling profiler, the memory and system monitors) run rarely or
+#: not at all.  The memory limit is still enforced, checked every second.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.profile.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.deploy.cluster-repr-interval": "10s",
+}
 
 
 def table_schema(gain_names=()):
@@ -134,6 +156,15 @@ class StudyRun:
         its workers loaded the context and the kernels) to the last row written.
     n_workers : int
         Worker threads the cases ran on (0: in-process).
+    timings : tuple of dict, optional
+        One per case run (warm-up cases excluded), in the order they finished: ``case_id``,
+        ``worker`` (its address; ``""`` in-process), ``wall_s``, ``cpu_s`` (CPU time of the thread
+        that ran it), ``process_cpu_s`` (of its whole process meanwhile: the worker's other
+        threads too) and ``wait_s`` (time that thread was ready but waiting for a CPU; None
+        where the system does not tell: see :func:`case_clock`).
+    client_cpu_s : float, optional
+        CPU time of this process over ``elapsed_s`` (s): the serial loop, or the client and,
+        for a local cluster, its scheduler and nannies.
     """
 
     table_path: Path
@@ -141,6 +172,8 @@ class StudyRun:
     n_run: int
     elapsed_s: float
     n_workers: int
+    timings: tuple = ()
+    client_cpu_s: float = 0.0
 
     @property
     def n_failed(self):
@@ -208,7 +241,8 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     Parameters
     ----------
     workers : int, optional
-        Worker processes of the local cluster (one thread each; default the CPU count).
+        Worker processes of the local cluster (one thread each; default the CPU count), started
+        with :data:`LOCAL_CLUSTER_CONFIG`.
     scheduler : str, optional
         Address of an existing scheduler (``tcp://HOST:PORT``); ``workers`` must then be None.
     timeout_s : float
@@ -224,6 +258,7 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
         When both are given, ``workers`` is not a positive integer, or no scheduler answers
         at ``scheduler`` within ``timeout_s`` (the message names the address).
     """
+    import dask
     from distributed import Client, LocalCluster
     if scheduler is not None and workers is not None:
         raise ConfigError("give either a number of workers (a local cluster) or a scheduler address, not both")
@@ -241,10 +276,45 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     with warnings.catch_warnings():
         # the scheduler's HTTP routes (health, metrics) move to a free loopback port when 8787 is taken
         warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, silence_logs=logging.ERROR)
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):   # read by the scheduler and the nannies' workers as they start
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
         yield client
+
+
+def case_clock():
+    """This thread's clocks: wall time, its CPU time, and the time it waited for a CPU.
+
+    The wait is the run-queue delay Linux keeps per thread (``/proc/self/task/TID/schedstat``,
+    second field): the time the thread was ready to run while other threads held the CPUs.
+    A case's wall time is its CPU time plus that wait plus any time blocked (on the GIL, I/O).
+
+    Returns
+    -------
+    tuple of float
+        ``(wall_s, cpu_s, process_cpu_s, wait_s)``: wall time, this thread's CPU time, this
+        process's; ``wait_s`` is None where the system does not tell.
+    """
+    wall, cpu, pcpu = time.perf_counter(), time.thread_time(), time.process_time()
+    try:
+        with open(f"/proc/self/task/{threading.get_native_id()}/schedstat") as f:
+            wait = int(f.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        wait = None
+    return wall, cpu, pcpu, wait
+
+
+def _timed_cases(context, cases, gain_names, worker=""):
+    """:func:`run_cases` one case at a time, with each case's clocks."""
+    rows, timings = [], []
+    for case in cases:
+        w0, c0, p0, q0 = case_clock()
+        rows += run_cases(context, [case], gain_names)
+        w1, c1, p1, q1 = case_clock()
+        timings.append({"case_id": case.case_id, "worker": worker, "wall_s": w1 - w0, "cpu_s": c1 - c0,
+                        "process_cpu_s": p1 - p0, "wait_s": None if q0 is None or q1 is None else q1 - q0})
+    return rows, timings
 
 
 class _ContextPlugin(WorkerPlugin):
@@ -260,7 +330,21 @@ class _ContextPlugin(WorkerPlugin):
 
 def _worker_batch(plugin_name, cases, gain_names):
     from distributed import get_worker
-    return run_cases(get_worker().plugins[plugin_name].context, cases, gain_names)
+    worker = get_worker()
+    return _timed_cases(worker.plugins[plugin_name].context, cases, gain_names, worker.address)
+
+
+def _batches(cases, batch_size, n_threads):
+    """Full batches of ``batch_size`` cases, then the last ``n_threads * batch_size`` or more one a batch.
+
+    A fixed batch size leaves one worker idle for up to a batch at the end while another
+    finishes its last; single cases at the end bound that to about one case, for fewer than
+    ``(n_threads + 1) * batch_size`` more tasks.
+    """
+    if batch_size == 1 or n_threads == 1:
+        return [cases[i:i + batch_size] for i in range(0, len(cases), batch_size)]
+    n_head = max(len(cases) - n_threads * batch_size, 0) // batch_size * batch_size
+    return [cases[i:i + batch_size] for i in range(0, n_head, batch_size)] + [[c] for c in cases[n_head:]]
 
 
 def _check_folder(out_dir, manifest, resume):
@@ -323,7 +407,9 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
         Run the batches one after the other in this process, without Dask (the reference
         the parallel runs are checked against).
     batch_size : int, optional
-        Cases per task (default: about eight batches per worker, at most 25 cases).
+        Cases per task (default: about eight batches per worker, at most 25 cases); on Dask
+        the last ``batch_size`` cases per worker thread run one a task, so the workers finish
+        together.
     resume : bool
         Finish the study already in ``out_dir``.
     progress : StudyProgress or callable, optional
@@ -369,28 +455,30 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
         _write_table(out_dir / PARTS / f"part-{batch[0].case_id:06d}.parquet", rows, schema)
         update(rows)
 
-    n_workers, elapsed = 0, 0.0
+    n_workers, elapsed, timings, cpu = 0, 0.0, [], [0.0]
     try:
         if serial:
-            t0 = time.perf_counter()
+            t0, cpu[0] = time.perf_counter(), time.process_time()
             bs = batch_size or _default_batch(len(remaining), 1)
             for i in range(0, len(remaining), bs):
                 batch = remaining[i:i + bs]
-                finish(batch, run_cases(context, batch, plan.gain_names))
-            elapsed = time.perf_counter() - t0
+                rows, times = _timed_cases(context, batch, plan.gain_names)
+                timings += times
+                finish(batch, rows)
+            elapsed, cpu[0] = time.perf_counter() - t0, time.process_time() - cpu[0]
         elif remaining:
             with connect(workers, scheduler) as client:
                 n_workers = max(sum(client.nthreads().values()), 1)
                 elapsed = _run_on(client, plan, context, remaining,
-                                  batch_size or _default_batch(len(remaining), n_workers), finish)
+                                  batch_size or _default_batch(len(remaining), n_workers), finish, timings, cpu)
     finally:
         if isinstance(progress, StudyProgress):
             progress.close()
         rows = _merge(out_dir, schema)
-    return StudyRun(out_dir / TABLE, rows, len(remaining), elapsed, n_workers)
+    return StudyRun(out_dir / TABLE, rows, len(remaining), elapsed, n_workers, tuple(timings), cpu[0])
 
 
-def _run_on(client, plan, context, remaining, batch_size, finish):
+def _run_on(client, plan, context, remaining, batch_size, finish, timings, cpu):
     from distributed import as_completed
     name = f"piezodesign-robustness-{uuid.uuid4().hex[:12]}"
     client.register_plugin(_ContextPlugin(name, context), name=name)
@@ -403,18 +491,20 @@ def _run_on(client, plan, context, remaining, batch_size, finish):
         for fut in warm:
             with contextlib.suppress(Exception):     # a worker that fails here fails its batches below
                 fut.result()
-        t0 = time.perf_counter()
-        batches = [remaining[i:i + batch_size] for i in range(0, len(remaining), batch_size)]
+        t0, cpu[0] = time.perf_counter(), time.process_time()
+        batches = _batches(remaining, batch_size, max(sum(client.nthreads().values()), 1))
         futures = {client.submit(_worker_batch, name, b, plan.gain_names, pure=False,
                                  key=f"{name}-{b[0].case_id}"): b for b in batches}
         for fut in as_completed(futures):
             batch = futures[fut]
             try:
-                rows = fut.result()
+                rows, times = fut.result()
+                timings += times
             except Exception as exc:   # the batch's worker died or the task failed: its cases are rows
                 rows = [dict(case_row(c, plan.gain_names), status="lost",
                              reason=f"batch lost: {type(exc).__name__}: {exc}") for c in batch]
             finish(batch, rows)
+        cpu[0] = time.process_time() - cpu[0]
         return time.perf_counter() - t0
     finally:
         with contextlib.suppress(Exception):
