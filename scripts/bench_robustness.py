@@ -19,12 +19,15 @@ printed apart).  For each run it prints, per case, the wall time, the CPU time o
 that ran it and the time that thread waited for a CPU (Linux's run-queue delay: other
 processes held both cores), the share of the run the workers spent in cases, and the CPU
 that Dask itself used a case (client, scheduler, nannies, and the workers' other threads).
-A case's wall time is its CPU time plus its wait (plus any blocking, "other").
+A case's wall time is its CPU time plus its wait (plus any blocking, "other"); its page
+faults count the fresh memory the kernel mapped and zeroed for it (Dask's default worker
+environment has every case's arrays mapped afresh: see
+:data:`~piezodesign.study.robustness_engine.WORKER_ENVIRON`).
 
 The per-task overhead is the round trip of a no-op task through the scheduler.  Target on a
 2-core machine: 2 workers at least 1.7x the serial throughput; judged only when the machine
-was quiet (the task threads waited for a CPU less than 5 % of their wall time in every run),
-else "not judged", with the figures.
+was quiet (the task threads waited for a CPU less than 5 % of their wall time in the serial
+runs and the engine's 2-worker run), else "not judged", with the figures.
 
 Usage::
 
@@ -56,12 +59,14 @@ def _figures(run, n_cases):
     waits = [x["wait_s"] for x in t]
     wait = None if any(w is None for w in waits) else sum(waits)
     other_threads = sum(x["process_cpu_s"] - x["cpu_s"] for x in t)
+    faults = [x["minor_faults"] for x in t]
     threads = max(run.n_workers, 1)
     dask_cpu = (run.client_cpu_s - (cpu if run.n_workers == 0 else 0.0) + other_threads) / n_cases
     return {"wall_ms": wall / n_cases * 1e3, "cpu_ms": cpu / n_cases * 1e3,
             "wait_ms": None if wait is None else wait / n_cases * 1e3,
             "wait_frac": None if wait is None else wait / wall,
-            "busy": wall / (threads * run.elapsed_s), "dask_cpu_ms": dask_cpu * 1e3}
+            "busy": wall / (threads * run.elapsed_s), "dask_cpu_ms": dask_cpu * 1e3,
+            "faults": None if any(f is None for f in faults) else sum(faults) / n_cases}
 
 
 def main(argv=None):
@@ -126,24 +131,25 @@ def main(argv=None):
           f"{serial_s / args.cases:.3f} s a case in process (serial runs {serial_runs[0]:.2f} s and "
           f"{serial_runs[1]:.2f} s); tables equal: {same}")
     print(f"{'engine':19s} {'run s':>6s} {'cases/s':>7s} {'speed-up':>8s} {'start s':>7s} | per case, ms: "
-          f"{'wall':>6s} {'CPU':>6s} {'wait':>6s} {'other':>5s} | {'busy':>5s} {'Dask CPU':>8s} {'load':>5s}")
+          f"{'wall':>6s} {'CPU':>6s} {'wait':>6s} {'other':>5s} {'faults':>6s} | {'busy':>5s} {'Dask CPU':>8s} {'load':>5s}")
     figures = {}
     for name, r, start_s, load in runs:
         f = figures[name] = _figures(r, args.cases)
         wait = "   n/a" if f["wait_ms"] is None else f"{f['wait_ms']:6.1f}"
         other = f["wall_ms"] - f["cpu_ms"] - (f["wait_ms"] or 0.0)
+        faults = "   n/a" if f["faults"] is None else f"{f['faults']:6.0f}"
         print(f"{name:19s} {r.elapsed_s:6.2f} {args.cases / r.elapsed_s:7.2f} {serial_s / r.elapsed_s:7.2f}x "
-              f"{start_s:7.1f} |               {f['wall_ms']:6.1f} {f['cpu_ms']:6.1f} {wait} {other:5.1f} | "
+              f"{start_s:7.1f} |               {f['wall_ms']:6.1f} {f['cpu_ms']:6.1f} {wait} {other:5.1f} {faults} | "
               f"{f['busy'] * 100:4.0f}% {f['dask_cpu_ms']:6.1f}ms {load:5.2f}")
     print("  wall = CPU of the task thread + wait (ready, but both cores held by other processes) + other "
-          "(blocked); busy: the workers' share of the run spent in cases; Dask CPU: client, scheduler, "
-          "nannies and the workers' other threads, a case")
+          "(blocked); faults: fresh pages the kernel mapped and zeroed for the case; busy: the workers' share "
+          "of the run spent in cases; Dask CPU: client, scheduler, nannies and the workers' other threads, a case")
     one = next(r for name, r, _, _ in runs if name == "1 worker")
     extra_ms = (one.elapsed_s - serial_s) / -(-args.cases // args.batch_size) * 1e3
     print(f"per-task overhead: {noop_ms:.2f} ms a no-op task (round trip, one at a time); "
           f"{extra_ms:.1f} ms a batch of {args.batch_size} cases on 1 worker beyond the serial loop")
     speedup = serial_s / next(r.elapsed_s for name, r, _, _ in runs if name == "2 workers")
-    waits = {name: f["wait_frac"] for name, f in figures.items()}
+    waits = {name: f["wait_frac"] for name, f in figures.items() if name in ("serial", "2 workers", "serial again")}
     loud = {name: w for name, w in waits.items() if w is None or w >= QUIET_WAIT_FRACTION}
     verdict = "met" if speedup >= 1.7 else "NOT met"
     if loud:

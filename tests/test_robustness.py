@@ -85,6 +85,7 @@ def test_every_case_is_timed_where_it_ran(serial_run, dask_run, cluster):
         for x in t:
             assert 0 < x["cpu_s"] <= x["process_cpu_s"] + 1e-3 and x["cpu_s"] <= x["wall_s"] + 1e-3
             assert x["wait_s"] is not None and 0 <= x["wait_s"] <= x["wall_s"]   # Linux keeps the run-queue delay
+            assert x["minor_faults"] is not None and x["minor_faults"] >= 0
         assert run.client_cpu_s > 0
     assert len({x["worker"] for x in dask_run.timings}) == 2                     # both workers ran cases
     # in process, the loop is the process: its CPU covers the cases' CPU
@@ -108,16 +109,36 @@ def test_the_last_batches_are_single_cases_so_workers_finish_together():
     assert _batches(cases, 1, 2) == [[c] for c in cases]
 
 
-def test_the_local_cluster_runs_with_the_engines_dask_settings():
+def test_the_local_clusters_workers_reuse_their_memory_case_after_case(nominal, dask_run, tmp_path):
+    """Dask's own worker environment (the module's cluster) faults in fresh pages every case; the engine's does not."""
+    stage, design = nominal
+    plan = _plan(stage)
+    ours = run_study(plan, StudyContext.of(plan, stage, design), tmp_path / "ours", workers=1, batch_size=3,
+                     progress=lambda rows: None)
+    assert pq.read_table(ours.table_path).equals(pq.read_table(dask_run.table_path))
+    faults = lambda run: float(np.median([x["minor_faults"] for x in run.timings]))  # noqa: E731
+    assert faults(dask_run) > 500                  # the arrays of a 0.6 s case, mapped afresh each time
+    assert faults(ours) < 0.05 * faults(dask_run)
+
+
+def test_the_local_cluster_runs_with_the_engines_dask_settings(monkeypatch):
+    import os
+
     import dask
-    from piezodesign.study.robustness_engine import LOCAL_CLUSTER_CONFIG
+    from piezodesign.study.robustness_engine import LOCAL_CLUSTER_CONFIG, WORKER_ENVIRON
     keys = sorted(LOCAL_CLUSTER_CONFIG)
     assert dask.config.get("distributed.worker.profile.enabled") is True          # Dask's default, here
+    # what an earlier cluster with Dask's settings leaves in this process's environment
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
     with connect(workers=1) as client:
         seen = client.run(lambda: [dask.config.get(k) for k in keys])
         assert list(seen.values()) == [[LOCAL_CLUSTER_CONFIG[k] for k in keys]]   # in the worker process
+        env = client.run(lambda: {k: os.environ.get(k) for k in WORKER_ENVIRON})
+        assert list(env.values()) == [{k: str(v) for k, v in WORKER_ENVIRON.items()}]
         assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.WORKER_SATURATION) == 1.0
     assert dask.config.get("distributed.worker.profile.enabled") is True          # not left set in this process
+    assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "65536" and "MALLOC_MMAP_THRESHOLD_" not in os.environ
 
 
 def test_one_seed_gives_the_same_cases_and_results_twice(nominal, cluster, dask_run, tmp_path):

@@ -15,7 +15,10 @@ The local cluster runs with :data:`LOCAL_CLUSTER_CONFIG`: Dask's defaults wake e
 nanny and the scheduler tens of times a second (event-loop ticks every 20 ms, the worker's
 sampling profiler every 10 ms, the memory monitors every 100 ms), which cost 15 % of a core
 on an idle 2-worker cluster here and 7-10 % of the cases' own compute during a study; with
-these settings 2 % idle and 3-4 % in a study.  Each worker takes one task at a time (so none
+these settings 2 % idle and 3-4 % in a study.  Its workers start with :data:`WORKER_ENVIRON`,
+so that glibc's malloc reuses the memory of one case for the next, as the in-process loop
+does, instead of Dask's setting that had the kernel fault in and zero 40 MB of fresh pages a
+case in every worker.  Each worker takes one task at a time (so none
 holds a queued batch while another idles), and the last batches are single cases, so the
 workers finish together.  Every case's wall time, the CPU time of its thread and the time
 that thread waited for a CPU are kept in :attr:`StudyRun.timings`.
@@ -53,7 +56,7 @@ from piezodesign.io import files as fileio
 from piezodesign.study.robustness import METRIC_COLUMNS, PERTURBATION_COLUMNS, case_row, run_cases
 
 __all__ = ["TABLE", "MANIFEST", "PARTS", "StudyRun", "StudyProgress", "connect", "run_study", "read_rows",
-           "table_schema", "CONNECT_TIMEOUT_S", "LOCAL_CLUSTER_CONFIG", "case_clock"]
+           "table_schema", "CONNECT_TIMEOUT_S", "LOCAL_CLUSTER_CONFIG", "WORKER_ENVIRON", "case_clock"]
 
 TABLE = "cases.parquet"
 MANIFEST = "study.json"
@@ -61,10 +64,18 @@ PARTS = "parts"
 #: How long to wait for an existing scheduler to answer (s).
 CONNECT_TIMEOUT_S = 5.0
 _MANIFEST_SCHEMA = "piezodesign.robustness/1"
+#: Environment of the local cluster's worker processes, set before they start: glibc's malloc
+#: serves blocks up to 32 MiB from its heap and keeps up to 128 MiB of freed heap before giving it
+#: back.  Dask starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also freezes the mmap
+#: threshold at 128 KiB: every array of a case above that (a 5 s case allocates about 40 MB of
+#: them) was then a fresh mapping, its pages faulted in and zeroed by the kernel, 9872 page faults
+#: and 13-18 ms of system time a case that the in-process loop does not pay (it faults none).
+WORKER_ENVIRON = {"MALLOC_MMAP_THRESHOLD_": 32 * 2**20, "MALLOC_TRIM_THRESHOLD_": 128 * 2**20}
 #: Dask settings of the local cluster :func:`connect` starts (an existing cluster keeps its own):
 #: each worker runs one task at a time; the diagnostics that wake every process tens of times a
 #: second (event-loop ticks, the sampling profiler, the memory and system monitors) run rarely or
-#: not at all.  The memory limit is still enforced, checked every second.
+#: not at all (the memory limit is still enforced, checked every second); the workers start with
+#: :data:`WORKER_ENVIRON`.
 LOCAL_CLUSTER_CONFIG = {
     "distributed.scheduler.worker-saturation": 1.0,
     "distributed.admin.tick.interval": "1s",
@@ -72,6 +83,7 @@ LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.memory.monitor-interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.deploy.cluster-repr-interval": "10s",
+    **{f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_ENVIRON.items()},
 }
 
 
@@ -160,8 +172,9 @@ class StudyRun:
         One per case run (warm-up cases excluded), in the order they finished: ``case_id``,
         ``worker`` (its address; ``""`` in-process), ``wall_s``, ``cpu_s`` (CPU time of the thread
         that ran it), ``process_cpu_s`` (of its whole process meanwhile: the worker's other
-        threads too) and ``wait_s`` (time that thread was ready but waiting for a CPU; None
-        where the system does not tell: see :func:`case_clock`).
+        threads too), ``wait_s`` (time that thread was ready but waiting for a CPU) and
+        ``minor_faults`` (fresh pages the kernel gave it); the last two None where the system
+        does not tell (:func:`case_clock`).
     client_cpu_s : float, optional
         CPU time of this process over ``elapsed_s`` (s): the serial loop, or the client and,
         for a local cluster, its scheduler and nannies.
@@ -242,7 +255,8 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     ----------
     workers : int, optional
         Worker processes of the local cluster (one thread each; default the CPU count), started
-        with :data:`LOCAL_CLUSTER_CONFIG`.
+        with :data:`LOCAL_CLUSTER_CONFIG` and :data:`WORKER_ENVIRON` (over this process's values
+        of those variables, which it keeps).
     scheduler : str, optional
         Address of an existing scheduler (``tcp://HOST:PORT``); ``workers`` must then be None.
     timeout_s : float
@@ -273,28 +287,49 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     n = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ConfigError(f"workers must be a positive integer, got {workers!r}")
-    with warnings.catch_warnings():
-        # the scheduler's HTTP routes (health, metrics) move to a free loopback port when 8787 is taken
-        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-        with dask.config.set(LOCAL_CLUSTER_CONFIG):   # read by the scheduler and the nannies' workers as they start
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR)
-    with cluster, Client(cluster) as client:
-        yield client
+    # the nannies copy their workers' environment into this process's (Dask gives the variables
+    # already there precedence, so a cluster started earlier here would pass its own on): set ours
+    # for the start, and put this process's back afterwards
+    saved = {k: os.environ.get(k) for k in WORKER_ENVIRON}
+    try:
+        os.environ.update({k: str(v) for k, v in WORKER_ENVIRON.items()})
+        with warnings.catch_warnings():
+            # the scheduler's HTTP routes (health, metrics) move to a free loopback port when 8787 is taken
+            warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):   # read by the scheduler and the nannies as they start
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+    finally:
+        _restore_environ(saved)
+    try:
+        with cluster, Client(cluster) as client:
+            yield client
+    finally:
+        _restore_environ(saved)     # a nanny that restarted its worker wrote them again
+
+
+def _restore_environ(saved):
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 def case_clock():
-    """This thread's clocks: wall time, its CPU time, and the time it waited for a CPU.
+    """This thread's clocks: wall time, its CPU time, its process's, the time it waited for a CPU, its page faults.
 
     The wait is the run-queue delay Linux keeps per thread (``/proc/self/task/TID/schedstat``,
     second field): the time the thread was ready to run while other threads held the CPUs.
     A case's wall time is its CPU time plus that wait plus any time blocked (on the GIL, I/O).
+    The page faults are the thread's minor faults (``getrusage(RUSAGE_THREAD)``): each is a
+    fresh page of memory the kernel mapped and zeroed for it.
 
     Returns
     -------
-    tuple of float
-        ``(wall_s, cpu_s, process_cpu_s, wait_s)``: wall time, this thread's CPU time, this
-        process's; ``wait_s`` is None where the system does not tell.
+    tuple
+        ``(wall_s, cpu_s, process_cpu_s, wait_s, minor_faults)``; the last two are None where
+        the system does not tell.
     """
     wall, cpu, pcpu = time.perf_counter(), time.thread_time(), time.process_time()
     try:
@@ -302,18 +337,24 @@ def case_clock():
             wait = int(f.read().split()[1]) * 1e-9
     except (OSError, IndexError, ValueError):
         wait = None
-    return wall, cpu, pcpu, wait
+    try:
+        import resource
+        faults = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    except (ImportError, AttributeError, OSError):
+        faults = None
+    return wall, cpu, pcpu, wait, faults
 
 
 def _timed_cases(context, cases, gain_names, worker=""):
     """:func:`run_cases` one case at a time, with each case's clocks."""
     rows, timings = [], []
     for case in cases:
-        w0, c0, p0, q0 = case_clock()
+        w0, c0, p0, q0, f0 = case_clock()
         rows += run_cases(context, [case], gain_names)
-        w1, c1, p1, q1 = case_clock()
+        w1, c1, p1, q1, f1 = case_clock()
         timings.append({"case_id": case.case_id, "worker": worker, "wall_s": w1 - w0, "cpu_s": c1 - c0,
-                        "process_cpu_s": p1 - p0, "wait_s": None if q0 is None or q1 is None else q1 - q0})
+                        "process_cpu_s": p1 - p0, "wait_s": None if q0 is None or q1 is None else q1 - q0,
+                        "minor_faults": None if f0 is None or f1 is None else f1 - f0})
     return rows, timings
 
 
