@@ -80,7 +80,8 @@ def test_every_case_is_timed_where_it_ran(serial_run, dask_run, cluster):
     workers = set(_worker_addresses(cluster))
     for run, where in ((serial, {""}), (dask_run, workers)):
         t = run.timings
-        assert sorted(x["case_id"] for x in t) == [c.case_id for c in plan.cases]   # warm-up cases not counted
+        assert [x["case_ids"] for x in t] and all(len(x["case_ids"]) == 1 for x in t)
+        assert sorted(x["case_ids"][0] for x in t) == [c.case_id for c in plan.cases]   # warm-up cases not counted
         assert {x["worker"] for x in t} <= where
         for x in t:
             assert 0 < x["cpu_s"] <= x["process_cpu_s"] + 1e-3 and x["cpu_s"] <= x["wall_s"] + 1e-3
@@ -119,6 +120,15 @@ def test_the_local_clusters_workers_reuse_their_memory_case_after_case(nominal, 
     faults = lambda run: float(np.median([x["minor_faults"] for x in run.timings]))  # noqa: E731
     assert faults(dask_run) > 500                  # the arrays of a 0.6 s case, mapped afresh each time
     assert faults(ours) < 0.05 * faults(dask_run)
+
+
+def test_cases_are_timed_one_by_one_and_a_members_cases_together_with_redesign(nominal):
+    from piezodesign.study.robustness_engine import _units
+    stage, _ = nominal
+    cases = _plan(stage, n=3).cases                     # SMC+RBF and PI on each of 3 members
+    assert [[c.case_id for c in u] for u in _units(cases, False)] == [[c.case_id] for c in cases]
+    together = _units(cases[1:], True)                  # a batch may start inside a member
+    assert [[c.sample for c in u] for u in together] == [[0], [1, 1], [2, 2]]
 
 
 def test_the_local_cluster_runs_with_the_engines_dask_settings(monkeypatch):

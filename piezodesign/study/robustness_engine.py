@@ -169,7 +169,8 @@ class StudyRun:
     n_workers : int
         Worker threads the cases ran on (0: in-process).
     timings : tuple of dict, optional
-        One per case run (warm-up cases excluded), in the order they finished: ``case_id``,
+        One per case run (warm-up cases excluded; with ``redesign``, one per member's cases, which
+        share its design), in the order they finished: ``case_ids`` (tuple),
         ``worker`` (its address; ``""`` in-process), ``wall_s``, ``cpu_s`` (CPU time of the thread
         that ran it), ``process_cpu_s`` (of its whole process meanwhile: the worker's other
         threads too), ``wait_s`` (time that thread was ready but waiting for a CPU) and
@@ -345,15 +346,31 @@ def case_clock():
     return wall, cpu, pcpu, wait, faults
 
 
-def _timed_cases(context, cases, gain_names, worker=""):
-    """:func:`run_cases` one case at a time, with each case's clocks."""
-    rows, timings = [], []
+def _units(cases, redesign):
+    """The cases one at a time; with ``redesign``, the consecutive cases of one member together."""
+    units = []
     for case in cases:
+        if units and redesign and units[-1][-1].sample == case.sample:
+            units[-1].append(case)
+        else:
+            units.append([case])
+    return units
+
+
+def _timed_cases(context, cases, gain_names, worker=""):
+    """:func:`run_cases` case by case, with the clocks of each case.
+
+    With ``redesign``, the cases of one member run together (as one timed unit): they share
+    the member's design, made once.
+    """
+    rows, timings = [], []
+    for unit in _units(cases, getattr(context, "redesign", False)):
         w0, c0, p0, q0, f0 = case_clock()
-        rows += run_cases(context, [case], gain_names)
+        rows += run_cases(context, unit, gain_names)
         w1, c1, p1, q1, f1 = case_clock()
-        timings.append({"case_id": case.case_id, "worker": worker, "wall_s": w1 - w0, "cpu_s": c1 - c0,
-                        "process_cpu_s": p1 - p0, "wait_s": None if q0 is None or q1 is None else q1 - q0,
+        timings.append({"case_ids": tuple(c.case_id for c in unit), "worker": worker, "wall_s": w1 - w0,
+                        "cpu_s": c1 - c0, "process_cpu_s": p1 - p0,
+                        "wait_s": None if q0 is None or q1 is None else q1 - q0,
                         "minor_faults": None if f0 is None or f1 is None else f1 - f0})
     return rows, timings
 
