@@ -75,6 +75,82 @@ def test_dask_gives_the_rows_of_the_serial_loop(serial_run, dask_run):
     assert not list((dask_run.table_path.parent / PARTS).iterdir())   # merged into the table
 
 
+def test_every_case_is_timed_where_it_ran(serial_run, dask_run, cluster):
+    plan, serial = serial_run
+    workers = set(_worker_addresses(cluster))
+    for run, where in ((serial, {""}), (dask_run, workers)):
+        t = run.timings
+        assert [x["case_ids"] for x in t] and all(len(x["case_ids"]) == 1 for x in t)
+        assert sorted(x["case_ids"][0] for x in t) == [c.case_id for c in plan.cases]   # warm-up cases not counted
+        assert {x["worker"] for x in t} <= where
+        for x in t:
+            assert 0 < x["cpu_s"] <= x["process_cpu_s"] + 1e-3 and x["cpu_s"] <= x["wall_s"] + 1e-3
+            assert x["wait_s"] is not None and 0 <= x["wait_s"] <= x["wall_s"]   # Linux keeps the run-queue delay
+            assert x["minor_faults"] is not None and x["minor_faults"] >= 0
+        assert run.client_cpu_s > 0
+    assert len({x["worker"] for x in dask_run.timings}) == 2                     # both workers ran cases
+    # in process, the loop is the process: its CPU covers the cases' CPU
+    assert serial.client_cpu_s >= sum(x["cpu_s"] for x in serial.timings) - 1e-3
+
+
+def _worker_addresses(address):
+    from distributed import Client
+    with Client(address) as c:
+        return list(c.scheduler_info()["workers"])
+
+
+def test_the_last_batches_are_single_cases_so_workers_finish_together():
+    from piezodesign.study.robustness_engine import _batches
+    cases = list(range(20))
+    b = _batches(cases, 3, 2)
+    assert [len(x) for x in b] == [3] * 4 + [1] * 8
+    assert [c for x in b for c in x] == cases                                  # every case once, in order
+    assert [len(x) for x in _batches(cases, 3, 1)] == [3] * 6 + [2]             # one thread: no tail to even out
+    assert [len(x) for x in _batches(cases[:4], 3, 2)] == [1] * 4
+    assert _batches(cases, 1, 2) == [[c] for c in cases]
+
+
+def test_the_local_clusters_workers_reuse_their_memory_case_after_case(nominal, dask_run, tmp_path):
+    """Dask's own worker environment (the module's cluster) faults in fresh pages every case; the engine's does not."""
+    stage, design = nominal
+    plan = _plan(stage)
+    ours = run_study(plan, StudyContext.of(plan, stage, design), tmp_path / "ours", workers=1, batch_size=3,
+                     progress=lambda rows: None)
+    assert pq.read_table(ours.table_path).equals(pq.read_table(dask_run.table_path))
+    faults = lambda run: float(np.median([x["minor_faults"] for x in run.timings]))  # noqa: E731
+    assert faults(dask_run) > 500                  # the arrays of a 0.6 s case, mapped afresh each time
+    assert faults(ours) < 0.05 * faults(dask_run)
+
+
+def test_cases_are_timed_one_by_one_and_a_members_cases_together_with_redesign(nominal):
+    from piezodesign.study.robustness_engine import _units
+    stage, _ = nominal
+    cases = _plan(stage, n=3).cases                     # SMC+RBF and PI on each of 3 members
+    assert [[c.case_id for c in u] for u in _units(cases, False)] == [[c.case_id] for c in cases]
+    together = _units(cases[1:], True)                  # a batch may start inside a member
+    assert [[c.sample for c in u] for u in together] == [[0], [1, 1], [2, 2]]
+
+
+def test_the_local_cluster_runs_with_the_engines_dask_settings(monkeypatch):
+    import os
+
+    import dask
+    from piezodesign.study.robustness_engine import LOCAL_CLUSTER_CONFIG, WORKER_ENVIRON
+    keys = sorted(LOCAL_CLUSTER_CONFIG)
+    assert dask.config.get("distributed.worker.profile.enabled") is True          # Dask's default, here
+    # what an earlier cluster with Dask's settings leaves in this process's environment
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    with connect(workers=1) as client:
+        seen = client.run(lambda: [dask.config.get(k) for k in keys])
+        assert list(seen.values()) == [[LOCAL_CLUSTER_CONFIG[k] for k in keys]]   # in the worker process
+        env = client.run(lambda: {k: os.environ.get(k) for k in WORKER_ENVIRON})
+        assert list(env.values()) == [{k: str(v) for k, v in WORKER_ENVIRON.items()}]
+        assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.WORKER_SATURATION) == 1.0
+    assert dask.config.get("distributed.worker.profile.enabled") is True          # not left set in this process
+    assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "65536" and "MALLOC_MMAP_THRESHOLD_" not in os.environ
+
+
 def test_one_seed_gives_the_same_cases_and_results_twice(nominal, cluster, dask_run, tmp_path):
     stage, design = nominal
     plan = _plan(stage)
@@ -99,7 +175,7 @@ def test_resume_runs_only_the_remainder(nominal, cluster, dask_run, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_study(plan, ctx, out, scheduler=cluster, batch_size=4, progress=stop_after_first_batch)
     kept = read_rows(out / TABLE)
-    assert len(kept) == seen[0] == 4          # the finished batch was kept, nothing else
+    assert 1 <= len(kept) == seen[0] < len(plan.cases)     # the finished batch was kept, nothing else
     with pytest.raises(ConfigError, match="--resume"):
         run_study(plan, ctx, out, scheduler=cluster, progress=lambda rows: None)
     with pytest.raises(ConfigError, match="seed"):
@@ -107,7 +183,7 @@ def test_resume_runs_only_the_remainder(nominal, cluster, dask_run, tmp_path):
         run_study(other, StudyContext.of(other, stage, design), out, scheduler=cluster, resume=True,
                   progress=lambda rows: None)
     done = run_study(plan, ctx, out, scheduler=cluster, batch_size=3, resume=True, progress=lambda rows: None)
-    assert done.n_run == len(plan.cases) - 4
+    assert done.n_run == len(plan.cases) - seen[0]
     assert pq.read_table(done.table_path).equals(pq.read_table(dask_run.table_path))
     finished = run_study(plan, ctx, out, scheduler=cluster, resume=True, progress=lambda rows: None)
     assert finished.n_run == 0

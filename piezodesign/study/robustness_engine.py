@@ -11,6 +11,18 @@ plugin that also loads the compiled kernels from numba's disk cache on the worke
 batch compiles or ships the design again; each worker then runs the first case once, untimed,
 in the thread its tasks run in (the first case a thread runs is slower).
 
+The local cluster runs with :data:`LOCAL_CLUSTER_CONFIG`: Dask's defaults wake every worker,
+nanny and the scheduler tens of times a second (event-loop ticks every 20 ms, the worker's
+sampling profiler every 10 ms, the memory monitors every 100 ms), which cost 15 % of a core
+on an idle 2-worker cluster here and 7-10 % of the cases' own compute during a study; with
+these settings 2 % idle and 3-4 % in a study.  Its workers start with :data:`WORKER_ENVIRON`,
+so that glibc's malloc reuses the memory of one case for the next, as the in-process loop
+does, instead of Dask's setting that had the kernel fault in and zero 40 MB of fresh pages a
+case in every worker.  Each worker takes one task at a time (so none
+holds a queued batch while another idles), and the last batches are single cases, so the
+workers finish together.  Every case's wall time, the CPU time of its thread and the time
+that thread waited for a CPU are kept in :attr:`StudyRun.timings`.
+
 Files in the output folder:
 
 * ``study.json``: what identifies the study (seed, cases, controllers, tasks, uncertainty set);
@@ -30,6 +42,7 @@ import logging
 import math
 import os
 import sys
+import threading
 import time
 import uuid
 import warnings
@@ -43,7 +56,7 @@ from piezodesign.io import files as fileio
 from piezodesign.study.robustness import METRIC_COLUMNS, PERTURBATION_COLUMNS, case_row, run_cases
 
 __all__ = ["TABLE", "MANIFEST", "PARTS", "StudyRun", "StudyProgress", "connect", "run_study", "read_rows",
-           "table_schema", "CONNECT_TIMEOUT_S"]
+           "table_schema", "CONNECT_TIMEOUT_S", "LOCAL_CLUSTER_CONFIG", "WORKER_ENVIRON", "case_clock"]
 
 TABLE = "cases.parquet"
 MANIFEST = "study.json"
@@ -51,6 +64,27 @@ PARTS = "parts"
 #: How long to wait for an existing scheduler to answer (s).
 CONNECT_TIMEOUT_S = 5.0
 _MANIFEST_SCHEMA = "piezodesign.robustness/1"
+#: Environment of the local cluster's worker processes, set before they start: glibc's malloc
+#: serves blocks up to 32 MiB from its heap and keeps up to 128 MiB of freed heap before giving it
+#: back.  Dask starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also freezes the mmap
+#: threshold at 128 KiB: every array of a case above that (a 5 s case allocates about 40 MB of
+#: them) was then a fresh mapping, its pages faulted in and zeroed by the kernel, 9872 page faults
+#: and 13-18 ms of system time a case that the in-process loop does not pay (it faults none).
+WORKER_ENVIRON = {"MALLOC_MMAP_THRESHOLD_": 32 * 2**20, "MALLOC_TRIM_THRESHOLD_": 128 * 2**20}
+#: Dask settings of the local cluster :func:`connect` starts (an existing cluster keeps its own):
+#: each worker runs one task at a time; the diagnostics that wake every process tens of times a
+#: second (event-loop ticks, the sampling profiler, the memory and system monitors) run rarely or
+#: not at all (the memory limit is still enforced, checked every second); the workers start with
+#: :data:`WORKER_ENVIRON`.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.profile.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.deploy.cluster-repr-interval": "10s",
+    **{f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_ENVIRON.items()},
+}
 
 
 def table_schema(gain_names=()):
@@ -134,6 +168,17 @@ class StudyRun:
         its workers loaded the context and the kernels) to the last row written.
     n_workers : int
         Worker threads the cases ran on (0: in-process).
+    timings : tuple of dict, optional
+        One per case run (warm-up cases excluded; with ``redesign``, one per member's cases, which
+        share its design), in the order they finished: ``case_ids`` (tuple),
+        ``worker`` (its address; ``""`` in-process), ``wall_s``, ``cpu_s`` (CPU time of the thread
+        that ran it), ``process_cpu_s`` (of its whole process meanwhile: the worker's other
+        threads too), ``wait_s`` (time that thread was ready but waiting for a CPU) and
+        ``minor_faults`` (fresh pages the kernel gave it); the last two None where the system
+        does not tell (:func:`case_clock`).
+    client_cpu_s : float, optional
+        CPU time of this process over ``elapsed_s`` (s): the serial loop, or the client and,
+        for a local cluster, its scheduler and nannies.
     """
 
     table_path: Path
@@ -141,6 +186,8 @@ class StudyRun:
     n_run: int
     elapsed_s: float
     n_workers: int
+    timings: tuple = ()
+    client_cpu_s: float = 0.0
 
     @property
     def n_failed(self):
@@ -208,7 +255,9 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     Parameters
     ----------
     workers : int, optional
-        Worker processes of the local cluster (one thread each; default the CPU count).
+        Worker processes of the local cluster (one thread each; default the CPU count), started
+        with :data:`LOCAL_CLUSTER_CONFIG` and :data:`WORKER_ENVIRON` (over this process's values
+        of those variables, which it keeps).
     scheduler : str, optional
         Address of an existing scheduler (``tcp://HOST:PORT``); ``workers`` must then be None.
     timeout_s : float
@@ -224,6 +273,7 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
         When both are given, ``workers`` is not a positive integer, or no scheduler answers
         at ``scheduler`` within ``timeout_s`` (the message names the address).
     """
+    import dask
     from distributed import Client, LocalCluster
     if scheduler is not None and workers is not None:
         raise ConfigError("give either a number of workers (a local cluster) or a scheduler address, not both")
@@ -238,13 +288,91 @@ def connect(workers=None, scheduler=None, timeout_s=CONNECT_TIMEOUT_S):
     n = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ConfigError(f"workers must be a positive integer, got {workers!r}")
-    with warnings.catch_warnings():
-        # the scheduler's HTTP routes (health, metrics) move to a free loopback port when 8787 is taken
-        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, silence_logs=logging.ERROR)
-    with cluster, Client(cluster) as client:
-        yield client
+    # the nannies copy their workers' environment into this process's (Dask gives the variables
+    # already there precedence, so a cluster started earlier here would pass its own on): set ours
+    # for the start, and put this process's back afterwards
+    saved = {k: os.environ.get(k) for k in WORKER_ENVIRON}
+    try:
+        os.environ.update({k: str(v) for k, v in WORKER_ENVIRON.items()})
+        with warnings.catch_warnings():
+            # the scheduler's HTTP routes (health, metrics) move to a free loopback port when 8787 is taken
+            warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):   # read by the scheduler and the nannies as they start
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+    finally:
+        _restore_environ(saved)
+    try:
+        with cluster, Client(cluster) as client:
+            yield client
+    finally:
+        _restore_environ(saved)     # a nanny that restarted its worker wrote them again
+
+
+def _restore_environ(saved):
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def case_clock():
+    """This thread's clocks: wall time, its CPU time, its process's, the time it waited for a CPU, its page faults.
+
+    The wait is the run-queue delay Linux keeps per thread (``/proc/self/task/TID/schedstat``,
+    second field): the time the thread was ready to run while other threads held the CPUs.
+    A case's wall time is its CPU time plus that wait plus any time blocked (on the GIL, I/O).
+    The page faults are the thread's minor faults (``getrusage(RUSAGE_THREAD)``): each is a
+    fresh page of memory the kernel mapped and zeroed for it.
+
+    Returns
+    -------
+    tuple
+        ``(wall_s, cpu_s, process_cpu_s, wait_s, minor_faults)``; the last two are None where
+        the system does not tell.
+    """
+    wall, cpu, pcpu = time.perf_counter(), time.thread_time(), time.process_time()
+    try:
+        with open(f"/proc/self/task/{threading.get_native_id()}/schedstat") as f:
+            wait = int(f.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        wait = None
+    try:
+        import resource
+        faults = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    except (ImportError, AttributeError, OSError):
+        faults = None
+    return wall, cpu, pcpu, wait, faults
+
+
+def _units(cases, redesign):
+    """The cases one at a time; with ``redesign``, the consecutive cases of one member together."""
+    units = []
+    for case in cases:
+        if units and redesign and units[-1][-1].sample == case.sample:
+            units[-1].append(case)
+        else:
+            units.append([case])
+    return units
+
+
+def _timed_cases(context, cases, gain_names, worker=""):
+    """:func:`run_cases` case by case, with the clocks of each case.
+
+    With ``redesign``, the cases of one member run together (as one timed unit): they share
+    the member's design, made once.
+    """
+    rows, timings = [], []
+    for unit in _units(cases, getattr(context, "redesign", False)):
+        w0, c0, p0, q0, f0 = case_clock()
+        rows += run_cases(context, unit, gain_names)
+        w1, c1, p1, q1, f1 = case_clock()
+        timings.append({"case_ids": tuple(c.case_id for c in unit), "worker": worker, "wall_s": w1 - w0,
+                        "cpu_s": c1 - c0, "process_cpu_s": p1 - p0,
+                        "wait_s": None if q0 is None or q1 is None else q1 - q0,
+                        "minor_faults": None if f0 is None or f1 is None else f1 - f0})
+    return rows, timings
 
 
 class _ContextPlugin(WorkerPlugin):
@@ -260,7 +388,21 @@ class _ContextPlugin(WorkerPlugin):
 
 def _worker_batch(plugin_name, cases, gain_names):
     from distributed import get_worker
-    return run_cases(get_worker().plugins[plugin_name].context, cases, gain_names)
+    worker = get_worker()
+    return _timed_cases(worker.plugins[plugin_name].context, cases, gain_names, worker.address)
+
+
+def _batches(cases, batch_size, n_threads):
+    """Full batches of ``batch_size`` cases, then the last ``n_threads * batch_size`` or more one a batch.
+
+    A fixed batch size leaves one worker idle for up to a batch at the end while another
+    finishes its last; single cases at the end bound that to about one case, for fewer than
+    ``(n_threads + 1) * batch_size`` more tasks.
+    """
+    if batch_size == 1 or n_threads == 1:
+        return [cases[i:i + batch_size] for i in range(0, len(cases), batch_size)]
+    n_head = max(len(cases) - n_threads * batch_size, 0) // batch_size * batch_size
+    return [cases[i:i + batch_size] for i in range(0, n_head, batch_size)] + [[c] for c in cases[n_head:]]
 
 
 def _check_folder(out_dir, manifest, resume):
@@ -323,7 +465,9 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
         Run the batches one after the other in this process, without Dask (the reference
         the parallel runs are checked against).
     batch_size : int, optional
-        Cases per task (default: about eight batches per worker, at most 25 cases).
+        Cases per task (default: about eight batches per worker, at most 25 cases); on Dask
+        the last ``batch_size`` cases per worker thread run one a task, so the workers finish
+        together.
     resume : bool
         Finish the study already in ``out_dir``.
     progress : StudyProgress or callable, optional
@@ -369,28 +513,30 @@ def run_study(plan, context, out_dir, *, workers=None, scheduler=None, serial=Fa
         _write_table(out_dir / PARTS / f"part-{batch[0].case_id:06d}.parquet", rows, schema)
         update(rows)
 
-    n_workers, elapsed = 0, 0.0
+    n_workers, elapsed, timings, cpu = 0, 0.0, [], [0.0]
     try:
         if serial:
-            t0 = time.perf_counter()
+            t0, cpu[0] = time.perf_counter(), time.process_time()
             bs = batch_size or _default_batch(len(remaining), 1)
             for i in range(0, len(remaining), bs):
                 batch = remaining[i:i + bs]
-                finish(batch, run_cases(context, batch, plan.gain_names))
-            elapsed = time.perf_counter() - t0
+                rows, times = _timed_cases(context, batch, plan.gain_names)
+                timings += times
+                finish(batch, rows)
+            elapsed, cpu[0] = time.perf_counter() - t0, time.process_time() - cpu[0]
         elif remaining:
             with connect(workers, scheduler) as client:
                 n_workers = max(sum(client.nthreads().values()), 1)
                 elapsed = _run_on(client, plan, context, remaining,
-                                  batch_size or _default_batch(len(remaining), n_workers), finish)
+                                  batch_size or _default_batch(len(remaining), n_workers), finish, timings, cpu)
     finally:
         if isinstance(progress, StudyProgress):
             progress.close()
         rows = _merge(out_dir, schema)
-    return StudyRun(out_dir / TABLE, rows, len(remaining), elapsed, n_workers)
+    return StudyRun(out_dir / TABLE, rows, len(remaining), elapsed, n_workers, tuple(timings), cpu[0])
 
 
-def _run_on(client, plan, context, remaining, batch_size, finish):
+def _run_on(client, plan, context, remaining, batch_size, finish, timings, cpu):
     from distributed import as_completed
     name = f"piezodesign-robustness-{uuid.uuid4().hex[:12]}"
     client.register_plugin(_ContextPlugin(name, context), name=name)
@@ -403,18 +549,20 @@ def _run_on(client, plan, context, remaining, batch_size, finish):
         for fut in warm:
             with contextlib.suppress(Exception):     # a worker that fails here fails its batches below
                 fut.result()
-        t0 = time.perf_counter()
-        batches = [remaining[i:i + batch_size] for i in range(0, len(remaining), batch_size)]
+        t0, cpu[0] = time.perf_counter(), time.process_time()
+        batches = _batches(remaining, batch_size, max(sum(client.nthreads().values()), 1))
         futures = {client.submit(_worker_batch, name, b, plan.gain_names, pure=False,
                                  key=f"{name}-{b[0].case_id}"): b for b in batches}
         for fut in as_completed(futures):
             batch = futures[fut]
             try:
-                rows = fut.result()
+                rows, times = fut.result()
+                timings += times
             except Exception as exc:   # the batch's worker died or the task failed: its cases are rows
                 rows = [dict(case_row(c, plan.gain_names), status="lost",
                              reason=f"batch lost: {type(exc).__name__}: {exc}") for c in batch]
             finish(batch, rows)
+        cpu[0] = time.process_time() - cpu[0]
         return time.perf_counter() - t0
     finally:
         with contextlib.suppress(Exception):
