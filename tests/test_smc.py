@@ -95,7 +95,10 @@ def runs(comparison):
 MISSES_THE_TARGET = {
     "multisine": "0.115 um RMS (x) against 0.1: the loop is at its robust limit (K_I lambda 282 1/s) and the "
                  "networks leave the hysteresis' direction-dependent error; a smaller bias share or leak "
-                 "reaches 0.1 um but takes the hysteresis-gain corners past 2x their nominal",
+                 "reaches 0.1 um but takes the hysteresis-gain corners past 2x their nominal; one centre count "
+                 "for the four sub-networks does not (L 240 / 480 / 960: 0.103 / 0.108 / 0.140 um); a velocity "
+                 "sub-network 148 um/s wide with the others as designed gives 0.094 um at 1.84x, and needs a "
+                 "count per sub-network (docs/method.md, 5)",
 }
 
 
