@@ -36,7 +36,7 @@ import numpy as np
 
 from piezodesign.checks import number
 from piezodesign.controllers.guard import GuardConfig, GuardedController
-from piezodesign.controllers.smc import SlidingModeController
+from piezodesign.controllers.smc import SlidingModeController, weight_rows, weights_to_lists
 from piezodesign.errors import ArtefactError, ConfigError
 from piezodesign.kernels.guard import runtime_step
 from piezodesign.kernels.layout import GUARD_OUT_LOG, GUARD_OUT_VOLTS, GUARD_SCALARS, GUARD_STATE, smc_layouts
@@ -46,7 +46,7 @@ __all__ = ["load", "RuntimeController", "RuntimeStatus", "reference_from_positio
            "STATE_FORMAT", "RealtimeSettings", "realtime"]
 
 #: The format of the files :meth:`RuntimeController.save_state` writes.
-STATE_FORMAT = "piezodesign.runtime-state/1"
+STATE_FORMAT = "piezodesign.runtime-state/2"   # /2: four rows per axis, one per sub-network (their counts can differ)
 
 _clock_ns = time.perf_counter_ns
 _NDARRAY = np.ndarray
@@ -346,13 +346,15 @@ class RuntimeController:
 
         Returns
         -------
-        ndarray, shape (2, 4, L + 1), or None
+        tuple of 2 tuples of 4 ndarray, or None
+            Per axis x, y the four rows (m, c, k, co) of ``L_k + 1`` weights, bias first (the
+            counts can differ between sub-networks: :func:`~piezodesign.controllers.smc.weight_rows`).
         """
         wb = self._weight_blocks()
         if wb is None:
             return None
         blocks, L = wb
-        return np.stack([smc_axis_weights(self._p[pb], self._s[sb], L) for pb, sb in blocks])
+        return tuple(smc_axis_weights(self._p[pb], self._s[sb], L) for pb, sb in blocks)
 
     def _set_weights(self, w):
         blocks, L = self._weight_blocks()
@@ -370,7 +372,7 @@ class RuntimeController:
         s = self._s
         g = {k: s[v] for k, v in GUARD_STATE.items()}
         w = self.weights()
-        norms = () if w is None else tuple(float(np.linalg.norm(w[i])) for i in range(2))
+        norms = () if w is None else tuple(float(np.linalg.norm(np.concatenate(w[i]))) for i in range(2))
         return RuntimeStatus(
             measurement_fault=bool(g["measurement_fault"]), reference_fault=bool(g["reference_fault"]),
             fault_latched=bool(g["latched"]), frozen_sensor=bool(g["frozen_sensor"]),
@@ -397,7 +399,7 @@ class RuntimeController:
         w = self.weights()
         if w is None:
             raise ConfigError(f"{self.source}: a {type(self.controller).__name__} has no adapted weights to save")
-        d = {"format": STATE_FORMAT, "artefact_sha256": self.artefact_hash, "weights": w.tolist()}
+        d = {"format": STATE_FORMAT, "artefact_sha256": self.artefact_hash, "weights": weights_to_lists(w)}
         d["content_sha256"] = content_hash(d)
         write_atomic(path, dumps_json(d) + "\n")
 
@@ -430,14 +432,16 @@ class RuntimeController:
         cur = self.weights()
         if cur is None:
             raise ArtefactError(f"{src}: field 'weights': {self.source} has no network weights")
+        counts = self.controller.gains[0].n_centres
+        raw = d["weights"]
+        if not isinstance(raw, list) or len(raw) != 2:
+            raise ArtefactError(f"{src}: field 'weights' must hold two axes (x, y) of four rows each")
         try:
-            w = np.asarray(d["weights"], dtype=float)
-        except (TypeError, ValueError):
-            raise ArtefactError(f"{src}: field 'weights' is not an array of numbers") from None
-        if w.shape != cur.shape:
-            raise ArtefactError(f"{src}: field 'weights' has shape {w.shape}, expected {cur.shape}")
+            w = tuple(weight_rows(raw[i], counts, f"weights[{'xy'[i]}]") for i in range(2))
+        except ConfigError as exc:
+            raise ArtefactError(f"{src}: field {exc}") from None
         bound = min(g.w_max_um for g in self.controller.gains)
-        if not np.all(np.abs(w) <= bound):
+        if not all(np.all(np.abs(r) <= bound) for axis in w for r in axis):
             raise ArtefactError(f"{src}: field 'weights' leaves the weight bound {bound}")
         self._set_weights(w)
         s, self._s = self._s, self._s0

@@ -37,7 +37,7 @@ from piezodesign.stage.simulate import circle, simulate, step_reference
 
 PACKAGE = Path(piezodesign.__file__).resolve().parent
 KERNELS = PACKAGE / "kernels"
-L = 5  # Gaussians per sub-network in these tests
+L = (5, 8, 4, 6)  # Gaussians of the sub-networks m, c, k, co in these tests (a count each)
 
 LAYOUTS = {
     "hysteresis": lambda: lay.hysteresis_layouts(4, 2).params,
@@ -149,8 +149,8 @@ def _models():
 
 
 def _nets():
-    return (SubNetwork.covering(-2e4, 2e4, L), SubNetwork.covering(-400.0, 400.0, L),
-            SubNetwork.covering(0.0, 100.0, L), SubNetwork.covering(0.0, 100.0, L))
+    return (SubNetwork.covering(-2e4, 2e4, L[0]), SubNetwork.covering(-400.0, 400.0, L[1]),
+            SubNetwork.covering(0.0, 100.0, L[2]), SubNetwork.covering(0.0, 100.0, L[3]))
 
 
 def _smc(rng):
@@ -158,9 +158,10 @@ def _smc(rng):
                  gamma_bias=0.5, velocity_filter_s=1e-4, sigma_mod_per_s=0.1, w_max_um=50.0,
                  freeze_on_saturation=True, use_model=True, model=(2.5e-7, 3e-5, 1.0, 0.01, 0.002, 100.0))
     gy = g.with_options(lambda_per_s=250.0, reference_inputs=True)
-    W = rng.normal(0.0, 0.1, (2, 4, L + 1))
-    return SlidingModeController(_models(), (g, gy), 1e-4, (-20.0, 120.0), "SMC test",
-                                 initial_weights=W, reference_weights=W + 0.01, lyapunov_mass_s2=(1e-7, 2e-7))
+    W = [[rng.normal(0.0, 0.1, n + 1) for n in L] for _ in range(2)]
+    return SlidingModeController(_models(), (g, gy), 1e-4, (-20.0, 120.0), "SMC test", initial_weights=W,
+                                 reference_weights=[[r + 0.01 for r in axis] for axis in W],
+                                 lyapunov_mass_s2=(1e-7, 2e-7))
 
 
 def _pid():
@@ -190,7 +191,7 @@ def test_the_smc_controller_packs_what_the_layout_names():
     own_p, own_s = _split(c, p, s)
     layout = lay.smc_layouts(L)
     own = layout.params.unpack(own_p)
-    assert own["n_centres"] == L
+    np.testing.assert_array_equal(own["n_centres"], L)
     for i, a in enumerate("xy"):
         g = c.gains[i]
         blk = layout.axis.unpack(own[f"axis_{a}"])
@@ -204,21 +205,29 @@ def test_the_smc_controller_packs_what_the_layout_names():
         np.testing.assert_array_equal(blk["K"], g.K)
         np.testing.assert_array_equal(blk["widths"], [n.width for n in g.nets])
         np.testing.assert_array_equal(blk["centres"], np.concatenate([n.centres for n in g.nets]))
-        np.testing.assert_array_equal(blk["reference_weights"], c.reference_weights[i].ravel())
+        np.testing.assert_array_equal(blk["reference_weights"], np.concatenate(c.reference_weights[i]))
+        # sub-network k's centres and weights start where smc_net_offsets says
+        for k, n in enumerate(g.nets):
+            oc, ow = lay.smc_net_offsets(L, k)
+            np.testing.assert_array_equal(blk["centres"][oc:oc + L[k]], n.centres)
+            np.testing.assert_array_equal(blk["reference_weights"][ow:ow + L[k] + 1], c.reference_weights[i][k])
         assert blk["lyapunov_mass_s2"] == c.lyapunov_mass_s2[i]
     st = layout.state.unpack(own_s)
     for i, a in enumerate("xy"):
         ax = layout.axis_state.unpack(st[f"axis_{a}"])
         assert (ax["last_position_um"], ax["velocity_um_per_s"], ax["started"]) == (0.0, 0.0, 0.0)
         # the scaled form as packed: scales 1 (W = V exactly), re-summed before the first step
-        np.testing.assert_array_equal(ax["scaled_weights"], c.initial_weights[i].ravel())
+        np.testing.assert_array_equal(ax["scaled_weights"], np.concatenate(c.initial_weights[i]))
         np.testing.assert_array_equal(ax["scales"], np.ones(4))
         assert ax["resum_countdown"] <= 0.0
-        np.testing.assert_array_equal(c.weights(s, i), c.initial_weights[i])
+        got = c.weights(s, i)
+        assert [w.size for w in got] == [n + 1 for n in L]
+        for w, w0 in zip(got, c.initial_weights[i]):
+            np.testing.assert_array_equal(w, w0)
         # the grid spacings of the evenly spread centres, and their recurrence ratio
         blk = layout.axis.unpack(own[f"axis_{a}"])
         for k, n in enumerate(c.gains[i].nets):
-            h = (n.centres[-1] - n.centres[0]) / (L - 1)
+            h = (n.centres[-1] - n.centres[0]) / (L[k] - 1)
             assert blk["spacings"][k] == h > 0.0
             assert blk["ratios"][k] == np.exp(-h * h / n.width ** 2)
 

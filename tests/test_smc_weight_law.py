@@ -31,13 +31,23 @@ from piezodesign.kernels.rbf import RBF_EXP_CUTOFF
 from piezodesign.kernels.smc import RESUM_PERIOD_STEPS
 
 DT = 1e-4
-L = 40
+L = (40, 64, 32, 48)   # Gaussians of the sub-networks m, c, k, co: a count each, all different
+NW = sum(L) + 4        # the weights of one axis, rows concatenated (bias first in each)
 N = 3 * RESUM_PERIOD_STEPS + 200
 
 
 def _nets():
-    return (SubNetwork.covering(-3e4, 3e4, L, 2.0), SubNetwork.covering(-300.0, 300.0, L, 2.0),
-            SubNetwork.covering(0.0, 100.0, L, 2.0), SubNetwork.covering(0.0, 100.0, L, 1.5))
+    return (SubNetwork.covering(-3e4, 3e4, L[0], 2.0), SubNetwork.covering(-300.0, 300.0, L[1], 2.0),
+            SubNetwork.covering(0.0, 100.0, L[2], 2.0), SubNetwork.covering(0.0, 100.0, L[3], 1.5))
+
+
+def _rows(w):
+    """One axis' flat weights (NW,) as the four rows the controller takes."""
+    return np.split(np.asarray(w, float), np.cumsum([n + 1 for n in L])[:-1])
+
+
+def _flat(rows):
+    return np.concatenate([np.asarray(r, float) for r in rows])
 
 
 def _gains(**kw):
@@ -54,21 +64,22 @@ def _dense_reference(gains, W0, W_star, mass, inputs, S_log, v_log):
     W = W0.copy()
     out = {"W": [], "G_hat": [], "W_norm": [], "W_dist": [], "V": []}
     counts = {"projected": 0, "clamped": 0, "frozen": 0}
+    starts = np.r_[0, np.cumsum([n + 1 for n in L])[:-1]]     # each sub-network's bias in the flat weights
+    bias = np.zeros(NW, bool)
+    bias[starts] = True
+    gam = np.concatenate([np.r_[gains.gamma_bias, np.full(n, K)] for n, K in zip(L, gains.K)])
+    leak = np.where(bias, 0.0, gains.sigma_mod_per_s)
     for n in range(len(S_log)):
         z, S, v = inputs[n], S_log[n], v_log[n]
-        sig = np.ones((4, L + 1))
+        sig = np.ones(NW)
         for k, net in enumerate(gains.nets):
             a = -0.5 / net.width ** 2 * (z[k] - net.centres) ** 2
-            sig[k, 1:] = np.where(a > -RBF_EXP_CUTOFF, np.exp(a), 0.0)
+            sig[starts[k] + 1:starts[k] + 1 + L[k]] = np.where(a > -RBF_EXP_CUTOFF, np.exp(a), 0.0)
         out["G_hat"].append(float(np.sum(W * sig)))
         frozen = v < -20.0 or v > 120.0
         counts["frozen"] += frozen
         if not frozen:
-            g = np.empty((4, L + 1))
-            g[:, 0] = gains.gamma_bias
-            g[:, 1:] = np.asarray(gains.K)[:, None]
-            leak = np.full((4, L + 1), gains.sigma_mod_per_s)
-            leak[:, 0] = 0.0
+            g = gam
             W = W - DT * g * (sig * S + leak * (W - W_star))
             d = math.sqrt(np.sum((W - W_star) ** 2))
             if d > gains.w_radius_um:
@@ -76,9 +87,6 @@ def _dense_reference(gains, W0, W_star, mass, inputs, S_log, v_log):
                 counts["projected"] += 1
             counts["clamped"] += int(np.sum(np.abs(W) > gains.w_max_um))
             W = np.clip(W, -gains.w_max_um, gains.w_max_um)
-        gam = np.empty((4, L + 1))
-        gam[:, 0] = gains.gamma_bias
-        gam[:, 1:] = np.asarray(gains.K)[:, None]
         out["W"].append(W.copy())
         out["W_norm"].append(np.linalg.norm(W))
         out["W_dist"].append(np.linalg.norm(W - W_star))
@@ -90,11 +98,11 @@ def _controller():
     rng = np.random.default_rng(3)
     g = _gains()
     linear = PrandtlIshlinskii([0.0], [1.0])
-    W_star = rng.uniform(-0.3, 0.3, (2, 4, L + 1))
+    W_star = rng.uniform(-0.3, 0.3, (2, NW))
     W0 = W_star + rng.uniform(-0.05, 0.05, W_star.shape)
     mass = (2e-7, 3e-7)
-    c = SlidingModeController((linear, linear), (g, g), DT, initial_weights=W0, reference_weights=W_star,
-                              lyapunov_mass_s2=mass)
+    c = SlidingModeController((linear, linear), (g, g), DT, initial_weights=[_rows(w) for w in W0],
+                              reference_weights=[_rows(w) for w in W_star], lyapunov_mass_s2=mass)
     return c, g, W0, W_star, mass, rng
 
 
@@ -119,7 +127,7 @@ def run():
     y, ref = _inputs(rng)
     log = np.zeros((N, len(c.log_names)))
     v = np.zeros((N, 2))
-    W = np.zeros((N, 2, 4, L + 1))
+    W = np.zeros((N, 2, NW))
     vk = np.zeros(2)
     own = smc_layouts(L)
     countdown = s.size - own.state.size + own.state.slot("axis_x").start + own.axis_state.slot("resum_countdown")
@@ -128,7 +136,7 @@ def run():
         before = s[countdown]
         c.kernel(p, s, n * DT, y[n], ref[n], vk, log[n])
         v[n] = vk
-        W[n] = [c.weights(s, i) for i in range(2)]
+        W[n] = [_flat(c.weights(s, i)) for i in range(2)]
         if s[countdown] > before:
             resums.append(n)
     return c, g, W0, W_star, mass, ref, y, log, v, W, resums
@@ -169,16 +177,21 @@ def test_the_dense_reference_tells_a_wrong_law_apart(run):
 def test_packing_refuses_what_the_scaled_form_cannot_hold():
     linear = PrandtlIshlinskii([0.0], [1.0])
     g = _gains()
-    W = np.zeros((2, 4, L + 1))
-    W[1, 2, 7] = 0.7       # W* (and the start) outside the box |W| <= 0.6: clipped into it, as the weights are
+    W = [[np.zeros(n + 1) for n in L] for _ in range(2)]
+    W[1][2][7] = 0.7       # W* (and the start) outside the box |W| <= 0.6: clipped into it, as the weights are
     c = SlidingModeController((linear, linear), (g, g), DT, initial_weights=W, reference_weights=W)
-    edge = W.copy()
-    edge[1, 2, 7] = 0.6
+    edge = [[r.copy() for r in axis] for axis in W]
+    edge[1][2][7] = 0.6
     e = SlidingModeController((linear, linear), (g, g), DT, initial_weights=edge, reference_weights=edge)
     (p, s), (pe, se) = c.setup((50.0, 50.0)), e.setup((50.0, 50.0))
     np.testing.assert_array_equal(p, pe)
     np.testing.assert_array_equal(s, se)
-    assert c.weights(s, 1)[2, 7] == 0.6
+    assert c.weights(s, 1)[2][7] == 0.6
+    # the rows must have the sub-networks' lengths: one of another length is refused, naming it
+    short = [[r.copy() for r in axis] for axis in W]
+    short[0][1] = np.zeros(L[1])
+    with pytest.raises(ConfigError, match=r"initial_weights\[x\]\[c\] must hold 65 weights"):
+        SlidingModeController((linear, linear), (g, g), DT, initial_weights=short)
     fast = g.with_options(sigma_mod_per_s=1.0 / (DT * 40.0))     # dt K sigma = 1 for K = 40
     with pytest.raises(ConfigError, match=r"leakage per period dt_s K\[2\]"):
         SlidingModeController((linear, linear), (fast, fast), DT).setup((50.0, 50.0))
@@ -218,7 +231,7 @@ def test_the_generated_c_keeps_to_the_python_step_where_every_bound_acts(tmp_pat
         dll.pz_step(yk.ctypes.data_as(dp), rk.ctypes.data_as(dp), v_c.ctypes.data_as(dp))
         out_c[k] = v_c
         on_ball += abs(log_c[w_dist] - g.w_radius_um) < 1e-9
-        at_box += int(np.sum(np.isclose(np.abs(rt.weights()[0]), g.w_max_um, rtol=1e-12, atol=0.0)))
+        at_box += int(np.sum(np.isclose(np.abs(_flat(rt.weights()[0])), g.w_max_um, rtol=1e-12, atol=0.0)))
     # the projection held on this run and weights sat on the box; the output saturated
     assert on_ball > 50 and at_box > 50 and rt.status.saturated_steps > 50 and not rt.status.fault_latched
     np.testing.assert_allclose(out_c, out_py, rtol=0, atol=1e-12)

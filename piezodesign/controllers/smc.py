@@ -45,12 +45,70 @@ from piezodesign.checks import number
 from piezodesign.controllers.base import Controller
 from piezodesign.controllers.rbf import SUBNETS, SubNetwork
 from piezodesign.errors import ConfigError
-from piezodesign.kernels.layout import controller_layouts, smc_layouts
+from piezodesign.kernels.layout import controller_layouts, smc_counts, smc_layouts
 from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients
 from piezodesign.kernels.rbf import uniform_spacing
 from piezodesign.kernels.smc import smc_axis_weights, smc_set_axis_weights, smc_step
 
-__all__ = ["SMCGains", "SlidingModeController"]
+__all__ = ["SMCGains", "SlidingModeController", "weight_rows", "weights_to_lists"]
+
+
+def weight_rows(W, counts, name="weights"):
+    """One axis' network weights as four rows, checked against the sub-networks' counts.
+
+    The weights of an axis are a tuple of four 1-D arrays, one per sub-network m, c, k, co,
+    each ``L_k + 1`` long (bias first): the sub-networks can hold different numbers of
+    Gaussians, so the four rows need not have one length.  A ``(4, L + 1)`` array is
+    accepted when the four counts are equal.
+
+    Parameters
+    ----------
+    W : sequence of 4 array_like
+        The rows, bias first.
+    counts : sequence of 4 int
+        ``(L_m, L_c, L_k, L_co)``.
+    name : str, optional
+        What the weights are, for the error message.
+
+    Returns
+    -------
+    tuple of 4 ndarray
+        New float arrays.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``name`` and the sub-network: not four rows, a row of the wrong length, or a
+        value that is not finite.
+    """
+    try:
+        rows = [np.array(w, dtype=float).reshape(-1) for w in W]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be four arrays of numbers (m, c, k, co)") from None
+    if len(rows) != 4:
+        raise ConfigError(f"{name} must be four arrays (m, c, k, co), got {len(rows)}")
+    for sub, w, n in zip(SUBNETS, rows, counts):
+        if w.size != n + 1:
+            raise ConfigError(f"{name}[{sub}] must hold {n + 1} weights (bias and {n} Gaussians), got {w.size}")
+        if not np.all(np.isfinite(w)):
+            raise ConfigError(f"{name}[{sub}] must be finite")
+    return tuple(rows)
+
+
+def weights_to_lists(weights):
+    """Weights of both axes (each a tuple of four rows, :func:`weight_rows`) as nested lists for JSON.
+
+    Parameters
+    ----------
+    weights : sequence of 2 sequences of 4 array_like
+        Axes x, y, then sub-networks m, c, k, co.
+
+    Returns
+    -------
+    list
+        ``[axis][sub-network][weight]``, rows of possibly different lengths.
+    """
+    return [[np.asarray(r, float).tolist() for r in axis] for axis in weights]
 
 
 @dataclass(frozen=True)
@@ -111,7 +169,7 @@ class SMCGains:
     ------
     ConfigError
         When a gain is not a number in its range, or the networks are not four
-        sub-networks with the same number of centres.
+        sub-networks.
     """
 
     lambda_per_s: float
@@ -147,8 +205,6 @@ class SMCGains:
         K = tuple(number(f"K[{i}]", k, nonneg=True) for i, k in enumerate(self.K))
         if len(self.nets) != 4 or not all(isinstance(n, SubNetwork) for n in self.nets):
             raise ConfigError("nets must be four SubNetwork objects (m, c, k, co)")
-        if len({n.centres.size for n in self.nets}) != 1:
-            raise ConfigError("the four sub-networks must have the same number of centres")
         if len(self.model) != 6:
             raise ConfigError(f"model must be six numbers (a_m_s2, a_c_s, a_k, c1, c2, travel_um), got {self.model!r}")
         model = tuple(number(f"model[{i}]", x) for i, x in enumerate(self.model))
@@ -159,13 +215,13 @@ class SMCGains:
 
     @property
     def n_centres(self):
-        """Number of Gaussians ``L`` per sub-network.
+        """Number of Gaussians of each sub-network, ``(L_m, L_c, L_k, L_co)``.
 
         Returns
         -------
-        int
+        tuple of 4 int
         """
-        return self.nets[0].centres.size
+        return tuple(int(n.centres.size) for n in self.nets)
 
     def gamma(self, sub):
         """The diagonal of ``Gamma`` of one sub-network (Eq. 31).
@@ -177,11 +233,11 @@ class SMCGains:
 
         Returns
         -------
-        ndarray, shape (L + 1,)
+        ndarray, shape (L_sub + 1,)
             The bias gain, then ``K_sub`` per Gaussian.
         """
         k = SUBNETS.index(sub)
-        return np.concatenate([[self.gamma_bias], np.full(self.n_centres, self.K[k])])
+        return np.concatenate([[self.gamma_bias], np.full(self.n_centres[k], self.K[k])])
 
     def with_options(self, **kw):
         """A copy with some fields changed.
@@ -204,9 +260,10 @@ class SMCGains:
         ----------
         v_range_V : (float, float)
             Amplifier range (V), for the freeze on saturation.
-        reference_weights : array_like, shape (4, L + 1), optional
-            The ideal weights ``W*``: the centre of the weight set, the reference of the
-            logged Lyapunov function (zero by default).
+        reference_weights : sequence of 4 array_like, optional
+            The ideal weights ``W*``, one row of ``L_k + 1`` per sub-network (:func:`weight_rows`):
+            the centre of the weight set, the reference of the logged Lyapunov function (zero
+            by default).
         lyapunov_mass_s2 : float
             ``m/k = 1/w^2`` for the Lyapunov function.
         dt_s : float, optional
@@ -228,13 +285,11 @@ class SMCGains:
             raise ConfigError("SMCGains.pack needs dt_s for the resonance and coupling filters")
         L = self.n_centres
         if reference_weights is None:
-            reference_weights = np.zeros((4, L + 1))
-        reference_weights = np.asarray(reference_weights, float)
-        if reference_weights.shape != (4, L + 1) or not np.all(np.isfinite(reference_weights)):
-            raise ConfigError(f"reference_weights must be finite with shape (4, {L + 1}), got {reference_weights.shape}")
+            reference_weights = [np.zeros(n + 1) for n in L]
+        rows = weight_rows(reference_weights, L, "reference_weights")
         # W* into the box: the weights never leave it, and the kernel's decay toward W* (a convex
         # combination with W*) keeps them there; a W* outside would be clamped on every step anyway
-        reference_weights = np.clip(reference_weights, -self.w_max_um, self.w_max_um)
+        reference_weights = np.clip(np.concatenate(rows), -self.w_max_um, self.w_max_um)
         if dt_s is not None:
             for k, K in enumerate(self.K):
                 if not dt_s * K * self.sigma_mod_per_s < 1.0:
@@ -273,9 +328,10 @@ class SlidingModeController(Controller):
         Amplifier range (used when adaptation freezes on saturation).
     name : str
         Label for reports.
-    initial_weights : ndarray, shape (2, 4, L + 1), optional
-        Network weights at start (zero, as in the paper, by default).
-    reference_weights : ndarray, shape (2, 4, L + 1), optional
+    initial_weights : sequence of 2 sequences of 4 array_like, optional
+        Network weights at start per axis x, y, each four rows of ``L_k + 1`` (m, c, k, co,
+        bias first: :func:`weight_rows`); zero, as in the paper, by default.
+    reference_weights : sequence of 2 sequences of 4 array_like, optional
         The ideal weights ``W*`` of Eq. (24) (e.g. the offline fit of ``G``): the centre of
         the weight set (leakage and the ball of :class:`SMCGains` act toward it) and the
         reference of the logged Lyapunov function (26) and weight distance; zero by default.
@@ -285,8 +341,8 @@ class SlidingModeController(Controller):
     Raises
     ------
     ConfigError
-        When the gains are not two :class:`SMCGains` with the same number of centres, or
-        the initial weights have the wrong shape or are not finite.
+        When the gains are not two :class:`SMCGains` with the same numbers of centres, or
+        the initial or reference weights have the wrong lengths or are not finite.
     """
 
     kernel = staticmethod(smc_step)
@@ -304,38 +360,41 @@ class SlidingModeController(Controller):
         self.v_range_V = tuple(float(v) for v in v_range_V)
         self.name = name
         L = gains[0].n_centres
-        if initial_weights is None:
-            initial_weights = np.zeros((2, 4, L + 1))
-        initial_weights = np.asarray(initial_weights, float)
-        if initial_weights.shape != (2, 4, L + 1) or not np.all(np.isfinite(initial_weights)):
-            raise ConfigError(f"initial_weights must be finite with shape (2, 4, {L + 1}),"
-                              f" got {initial_weights.shape}")
-        self.initial_weights = initial_weights
-        self.reference_weights = (np.zeros_like(initial_weights) if reference_weights is None
-                                  else np.asarray(reference_weights, float).reshape(initial_weights.shape))
+        zero = tuple(tuple(np.zeros(n + 1) for n in L) for _ in range(2))
+
+        def both(w, name):
+            if w is None:
+                return zero
+            if len(w) != 2:
+                raise ConfigError(f"{name} must hold two axes (x, y), got {len(w)}")
+            return tuple(weight_rows(w[i], L, f"{name}[{'xy'[i]}]") for i in range(2))
+        #: Per axis x, y: four rows (m, c, k, co) of ``L_k + 1`` weights, bias first.
+        self.initial_weights = both(initial_weights, "initial_weights")
+        #: The ideal weights ``W*``, as :attr:`initial_weights`.
+        self.reference_weights = both(reference_weights, "reference_weights")
         self.lyapunov_mass_s2 = tuple(float(m) for m in lyapunov_mass_s2)
 
     def _own(self):
         L = self.gains[0].n_centres
         layout = smc_layouts(L)
-        p = layout.params.pack(n_centres=L, **{
+        p = layout.params.pack(n_centres=np.asarray(L, float), **{
             f"axis_{a}": g.pack(self.v_range_V, self.reference_weights[i], self.lyapunov_mass_s2[i], self.dt_s)
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         work = layout.state.slot("work")     # the step's scratch (kernels.layout.smc_work_blocks)
         s = layout.state.pack(work=np.zeros(work.stop - work.start), **{
-            f"axis_{a}": self._axis_state(layout, np.clip(self.initial_weights[i], -g.w_max_um, g.w_max_um))
+            f"axis_{a}": self._axis_state(layout, L, [np.clip(w, -g.w_max_um, g.w_max_um) for w in self.initial_weights[i]])
             for i, (a, g) in enumerate(zip("xy", self.gains))})
         return p, s
 
     @staticmethod
-    def _axis_state(layout, weights):
+    def _axis_state(layout, L, weights):
         """A fresh axis state holding ``weights`` (scaled form: :func:`~piezodesign.kernels.smc.smc_set_axis_weights`)."""
         zero = np.zeros(4)
         s = layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0, adaptation_hold=0.0,
                                    resum_countdown=0.0, scales=zero, deviation_sq_sums_um2=zero,
                                    reference_deviation_sums_um2=zero, reference_sq_sums_um2=zero,
-                                   scaled_weights=np.zeros(weights.size), filter=zero, coupling_filter=zero)
-        smc_set_axis_weights(s, weights.shape[-1] - 1, weights)
+                                   scaled_weights=np.zeros(sum(L) + 4), filter=zero, coupling_filter=zero)
+        smc_set_axis_weights(s, L, weights)
         return s
 
     def weights(self, state, axis):
@@ -350,9 +409,10 @@ class SlidingModeController(Controller):
 
         Returns
         -------
-        ndarray, shape (4, L + 1)
-            A copy of the weights, one row per sub-network m, c, k, co (the state holds them
-            in a scaled form: :func:`~piezodesign.kernels.smc.smc_axis_weights`).
+        tuple of 4 ndarray
+            A copy of the weights, one row of ``L_k + 1`` per sub-network m, c, k, co, bias
+            first (the state holds them in a scaled form:
+            :func:`~piezodesign.kernels.smc.smc_axis_weights`).
         """
         L = self.gains[0].n_centres
         own = smc_layouts(L)

@@ -35,6 +35,7 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError, DesignError
 from piezodesign.controllers.rbf import SubNetwork, weight_set_radius
 from piezodesign.controllers.smc import SMCGains
+from piezodesign.kernels.layout import smc_counts
 from piezodesign.stage.plant import zoh_second_order
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "paper_gains", "OperatingSet", "SMCDesign",
@@ -140,15 +141,16 @@ class OperatingSet:
 
         Parameters
         ----------
-        n_centres : int, optional
-            Gaussians per sub-network.
+        n_centres : int or sequence of 4 int, optional
+            Gaussians per sub-network: one count for all four, or one per sub-network m, c, k, co.
 
         Returns
         -------
         tuple of four SubNetwork
             The m, c, k and coupling sub-networks.
         """
-        return tuple(SubNetwork.covering(a, b, n_centres, self.width_per_spacing) for a, b in self.intervals)
+        return tuple(SubNetwork.covering(a, b, n, self.width_per_spacing)
+                     for (a, b), n in zip(self.intervals, smc_counts(n_centres)))
 
 
 def paper_gains(nets, table=1, axis="x"):
@@ -442,8 +444,11 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         Where the network inputs go (centres and widths are spread over it).
     eta2_bound_um : float
         ``|P| + delta_eps`` (um): ``eta2 = eta2_factor * eta2_bound_um``.
-    n_centres : int, optional
-        Gaussians per sub-network.
+    n_centres : int or sequence of 4 int, optional
+        Gaussians per sub-network: one count for all four, or one per sub-network m, c, k, co
+        (each sub-network's gain ``K`` keeps its share of the lumped integral gain whatever
+        its count and width: ``K_k sum_l sigma_l^2`` is ``(1 - bias_share) K_I`` times its
+        Table 1 ratio over their sum).
     bias_share : float, optional
         Fraction of ``K_I`` carried by the four biases (:data:`BIAS_SHARE`).
     eta2_factor : float, optional
@@ -608,8 +613,11 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         ratios[3] = 0.0
     nets = operating_set.networks(n_centres)
     sum_sigma2 = np.array([n.sum_sigma2 for n in nets])
-    scale = (1.0 - bias_share) * K_I / float(np.dot(sum_sigma2, ratios))
-    K = tuple(scale * ratios)
+    # each sub-network's share of the lumped gain (1 - bias_share) K_I is its Table 1 ratio over
+    # their sum, whatever its count and width: K_k sum_l sigma_l^2 = share_k (1 - bias_share) K_I
+    share = ratios / float(np.sum(ratios))
+    K = tuple(float(v) for v in (1.0 - bias_share) * K_I * share / sum_sigma2)
+    scale = (1.0 - bias_share) * K_I / float(np.dot(sum_sigma2, ratios))   # K / ratio with equal widths
     gamma_bias = bias_share * K_I / 4.0
     # bounded adaptation (docs/method.md 4.3): leakage toward W* with its fastest corner at
     # LEAK_CORNER_RAD_S, the weights projected onto the ball around W* of weight_set_radius
@@ -633,9 +641,10 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                                     else "2 eta2 / (eta1 + eta2/phi): half of eta from the switching term"
                                     + (f"; from the error specification {layer['reason']}"
                                        if error_spec_um is not None else "")),
-        "K": (f"Table 1 ratios x {scale:.4g}: (1 - {bias_share:g}) K_I / sum_sub K_paper sum_l sigma_l^2"
+        "K": (f"per sub-network its Table 1 share of (1 - {bias_share:g}) K_I over its sum_l sigma_l^2"
               f" (sum_l sigma_l^2 = {sum_sigma2[2]:.3g}: Gaussians {operating_set.width_per_spacing:g}"
-              f" spacings wide)"
+              f" spacings wide; counts {'/'.join(str(n.centres.size) for n in nets)}; with equal"
+              f" widths Table 1 ratios x {scale:.4g})"
               + ("" if adapt_coupling else "; K_co = 0: the coupling sub-network stays at its offline fit")),
         "gamma_bias": f"{bias_share:g} K_I / 4 (the paper's bias gain 1 in its units)",
         "sigma_mod_per_s": (f"{sigma_mod:.4g}: leakage of the Gaussians toward W*, fastest corner max(K) sigma_mod ="

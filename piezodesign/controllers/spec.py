@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from piezodesign.errors import ConfigError
+from piezodesign.kernels.layout import smc_counts
 from piezodesign.stage.uncertainty import UncertaintySet
+
+#: The default Gaussian counts of the sub-networks m, c, k, co: the velocity (c) sub-network
+#: finer than the others (docs/method.md 5, "The networks' resolution").
+DEFAULT_N_CENTRES = (120, 960, 120, 120)
 
 __all__ = ["DesignSpec"]
 
@@ -25,10 +31,13 @@ class DesignSpec:
         :data:`~piezodesign.controllers.smc_design.BIAS_SHARE`, 0.5).
     eta2_factor : float
         ``eta2 = eta2_factor * (|P| + delta_eps)``, above 1 for a margin.
-    n_centres : int
-        Gaussian centres per RBF sub-network (default 120: the position sub-network spans the
-        whole reachable travel, and on the default stage 30 centres there, 34 um wide, cost the
-        multisine task 0.143 um RMS against 0.101 um with 120).
+    n_centres : int or tuple of 4 int
+        Gaussian centres of the RBF sub-networks m, c, k, co (one number: all four), held as
+        four counts (default :data:`DEFAULT_N_CENTRES`, 120 / 960 / 120 / 120: the position
+        sub-network spans the whole reachable travel, and on the default stage 30 centres
+        there, 34 um wide, cost the multisine task 0.143 um RMS against 0.101 um with 120; the
+        velocity sub-network 960, 2 spacings wide, brings the multisine below 0.1 um, which
+        one count for all four does not within the corner limit: docs/method.md 5).
     sigma_mod_per_s : float, optional
         Leakage of the weight law toward ``W*`` (1/s); None (default): from the design
         (:data:`~piezodesign.controllers.smc_design.LEAK_CORNER_RAD_S`).
@@ -52,7 +61,7 @@ class DesignSpec:
     phase_margin_deg: float = 30.0
     bias_share: float = 0.5
     eta2_factor: float = 1.5
-    n_centres: int = 120
+    n_centres: tuple = DEFAULT_N_CENTRES
     sigma_mod_per_s: float | None = None
     n_operators: int = 20
     eta2_um: float | None = None
@@ -62,3 +71,9 @@ class DesignSpec:
     error_spec_um: float | None = None
     max_sensitivity: float = 2.0
     uncertainty: UncertaintySet | None = field(default_factory=UncertaintySet)
+
+    def __post_init__(self):
+        try:
+            object.__setattr__(self, "n_centres", smc_counts(self.n_centres))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"n_centres: {exc}") from None

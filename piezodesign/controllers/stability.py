@@ -151,8 +151,9 @@ class NetworkFit:
 
     Parameters
     ----------
-    weights : ndarray, shape (4, L + 1)
-        ``W*`` of the m, c, k and coupling sub-networks (Gaussians, then the bias).
+    weights : tuple of 4 ndarray
+        ``W*`` of the m, c, k and coupling sub-networks, one row of ``L_k + 1`` each (bias
+        first; the counts can differ: :func:`~piezodesign.controllers.smc.weight_rows`).
     delta_eps_um : float
         Largest residual ``|G - W*^T sigma|`` over the points (um).
     rms_um : float
@@ -161,7 +162,7 @@ class NetworkFit:
         Points per sub-network the fit used.
     """
 
-    weights: np.ndarray        # (4, L + 1)
+    weights: tuple             # four rows (L_k + 1,)
     delta_eps_um: float
     rms_um: float
     n_samples: int
@@ -193,7 +194,7 @@ def estimate_delta_eps(nets, G, n_samples=20000, seed=0):
     zs = [np.concatenate([z, np.linspace(*n.interval, 200)]) for z, n in zip(zs, nets)]
     target = G(*zs)
     W, res = fit_offline(nets, zs, target)
-    return NetworkFit(np.stack(W), float(np.max(np.abs(res))), float(np.sqrt(np.mean(res ** 2))),
+    return NetworkFit(tuple(W), float(np.max(np.abs(res))), float(np.sqrt(np.mean(res ** 2))),
                       int(target.size))
 
 

@@ -1,13 +1,15 @@
 """Tuned controllers as strict-JSON artefacts: written by ``piezodesign design``, read back to the
 same controller (same kernel, same parameter arrays) by :func:`load_controller`.
 
-Format ``piezodesign.controller/2``: an object with ``format``, ``toolbox_version`` (the
+Format ``piezodesign.controller/3``: an object with ``format``, ``toolbox_version`` (the
 ``piezodesign.__version__`` that wrote it), ``content_sha256``, ``kind`` (``"smc"`` or
 ``"pid"``), ``name``, ``dt_s``, ``models`` (two hysteresis models, see
 :meth:`~piezodesign.hysteresis.model.PrandtlIshlinskii.to_dict`) and the kind's own keys.
 ``content_sha256`` is the SHA-256 of the canonical JSON (:func:`content_hash`) of the object
 without that key: a file changed after it was written (tampered, truncated, edited) no longer
-matches and is refused.  Files of another format version are refused too.
+matches and is refused.  Files of another format version are refused too (/2 held one
+Gaussian count for the four sub-networks; /3 holds the weights, ``initial_weights`` and
+``reference_weights``, as ``[axis][sub-network][weight]`` with rows of ``L_k + 1``).
 
 An artefact holds the controller's construction arguments, never its packed arrays: the
 loader rebuilds the controller, whose ``setup`` packs the arrays through the layouts of
@@ -30,11 +32,11 @@ from piezodesign.io.files import dumps_json, load_json, write_atomic
 from piezodesign.hysteresis.model import PrandtlIshlinskii
 from piezodesign.controllers.pid import PID, PIDGains
 from piezodesign.controllers.rbf import SubNetwork
-from piezodesign.controllers.smc import SMCGains, SlidingModeController
+from piezodesign.controllers.smc import SMCGains, SlidingModeController, weights_to_lists
 
 __all__ = ["FORMAT", "HASH_KEY", "content_hash", "check_artefact", "controller_to_dict", "controller_from_dict", "save_controller", "load_controller"]
 
-FORMAT = "piezodesign.controller/2"
+FORMAT = "piezodesign.controller/3"   # /3: a Gaussian count per sub-network (weight rows of different lengths)
 #: The key of the content hash.
 HASH_KEY = "content_sha256"
 
@@ -128,8 +130,8 @@ def controller_to_dict(controller):
     if isinstance(controller, SlidingModeController):
         d = {**base, "kind": "smc", "v_range_V": list(controller.v_range_V),
                 "gains": [_smc_gains_to_dict(g) for g in controller.gains],
-                "initial_weights": controller.initial_weights.tolist(),
-                "reference_weights": controller.reference_weights.tolist(),
+                "initial_weights": weights_to_lists(controller.initial_weights),
+                "reference_weights": weights_to_lists(controller.reference_weights),
                 "lyapunov_mass_s2": list(controller.lyapunov_mass_s2)}
     elif isinstance(controller, PID):
         d = {**base, "kind": "pid", "gains": [g.to_dict() for g in controller.gains],
@@ -211,8 +213,8 @@ def controller_from_dict(d, source="<artefact>"):
             kw["nets"] = tuple(SubNetwork(np.asarray(n["centres"], float), n["width"]) for n in g["nets"])
             gains.append(SMCGains(**kw))
         return SlidingModeController(models, tuple(gains), d["dt_s"], tuple(d["v_range_V"]), d["name"],
-                                     initial_weights=np.asarray(d["initial_weights"], float),
-                                     reference_weights=np.asarray(d["reference_weights"], float),
+                                     initial_weights=d["initial_weights"],
+                                     reference_weights=d["reference_weights"],
                                      lyapunov_mass_s2=tuple(d["lyapunov_mass_s2"]))
     except (TypeError, KeyError, ValueError) as exc:
         if isinstance(exc, (ConfigError, ModelError)):

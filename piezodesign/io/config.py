@@ -38,7 +38,8 @@ phase_margin_deg          number                  > 0            phase margin of
 max_sensitivity           number                  > 1            largest sensitivity peak of every loop
 bias_share                number                  0 to 1         adaptation bandwidth share of the biases
 eta2_factor               number                  > 0            eta2 = factor (abs(P) + delta_eps)
-n_centres                 integer                 > 0            Gaussians per sub-network
+n_centres                 integer or table        > 0            Gaussians per sub-network: all four, or
+                          {m, c, k, co}                          per sub-network (missing: the default)
 sigma_mod_per_s           number                  >= 0           leakage of the weight law toward W* (1/s)
 n_operators               integer                 > 0            play operators of the identified models
 eta2_um                   number                  > 0            override the designed eta2 (um)
@@ -108,7 +109,8 @@ from pathlib import Path
 from piezodesign.errors import ConfigError, DataError, ModelError
 from piezodesign.io.files import load_json
 from piezodesign.hysteresis.model import PrandtlIshlinskii
-from piezodesign.controllers.spec import DesignSpec
+from piezodesign.controllers.rbf import SUBNETS
+from piezodesign.controllers.spec import DEFAULT_N_CENTRES, DesignSpec
 from piezodesign.stage.uncertainty import UncertaintySet
 from piezodesign.stage.plant import EFFECTS, Axis, Stage, p615_like
 
@@ -124,8 +126,10 @@ class Key:
 
     Parameters
     ----------
-    kind : {"number", "integer", "string", "numbers", "strings"}
-        ``"numbers"`` / ``"strings"`` are arrays of those.
+    kind : {"number", "integer", "string", "numbers", "strings", "counts"}
+        ``"numbers"`` / ``"strings"`` are arrays of those; ``"counts"`` is one integer (for the
+        four sub-networks) or a table of integers keyed m, c, k, co (a missing one keeps its
+        default, :data:`~piezodesign.controllers.spec.DEFAULT_N_CENTRES`).
     check : {"", "positive", "nonneg"}
         Range of a number (of each element for arrays).
     choices : tuple of str
@@ -172,7 +176,7 @@ DESIGN_KEYS = {
     "max_sensitivity": Key("number", "positive", doc="largest sensitivity peak of every loop, above 1"),
     "bias_share": Key("number", "nonneg", doc="share of the adaptation bandwidth on the biases, <= 1"),
     "eta2_factor": Key("number", "positive", doc="eta2 = factor (|P| + delta_eps)"),
-    "n_centres": Key("integer", "positive", doc="Gaussians per sub-network"),
+    "n_centres": Key("counts", "positive", doc="Gaussians per sub-network: one integer, or a table m, c, k, co"),
     "sigma_mod_per_s": Key("number", "nonneg", doc="leakage of the weight law toward W* (1/s)"),
     "n_operators": Key("integer", "positive", doc="play operators of the identified models"),
     "eta2_um": Key("number", "positive", doc="override the designed eta2 (um)"),
@@ -354,6 +358,19 @@ def _value(v, spec, dotted, source):
         return _number(v, dotted, source, spec.check, integer=True)
     if spec.kind == "string":
         return _string(v, dotted, source, spec.choices)
+    if spec.kind == "counts":
+        if isinstance(v, dict):
+            out = list(DEFAULT_N_CENTRES)
+            for k, e in v.items():
+                if k not in SUBNETS:
+                    s = _suggest(k, list(SUBNETS))
+                    hint = f"; did you mean {s!r}?" if s else ""
+                    raise ConfigError(f"{source}: unknown key {dotted}.{k}{hint} (sub-networks: {', '.join(SUBNETS)})")
+                out[SUBNETS.index(k)] = _number(e, f"{dotted}.{k}", source, spec.check, integer=True)
+            return tuple(out)
+        if isinstance(v, list):
+            raise ConfigError(f"{source}: {dotted} must be an integer or a table (m, c, k, co), got an array")
+        return (_number(v, dotted, source, spec.check, integer=True),) * 4
     if spec.kind in ("numbers", "strings"):
         if not isinstance(v, list):
             raise ConfigError(f"{source}: {dotted} must be an array, got {_show(v)} ({_type_name(v)})")

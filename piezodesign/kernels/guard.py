@@ -53,7 +53,7 @@ from piezodesign.kernels.layout import (
     GUARD_RAMP, GUARD_REF_MAX, GUARD_REF_MIN, GUARD_SIZE, GUARD_STATE_OFFSET, GUARD_V_MAX,
     GUARD_V_MIN, GUARD_V_SAFE, GUARD_Y_MAX, GUARD_Y_MIN, PID_AXES, PID_AXIS_SIZE, PID_FILTER, PID_KIT,
     PID_S_AXES, PID_S_AXIS_SIZE, PID_S_ERROR, PID_S_FILTER, PID_S_INTEGRAL, PID_S_STARTED, PID_S_VOLTAGE,
-    SMC_N_CENTRES, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, smc_axis_blocks,
+    SMC_N_CENTRES, SMC_S_AXES, SMC_S_HOLD, SMC_S_LAST_Y, smc_axis_blocks, smc_read_counts,
 )
 from piezodesign.kernels.pid import pid_step
 from piezodesign.kernels.smc import smc_step
@@ -64,7 +64,7 @@ __all__ = ["guarded_step", "runtime_step"]
 @njit(cache=True)
 def _smc_axis_state(cp, po, so, i):
     """Offset in the controller state ``cs`` of axis ``i``'s sliding-mode state."""
-    L = int(cp[po + CTRL_OWN + SMC_N_CENTRES])
+    L = smc_read_counts(cp, po + CTRL_OWN + SMC_N_CENTRES)
     sb = smc_axis_blocks(L)[3]
     return so + SMC_S_AXES + i * sb
 

@@ -27,14 +27,18 @@ controller parameters ``p``
 controller state ``s``
     ``[hs_x, hs_y, own...]``.
 sliding-mode own part
-    ``[L, axis x, axis y]``, an axis block holding the scalars of :data:`SMC_SCALARS`,
-    ``K (4)``, widths (4), grid spacings (4), recurrence ratios (4), centres ``(4 L)``,
-    reference weights ``W* (4 (L + 1))`` and the Lyapunov mass and the resonance filter's
+    ``[L_m, L_c, L_k, L_co, axis x, axis y]`` (one Gaussian count per sub-network m, c, k, co;
+    ``N = L_m + L_c + L_k + L_co``), an axis block holding the scalars of :data:`SMC_SCALARS`,
+    ``K (4)``, widths (4), grid spacings (4), recurrence ratios (4), centres ``(N)``,
+    sub-network after sub-network, reference weights ``W* (N + 4)`` (per sub-network the bias,
+    then its ``L_k`` Gaussians) and the Lyapunov mass and the resonance filter's
     coefficients (5); its state ``[axis x, axis y, work]``, an axis holding last position,
     velocity estimate, started flag, adaptation hold, the scaled form of the weights
-    (re-sum countdown, scales (4), running sums (3 x 4), scaled weights ``(4 (L + 1))``)
+    (re-sum countdown, scales (4), running sums (3 x 4), scaled weights ``(N + 4)``)
     and the resonance filter's state (4); the work area is the step's scratch
-    (:func:`smc_work_blocks`: activations ``(4 L)``, network inputs (4), active windows (8)).
+    (:func:`smc_work_blocks`: activations ``(N)``, network inputs (4), active windows (8)).
+    Where sub-network ``k`` starts in the centres / activations and in the weights:
+    :func:`smc_net_offsets`.
 PD/PI own part
     ``[v_min, v_max, anti_windup, dv_max, travel, axis x, axis y]``, an axis ``[kp, ki T, a, b,
     c1, c2, filter (5), coupling filter (5)]`` (``c1, c2``: the identified coupling the
@@ -186,8 +190,12 @@ FILT_S_SIZE = 4
 
 
 # ---- the sliding-mode controller's own part (relative to its start)
-SMC_N_CENTRES = 0     # number of Gaussians L per sub-network
-SMC_AXES = 1          # the block of axis x starts here; the block of axis y follows
+SMC_N_CENTRES = 0     # the Gaussian counts L_m, L_c, L_k, L_co, one per sub-network (4):
+SMC_COUNT_M = 0       # relative to SMC_N_CENTRES: the mass (m) sub-network's count ...
+SMC_COUNT_C = 1       # ... the velocity (c) one's
+SMC_COUNT_K = 2       # ... the position (k) one's
+SMC_COUNT_CO = 3      # ... the coupling (co) one's
+SMC_AXES = 4          # the block of axis x starts here; the block of axis y follows
 # one axis block: scalars (SMC_SCALARS, in this order), then the arrays
 SMC_LAMBDA = 0
 SMC_ETA1 = 1
@@ -225,7 +233,85 @@ SMC_K = 21            # adaptation gains K (4), one per sub-network m, c, k, co
 SMC_WIDTHS = 25       # Gaussian widths (4)
 SMC_SPACINGS = 29     # grid spacing of each sub-network's centres (4), 0: not a uniform grid (kernels/rbf.py)
 SMC_RATIOS = 33       # the activations' recurrence ratio exp(-h^2 / width^2) (4), 0 with spacing 0
-SMC_CENTRES = 37      # centres (4 L), sub-network after sub-network
+SMC_CENTRES = 37      # centres (N = L_m + L_c + L_k + L_co), sub-network after sub-network
+
+
+def smc_counts(L):
+    """The four Gaussian counts ``(L_m, L_c, L_k, L_co)`` from one count or four.
+
+    Parameters
+    ----------
+    L : int or sequence of 4 int
+        One count for all four sub-networks, or one per sub-network m, c, k, co.
+
+    Returns
+    -------
+    tuple of 4 int
+        The counts, each > 0 (the form the layout functions and kernels take).
+
+    Raises
+    ------
+    ModelError
+        When ``L`` is not one positive integer or four.
+    """
+    if np.ndim(L) == 0:
+        L = (L,) * 4
+    L = tuple(L)
+    if len(L) != 4:
+        raise ValueError(f"Gaussian counts: expected one count or four (m, c, k, co), got {len(L)}")
+    out = []
+    for v in L:
+        if isinstance(v, (bool, np.bool_)) or int(v) != v or int(v) < 1:
+            raise ModelError(f"Gaussian counts must be positive integers, got {L!r}")
+        out.append(int(v))
+    return tuple(out)
+
+
+@njit(cache=True)
+def smc_read_counts(p, at):
+    """The four Gaussian counts held at ``p[at:at + 4]`` (:data:`SMC_N_CENTRES` of the own part).
+
+    Parameters
+    ----------
+    p : ndarray
+        A parameter vector.
+    at : int
+        Offset of the counts.
+
+    Returns
+    -------
+    tuple of 4 int
+    """
+    return (int(p[at + SMC_COUNT_M]), int(p[at + SMC_COUNT_C]), int(p[at + SMC_COUNT_K]), int(p[at + SMC_COUNT_CO]))
+
+
+@njit(cache=True)
+def smc_net_offsets(L, k):
+    """Where sub-network ``k`` starts among the centres (and activations) and among the weights.
+
+    Parameters
+    ----------
+    L : tuple of 4 int
+        The Gaussian counts (:func:`smc_counts`).
+    k : int
+        The sub-network (0 m, 1 c, 2 k, 3 co).
+
+    Returns
+    -------
+    centres, weights : int
+        Offset of its first centre relative to :data:`SMC_CENTRES` (and of its first activation
+        relative to :data:`SMC_WORK_ACTIVATIONS`), and of its bias relative to the start of
+        ``W*`` / the scaled weights (its ``L_k + 1`` weights, bias first).
+    """
+    c = 0
+    for j in range(k):
+        c += L[j]
+    return c, c + k
+
+
+@njit(cache=True)
+def _n_gaussians(L):
+    return L[0] + L[1] + L[2] + L[3]
 
 
 @njit(cache=True)
@@ -234,19 +320,20 @@ def smc_axis_blocks(L):
 
     Parameters
     ----------
-    L : int
-        Number of Gaussians per sub-network.
+    L : tuple of 4 int
+        The Gaussian counts per sub-network m, c, k, co (:func:`smc_counts`).
 
     Returns
     -------
     reference_weights, lyapunov_mass, size, state_size : int
-        Offsets of the reference weights ``W*`` (4 (L + 1)) and of the Lyapunov mass
+        Offsets of the reference weights ``W*`` (N + 4) and of the Lyapunov mass
         ``m/k`` (s^2), the length of the parameter block, and the length of one axis'
         state (:data:`SMC_S_LAST_Y` onwards).
     """
-    ws = SMC_CENTRES + 4 * L
-    mass = ws + 4 * (L + 1)
-    return ws, mass, mass + 1 + 2 * FILT_SIZE, SMC_S_SCALED_WEIGHTS + 4 * (L + 1) + 2 * FILT_S_SIZE
+    n = _n_gaussians(L)
+    ws = SMC_CENTRES + n
+    mass = ws + n + 4
+    return ws, mass, mass + 1 + 2 * FILT_SIZE, SMC_S_SCALED_WEIGHTS + n + 4 + 2 * FILT_S_SIZE
 
 
 @njit(cache=True)
@@ -255,8 +342,8 @@ def smc_filter_blocks(L):
 
     Parameters
     ----------
-    L : int
-        Number of Gaussians per sub-network.
+    L : tuple of 4 int
+        The Gaussian counts per sub-network (:func:`smc_counts`).
 
     Returns
     -------
@@ -264,7 +351,8 @@ def smc_filter_blocks(L):
         Offsets of the filter coefficients (:data:`FILT_SIZE`, after the Lyapunov mass) and of
         its state (:data:`FILT_S_SIZE`, after the weights).
     """
-    return SMC_CENTRES + 4 * L + 4 * (L + 1) + 1, SMC_S_SCALED_WEIGHTS + 4 * (L + 1)
+    n = _n_gaussians(L)
+    return SMC_CENTRES + n + n + 4 + 1, SMC_S_SCALED_WEIGHTS + n + 4
 
 
 @njit(cache=True)
@@ -273,8 +361,8 @@ def smc_work_blocks(L):
 
     Parameters
     ----------
-    L : int
-        Number of Gaussians per sub-network.
+    L : tuple of 4 int
+        The Gaussian counts per sub-network (:func:`smc_counts`).
 
     Returns
     -------
@@ -282,10 +370,10 @@ def smc_work_blocks(L):
         Offset of the work area in the own state (after the two axes' states); offsets in it
         of the four network inputs and of the active windows (per sub-network the first
         active Gaussian (4), then one past the last (4), held as floats); and its length
-        (activations at :data:`SMC_WORK_ACTIVATIONS` ``(4 L)``, inputs (4), windows (8)).
+        (activations at :data:`SMC_WORK_ACTIVATIONS` ``(N)``, inputs (4), windows (8)).
     """
     start = SMC_S_AXES + 2 * smc_axis_blocks(L)[3]
-    inputs = SMC_WORK_ACTIVATIONS + 4 * L
+    inputs = SMC_WORK_ACTIVATIONS + _n_gaussians(L)
     return start, inputs, inputs + 4, inputs + 12
 
 
@@ -295,8 +383,8 @@ def smc_coupling_filter_blocks(L):
 
     Parameters
     ----------
-    L : int
-        Number of Gaussians per sub-network.
+    L : tuple of 4 int
+        The Gaussian counts per sub-network (:func:`smc_counts`).
 
     Returns
     -------
@@ -312,7 +400,7 @@ SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y fol
 # The work area after the two axes' states (its parts: smc_work_blocks): what one sample of the
 # step writes and reads back within the same sample, shared by the two axes, so that the step
 # allocates no array.  Nothing in it carries from one sample to the next.
-SMC_WORK_ACTIVATIONS = 0    # relative to the work area: the activations (4 L), sub-network k's Gaussian j at k L + j
+SMC_WORK_ACTIVATIONS = 0    # relative to the work area: the activations (N), sub-network k's Gaussian j at smc_net_offsets(L, k)[0] + j
 SMC_S_LAST_Y = 0      # relative to an axis' state: last measured position (um)
 SMC_S_VELOCITY = 1    # velocity estimate (um/s)
 SMC_S_STARTED = 2     # 0 before the first sample, then 1
@@ -326,9 +414,9 @@ SMC_S_SCALES = 5      # the scale a_k of each sub-network (4)
 SMC_S_DEV_SQ = 9      # sum_j (V_j - W*_j)^2 over the Gaussians, per sub-network (4)
 SMC_S_REF_DEV = 13    # sum_j W*_j (V_j - W*_j) over the Gaussians, per sub-network (4)
 SMC_S_REF_SQ = 17     # sum_j W*_j^2 over the Gaussians, per sub-network (4)
-SMC_S_SCALED_WEIGHTS = 21   # [W_0, V_1 .. V_L] (4 (L + 1)), sub-network after sub-network
-SMC_W_BIAS = 0        # relative to one sub-network's L + 1 weights (W*, the scaled weights): the bias ...
-SMC_W_GAUSSIANS = 1   # ... then the Gaussians' L
+SMC_S_SCALED_WEIGHTS = 21   # [W_0, V_1 .. V_L_k] (N + 4), sub-network after sub-network
+SMC_W_BIAS = 0        # relative to one sub-network's L_k + 1 weights (W*, the scaled weights): the bias ...
+SMC_W_GAUSSIANS = 1   # ... then the Gaussians' L_k
 
 
 # ---- the PD/PI controller's own part (relative to its start)
@@ -591,24 +679,26 @@ def smc_layouts(L):
 
     Parameters
     ----------
-    L : int
-        Gaussians per sub-network.
+    L : int or sequence of 4 int
+        Gaussians per sub-network: one count for all four, or one per sub-network m, c, k, co.
 
     Returns
     -------
     AxisLayouts
     """
+    L = smc_counts(L)
+    n = sum(L)
     ws, mass, pb, sb = smc_axis_blocks(L)
     fp, fs = smc_filter_blocks(L)
     cp, cs = smc_coupling_filter_blocks(L)
     work, _, _, work_size = smc_work_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
     return AxisLayouts(
-        Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, None)] + _two_axes(SMC_AXES, pb)),
+        Layout("sliding-mode parameters", [("n_centres", SMC_N_CENTRES, 4)] + _two_axes(SMC_AXES, pb)),
         Layout("sliding-mode axis parameters", [(f, k, None) for f, k in scalars] + [
             ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("spacings", SMC_SPACINGS, 4),
-            ("ratios", SMC_RATIOS, 4), ("centres", SMC_CENTRES, 4 * L),
-            ("reference_weights", ws, 4 * (L + 1)), ("lyapunov_mass_s2", mass, None),
+            ("ratios", SMC_RATIOS, 4), ("centres", SMC_CENTRES, n),
+            ("reference_weights", ws, n + 4), ("lyapunov_mass_s2", mass, None),
             ("filter", fp, FILT_SIZE), ("coupling_filter", cp, FILT_SIZE)]),
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb) + [("work", work, work_size)]),
         Layout("sliding-mode axis state", [
@@ -617,7 +707,7 @@ def smc_layouts(L):
             ("resum_countdown", SMC_S_RESUM, None), ("scales", SMC_S_SCALES, 4),
             ("deviation_sq_sums_um2", SMC_S_DEV_SQ, 4), ("reference_deviation_sums_um2", SMC_S_REF_DEV, 4),
             ("reference_sq_sums_um2", SMC_S_REF_SQ, 4),
-            ("scaled_weights", SMC_S_SCALED_WEIGHTS, 4 * (L + 1)), ("filter", fs, FILT_S_SIZE),
+            ("scaled_weights", SMC_S_SCALED_WEIGHTS, n + 4), ("filter", fs, FILT_S_SIZE),
             ("coupling_filter", cs, FILT_S_SIZE)]))
 
 
@@ -756,6 +846,7 @@ def guard_layouts(state_sizes, controller_sizes):
 __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "hysteresis_layouts",
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
            "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "smc_filter_blocks",
+           "smc_counts", "smc_read_counts", "smc_net_offsets",
            "smc_coupling_filter_blocks", "smc_work_blocks",
            "guard_layouts"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

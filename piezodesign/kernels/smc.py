@@ -47,7 +47,7 @@ from piezodesign.kernels.layout import (
     SMC_RATIOS, SMC_S_DEV_SQ, SMC_S_REF_DEV, SMC_S_REF_SQ, SMC_S_RESUM, SMC_S_SCALED_WEIGHTS, SMC_S_SCALES,
     SMC_SIGMA_MOD, SMC_SPACINGS, SMC_TRAVEL, SMC_USE_MODEL, SMC_USE_RBF, SMC_V_MAX, SMC_V_MIN,
     SMC_VELOCITY_FILTER, SMC_W_BIAS, SMC_W_GAUSSIANS, SMC_W_MAX, SMC_W_RADIUS, SMC_WIDTHS, smc_axis_blocks,
-    smc_work_blocks,
+    smc_counts, smc_read_counts, smc_work_blocks,
 )
 from piezodesign.kernels.filters import biquad_step
 from piezodesign.kernels.layout import smc_coupling_filter_blocks, smc_filter_blocks
@@ -65,17 +65,19 @@ SCALE_MIN = 1e-3
 @njit(cache=True)
 def _resum(p, s, L):
     """Fold the scales of one axis' weights back (``a_k = 1``) and recompute its running sums exactly."""
-    nb = L + 1
     ws = smc_axis_blocks(L)[0]
+    wk = 0                  # sub-network k's bias among the weights
     for k in range(4):
         a = s[SMC_S_SCALES + k]
         b = 1.0 - a
-        V = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + (k + 1) * nb]
-        Ws = p[ws + k * nb + SMC_W_GAUSSIANS:ws + (k + 1) * nb]
+        nk = L[k]
+        V = s[SMC_S_SCALED_WEIGHTS + wk + SMC_W_GAUSSIANS:SMC_S_SCALED_WEIGHTS + wk + SMC_W_GAUSSIANS + nk]
+        Ws = p[ws + wk + SMC_W_GAUSSIANS:ws + wk + SMC_W_GAUSSIANS + nk]
+        wk += nk + 1
         e2 = 0.0
         we = 0.0
         w2 = 0.0
-        for j in range(L):
+        for j in range(nk):
             if a != 1.0:
                 V[j] = a * V[j] + b * Ws[j]
             e = V[j] - Ws[j]
@@ -95,7 +97,7 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
 
     ``scratch`` and ``window`` are the step's work area shared by the two axes (a region of the
     state, :func:`~piezodesign.kernels.layout.smc_work_blocks`): the active Gaussians'
-    activations (sub-network ``k``'s at ``k L + j``) and the network inputs, then the active
+    activations (sub-network ``k``'s at ``smc_net_offsets(L, k)[0] + j``) and the network inputs, then the active
     ranges ``[lo_k, hi_k)`` (held as floats).
     """
     lam = p[SMC_LAMBDA]
@@ -132,7 +134,6 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
     # none): fed the raw measurement, it put an open-loop axis' ringing into this axis' command
     cfp, cfs = smc_coupling_filter_blocks(L)
     zin[3] = biquad_step(p, cfp, s, cfs, y_other, first)
-    nb = L + 1
     ws, mass, _, _ = smc_axis_blocks(L)
     lo = window[:4]
     hi = window[4:]
@@ -141,17 +142,19 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
     if use_rbf:
         if s[SMC_S_RESUM] <= 0.0:
             _resum(p, s, L)
+        gk = 0                  # sub-network k's first centre / activation
         for k in range(4):
-            lo[k], hi[k] = rbf_window(zin[k], p, SMC_CENTRES + k * L, L, p[SMC_WIDTHS + k], p[SMC_SPACINGS + k],
-                                      p[SMC_RATIOS + k], scratch, k * L)
+            wk = gk + k         # its bias among the weights
+            lo[k], hi[k] = rbf_window(zin[k], p, SMC_CENTRES + gk, L[k], p[SMC_WIDTHS + k], p[SMC_SPACINGS + k],
+                                      p[SMC_RATIOS + k], scratch, gk)
             a = s[SMC_S_SCALES + k]
             b = 1.0 - a
-            vb = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS    # V_j at s[vb + j], W*_j at p[wb + j]
-            wb = ws + k * nb + SMC_W_GAUSSIANS
-            gk = k * L                                             # sigma_j at scratch[gk + j]
-            ghat += s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS]       # the bias, activation 1
+            vb = SMC_S_SCALED_WEIGHTS + wk + SMC_W_GAUSSIANS    # V_j at s[vb + j], W*_j at p[wb + j]
+            wb = ws + wk + SMC_W_GAUSSIANS
+            ghat += s[SMC_S_SCALED_WEIGHTS + wk + SMC_W_BIAS]       # the bias, activation 1
             for j in range(int(lo[k]), int(hi[k])):
                 ghat += (a * s[vb + j] + b * p[wb + j]) * scratch[gk + j]
+            gk += L[k]
     if p[SMC_USE_MODEL] != 0.0:
         travel = p[SMC_TRAVEL]
         xo = y_other / travel
@@ -174,14 +177,15 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
         if not frozen:
             d2 = 0.0
             outside = 0      # bit k: a Gaussian of sub-network k left the box with its S_f term
+            gk = 0
             for k in range(4):
+                wk = gk + k
                 K = p[SMC_K + k]
                 a = s[SMC_S_SCALES + k] * (1.0 - dt * K * p[SMC_SIGMA_MOD])
                 b = 1.0 - a
                 s[SMC_S_SCALES + k] = a
-                vb = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_GAUSSIANS
-                wb = ws + k * nb + SMC_W_GAUSSIANS
-                gk = k * L
+                vb = SMC_S_SCALED_WEIGHTS + wk + SMC_W_GAUSSIANS
+                wb = ws + wk + SMC_W_GAUSSIANS
                 step = dt * K * Sf / a
                 e2 = s[SMC_S_DEV_SQ + k]
                 we = s[SMC_S_REF_DEV + k]
@@ -197,19 +201,23 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
                         outside |= 1 << k
                 s[SMC_S_DEV_SQ + k] = e2
                 s[SMC_S_REF_DEV + k] = we
-                b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
+                b0 = SMC_S_SCALED_WEIGHTS + wk + SMC_W_BIAS
                 s[b0] -= dt * gb * Sf
-                wt = s[b0] - p[ws + k * nb + SMC_W_BIAS]
+                wt = s[b0] - p[ws + wk + SMC_W_BIAS]
                 d2 += a * a * e2 + wt * wt
+                gk += L[k]
             r = p[SMC_W_RADIUS]
             if d2 > r * r:
                 scale = r / np.sqrt(d2)
+                wk = 0
                 for k in range(4):
                     s[SMC_S_SCALES + k] *= scale
-                    b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
-                    s[b0] = p[ws + k * nb + SMC_W_BIAS] + scale * (s[b0] - p[ws + k * nb + SMC_W_BIAS])
+                    b0 = SMC_S_SCALED_WEIGHTS + wk + SMC_W_BIAS
+                    s[b0] = p[ws + wk + SMC_W_BIAS] + scale * (s[b0] - p[ws + wk + SMC_W_BIAS])
+                    wk += L[k] + 1
+            wk = 0
             for k in range(4):
-                b0 = SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS
+                b0 = SMC_S_SCALED_WEIGHTS + wk + SMC_W_BIAS
                 if s[b0] > w_max:
                     s[b0] = w_max
                 elif s[b0] < -w_max:
@@ -217,7 +225,8 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
                 a = s[SMC_S_SCALES + k]
                 b = 1.0 - a
                 vb = b0 + SMC_W_GAUSSIANS
-                wb = ws + k * nb + SMC_W_GAUSSIANS
+                wb = ws + wk + SMC_W_GAUSSIANS
+                wk += L[k] + 1
                 # inside the box after the update, inside after the projection (a convex
                 # combination with W*): only a sub-network with an entry outside is looked at
                 for j in range(int(lo[k]), int(hi[k] if outside & (1 << k) else lo[k])):
@@ -237,12 +246,14 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
     wnorm = 0.0
     wdist = 0.0
     if use_rbf:
+        wk = 0
         for k in range(4):
             a = s[SMC_S_SCALES + k]
             K = p[SMC_K + k]
             e2 = a * a * s[SMC_S_DEV_SQ + k]
-            bias = s[SMC_S_SCALED_WEIGHTS + k * nb + SMC_W_BIAS]
-            wt = bias - p[ws + k * nb + SMC_W_BIAS]
+            bias = s[SMC_S_SCALED_WEIGHTS + wk + SMC_W_BIAS]
+            wt = bias - p[ws + wk + SMC_W_BIAS]
+            wk += L[k] + 1
             wnorm += bias * bias + s[SMC_S_REF_SQ + k] + 2.0 * a * s[SMC_S_REF_DEV + k] + e2
             wdist += wt * wt + e2
             if gb > 0.0:
@@ -273,7 +284,7 @@ def smc_step(p, s, t, y_meas, ref, v_out, log):
     hp0, hp1, hs0, hs1, po, so = hysteresis_views(p, s)
     dt = p[po + CTRL_DT]
     own = po + CTRL_OWN
-    L = int(p[own + SMC_N_CENTRES])
+    L = smc_read_counts(p, own + SMC_N_CENTRES)
     _, _, pb, sb = smc_axis_blocks(L)
     a0 = own + SMC_AXES
     s0 = so + SMC_S_AXES
@@ -300,24 +311,31 @@ def smc_axis_weights(p_axis, s_axis, L):
         The axis' parameter block (``axis`` of :func:`~piezodesign.kernels.layout.smc_layouts`).
     s_axis : ndarray
         The axis' state (``axis_state`` of the same layouts).
-    L : int
-        Gaussians per sub-network.
+    L : int or sequence of 4 int
+        Gaussians per sub-network (one count for all four, or one per sub-network m, c, k, co).
 
     Returns
     -------
-    ndarray, shape (4, L + 1)
-        A new array, one row per sub-network m, c, k, co, bias first.
+    tuple of 4 ndarray
+        New arrays, one per sub-network m, c, k, co, of shape ``(L_k + 1,)``, bias first (the
+        sub-networks' counts can differ, so the weights are not one 2-D array).
     """
-    nb = L + 1
+    L = smc_counts(L)
     ws = smc_axis_blocks(L)[0]
-    Ws = np.asarray(p_axis[ws:ws + 4 * nb], float).reshape(4, nb)
-    held = np.asarray(s_axis[SMC_S_SCALED_WEIGHTS:SMC_S_SCALED_WEIGHTS + 4 * nb], float).reshape(4, nb)
-    a = np.asarray(s_axis[SMC_S_SCALES:SMC_S_SCALES + 4], float)[:, None]
-    W = held.copy()
-    g = slice(SMC_W_GAUSSIANS, SMC_W_GAUSSIANS + L)
-    W[:, g] = a * held[:, g] + (1.0 - a) * Ws[:, g]
     w_max = p_axis[SMC_W_MAX]
-    return np.clip(W, -w_max, w_max)
+    out = []
+    wk = 0
+    for k in range(4):
+        nb = L[k] + 1
+        Ws = np.asarray(p_axis[ws + wk:ws + wk + nb], float)
+        held = np.asarray(s_axis[SMC_S_SCALED_WEIGHTS + wk:SMC_S_SCALED_WEIGHTS + wk + nb], float)
+        a = float(s_axis[SMC_S_SCALES + k])
+        W = held.copy()
+        g = slice(SMC_W_GAUSSIANS, SMC_W_GAUSSIANS + L[k])
+        W[g] = a * held[g] + (1.0 - a) * Ws[g]
+        out.append(np.clip(W, -w_max, w_max))
+        wk += nb
+    return tuple(out)
 
 
 def smc_set_axis_weights(s_axis, L, W):
@@ -328,12 +346,26 @@ def smc_set_axis_weights(s_axis, L, W):
     s_axis : ndarray
         The axis' state (``axis_state`` of :func:`~piezodesign.kernels.layout.smc_layouts`),
         written in place.
-    L : int
-        Gaussians per sub-network.
-    W : array_like, shape (4, L + 1)
-        The weights, bias first per sub-network.
+    L : int or sequence of 4 int
+        Gaussians per sub-network (one count for all four, or one per sub-network m, c, k, co).
+    W : sequence of 4 array_like
+        The weights per sub-network m, c, k, co, each of length ``L_k + 1``, bias first (as
+        :func:`smc_axis_weights` returns them).
+
+    Raises
+    ------
+    ValueError
+        When ``W`` does not hold four sub-networks of the counts' lengths.
     """
-    nb = L + 1
-    s_axis[SMC_S_SCALED_WEIGHTS:SMC_S_SCALED_WEIGHTS + 4 * nb] = np.asarray(W, float).reshape(4 * nb)
+    L = smc_counts(L)
+    if len(W) != 4:
+        raise ValueError(f"weights: expected 4 sub-networks (m, c, k, co), got {len(W)}")
+    rows = [np.asarray(w, float).reshape(-1) for w in W]
+    for k, (w, n) in enumerate(zip(rows, L)):
+        if w.size != n + 1:
+            raise ValueError(f"weights of sub-network {'m c k co'.split()[k]}: expected {n + 1} "
+                             f"(bias and {n} Gaussians), got {w.size}")
+    n = sum(L) + 4
+    s_axis[SMC_S_SCALED_WEIGHTS:SMC_S_SCALED_WEIGHTS + n] = np.concatenate(rows)
     s_axis[SMC_S_SCALES:SMC_S_SCALES + 4] = 1.0
     s_axis[SMC_S_RESUM] = 0.0

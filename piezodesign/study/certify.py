@@ -168,8 +168,8 @@ def held_networks(gains, weights, zin):
     ----------
     gains : SMCGains
         The gains certified (``K``, the sub-networks, ``reference_inputs``).
-    weights : ndarray, shape (4, L + 1)
-        The weights the law starts from (the offline fit).
+    weights : sequence of 4 ndarray
+        The weights the law starts from (the offline fit), one row of ``L_k + 1`` per sub-network.
     zin : sequence of four ndarray
         The sub-networks' inputs along the task (m, c, k, co).
 

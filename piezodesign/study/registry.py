@@ -76,7 +76,7 @@ def smc_rbf(study):
     -------
     SlidingModeController
     """
-    weights = np.stack([a.network_fit.weights for a in study.axes])
+    weights = tuple(a.network_fit.weights for a in study.axes)
     return SlidingModeController(study.models, tuple(a.smc.gains for a in study.axes),
                                  study.stage.control_period_s, _voltage_range(study), "SMC+RBF",
                                  initial_weights=weights, reference_weights=weights,

@@ -351,10 +351,11 @@ def designed_gains(study, controllers):
             "boundary_layer_um_per_s": gains.boundary_layer_um_per_s,
             "velocity_filter_s": gains.velocity_filter_s, "sigma_mod_per_s": gains.sigma_mod_per_s,
             "w_radius_um": gains.w_radius_um,
-            "n_centres": int(gains.n_centres), "K_I_per_s": float(axis.smc.K_I_per_s),
+            "n_centres": [int(n) for n in gains.n_centres], "K_I_per_s": float(axis.smc.K_I_per_s),
             "w_S_rad_s": float(axis.smc.w_S_rad_s), "gain": float(axis.smc.gain),
             "mapping": {str(k): str(v) for k, v in axis.smc.mapping.items()},
-            "initial_weights": "offline fit W*" if np.any(controllers["SMC+RBF"].initial_weights[i]) else "zero",
+            "initial_weights": ("offline fit W*" if any(np.any(r) for r in controllers["SMC+RBF"].initial_weights[i])
+                                else "zero"),
             **comparators,
         }
     return design
