@@ -74,31 +74,55 @@ def test_load_refuses_untrusted_files(design_artefacts, tmp_path):
         runtime.load(tmp_path / "dt.json")
 
 
+def _flat(w):
+    """Both axes' weights (four rows each, of the sub-networks' lengths) as one array."""
+    return np.concatenate([r for axis in w for r in axis])
+
+
 def test_save_state_warm_starts_and_faults_hold(design_artefacts, tmp_path):
     art = design_artefacts / "smc_rbf.json"
     rt = runtime.load(art)
+    counts = rt.controller.gains[0].n_centres
+    # the designed default: a count per sub-network, the velocity one finer; the rows follow them
+    assert counts == (120, 960, 120, 120)
     w0 = rt.weights()
+    assert [[r.size for r in axis] for axis in w0] == [[n + 1 for n in counts]] * 2
+    w0 = _flat(w0)
     rt.start([40.0, 70.0])
     ref = runtime.reference_from_positions(np.column_stack([40 + np.arange(200) * 1e-3, np.full(200, 70.0)]), rt.dt_s)
     for k in range(200):
         rt.step([40.0 + k * 1e-3 + 0.05, 70.0], ref[k])
-    w1 = rt.weights()
+    w1 = _flat(rt.weights())
     assert np.abs(w1 - w0).max() > 0
     rt.save_state(tmp_path / "w.json")
     rt2 = runtime.load(art, state=tmp_path / "w.json")
-    np.testing.assert_array_equal(rt2.weights(), w1)
+    np.testing.assert_array_equal(_flat(rt2.weights()), w1)
     # a NaN sample: output held, weights untouched, flag set within the sample
     v = rt.step([41.0, 70.0], ref[-1])
-    w = rt.weights()
+    w = _flat(rt.weights())
     assert np.array_equal(rt.step([np.nan, 70.0], ref[-1]), v)
-    assert rt.status.measurement_fault and np.array_equal(rt.weights(), w)
+    assert rt.status.measurement_fault and np.array_equal(_flat(rt.weights()), w)
     rt.freeze_adaptation()
     rt.step([41.0, 70.0], ref[-1])
-    assert np.array_equal(rt.weights(), w) and rt.status.adaptation_frozen
+    assert np.array_equal(_flat(rt.weights()), w) and rt.status.adaptation_frozen
     rt.resume_adaptation()
     rt.step([41.0, 70.0], ref[-1])
-    assert not np.array_equal(rt.weights(), w)
+    assert not np.array_equal(_flat(rt.weights()), w)
     d = json.loads((tmp_path / "w.json").read_text())
+    # a row of the wrong length (a state saved for other counts) is refused, naming the row
+    short = json.loads(json.dumps(d))
+    short["weights"][0][1] = short["weights"][0][1][:-1]
+    from piezodesign.io.artefacts import content_hash
+    short.pop("content_sha256")
+    short["content_sha256"] = content_hash(short)
+    (tmp_path / "short.json").write_text(json.dumps(short))
+    with pytest.raises(ArtefactError, match=r"weights\[x\]\[c\] must hold 961 weights"):
+        rt.load_state(tmp_path / "short.json")
+    # a state file of the format before the counts per sub-network is refused, naming the field
+    old = dict(d, format="piezodesign.runtime-state/1")
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(ArtefactError, match="field 'format'"):
+        rt.load_state(tmp_path / "old.json")
     d["weights"][0][0][0] += 1.0
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ArtefactError, match="content_sha256"):

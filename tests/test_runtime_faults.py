@@ -191,17 +191,18 @@ def test_soak_one_million_steps_with_noise_and_bias(stage, guarded):
     assert not np.any(_col(r, "fault_latched")) and not np.any(_col(r, "measurement_fault"))
     # the weights' set is the box |w| <= w_max: its norm bound on every step, the box itself at the end
     gains = g.controller.gains
-    n_weights = 4 * (gains[0].n_centres + 1)
+    n_weights = sum(n + 1 for n in gains[0].n_centres)
     for i, a in enumerate("xy"):
         assert np.all(_col(r, f"W_norm_{a}") <= math.sqrt(n_weights) * gains[i].w_max_um)
     from piezodesign import runtime
     rt = runtime.RuntimeController(g.controller)
     rt._s[:] = rec.s
-    w = rt.weights()
+    w = [np.concatenate(axis) for axis in rt.weights()]
     assert np.all(np.isfinite(w))
     for i in range(2):
         assert np.all(np.abs(w[i]) <= gains[i].w_max_um)
     # adapted, and still tracking: the bias shows in the true position, not as a drift
-    assert np.any(w != runtime.RuntimeController(g.controller).weights())
+    assert np.any(np.concatenate(w) != np.concatenate([r for axis in runtime.RuntimeController(g.controller).weights()
+                                                         for r in axis]))
     e = r.error_um[-20000:]
     assert np.all(np.sqrt(np.mean(e ** 2, axis=0)) < 5.0)
