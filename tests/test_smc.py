@@ -91,22 +91,13 @@ def runs(comparison):
     return out
 
 
-#: Paper tasks that miss the default stage's targets today, with what was measured (docs/method.md, 5).
-MISSES_THE_TARGET = {
-    "multisine": "0.115 um RMS (x) against 0.1: the loop is at its robust limit (K_I lambda 282 1/s) and the "
-                 "networks leave the hysteresis' direction-dependent error; a smaller bias share or leak "
-                 "reaches 0.1 um but takes the hysteresis-gain corners past 2x their nominal; one centre count "
-                 "for the four sub-networks does not (L 240 / 480 / 960: 0.103 / 0.108 / 0.140 um); a velocity "
-                 "sub-network 148 um/s wide with the others as designed gives 0.094 um at 1.84x, and needs a "
-                 "count per sub-network (docs/method.md, 5)",
-}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.xfail(strict=True, reason=MISSES_THE_TARGET[t]))
-                                  if t in MISSES_THE_TARGET else t for t in TASKS])
+@pytest.mark.parametrize("task", list(TASKS))
 def test_designed_smc_rbf_meets_the_targets(runs, task):
-    # issue 9's targets on the default stage: at most 0.1 um RMS on every paper task and 0.05 V per period
+    # issue 9's targets on the default stage: at most 0.1 um RMS on every paper task and 0.05 V per period.
+    # Measured with the designed counts 120 / 960 / 120 / 120 (the velocity sub-network 148 um/s wide):
+    # multisine 0.096 um (x), sine 0.036 um, circle 0.029 / 0.029 um; with one count of 120 for all four
+    # the multisine was 0.1165 um, with 240 0.103 um (docs/method.md, 5)
     _, m = runs["SMC+RBF", task]
     for axis, v in m.items():
         assert v["rms_um"] <= 0.1, f"{task} {axis}: RMS {v['rms_um']:.3f} um"
