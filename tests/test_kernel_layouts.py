@@ -422,3 +422,19 @@ def test_the_offset_finder_sees_bare_indices():
 def test_kernels_index_their_arrays_by_name_only(path):
     bare = list(_bare_offsets(ast.parse(path.read_text(encoding="utf-8"))))
     assert not bare, f"{path.name}: bare offsets {bare}"
+
+
+def test_an_artefact_of_the_format_before_the_counts_per_sub_network_is_refused(tmp_path):
+    # /2 held one Gaussian count for the four sub-networks; /3 rows of L_k + 1 weights each
+    import json
+    from piezodesign.errors import ArtefactError
+    from piezodesign.io.artefacts import FORMAT, content_hash
+    path = tmp_path / "controller.json"
+    save_controller(_smc(np.random.default_rng(7)), path)
+    d = json.loads(path.read_text())
+    assert FORMAT == "piezodesign.controller/3" and [len(r) for r in d["initial_weights"][0]] == [n + 1 for n in L]
+    d["format"] = "piezodesign.controller/2"
+    d["content_sha256"] = content_hash(d)
+    path.write_text(json.dumps(d))
+    with pytest.raises(ArtefactError, match=r"field 'format' is 'piezodesign\.controller/2'"):
+        load_controller(path)
