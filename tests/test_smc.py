@@ -153,7 +153,8 @@ def test_weights_start_at_zero_and_adapt(study):
     W = r.signal("W_norm_x")            # logged after each period's update
     assert W[-1] > 1.0
     assert W[0] < 0.01 * W[-1]
-    assert np.all(c.weights(c.setup((40.0, 0.0))[1], 0) == 0)
+    w0 = c.weights(c.setup((40.0, 0.0))[1], 0)
+    assert [w.size for w in w0] == [n + 1 for n in g[0].n_centres] and all(np.all(w == 0) for w in w0)
 
 
 def test_the_coupling_network_reads_the_other_axis_through_a_low_pass(study):
@@ -251,11 +252,14 @@ def test_leakage_pulls_the_weights_toward_W_star_not_zero():
     # W - W* = (1 - dt K sigma_mod)^n (W0 - W*) for each Gaussian's weight; the biases do not leak
     from piezodesign.kernels.smc import smc_step
     st = p615_like()
-    g = SMCGains(300.0, 1e-4, 1.0, (0.01, 0.02, 0.03, 0.0), _nets(), gamma_bias=0.05, sigma_mod_per_s=2.0)
+    nets = (SubNetwork.covering(-50, 50, 30), SubNetwork.covering(-50, 50, 45),    # a count each
+            SubNetwork.covering(0, 110, 20), SubNetwork.covering(0, 200, 35))
+    g = SMCGains(300.0, 1e-4, 1.0, (0.01, 0.02, 0.03, 0.0), nets, gamma_bias=0.05, sigma_mod_per_s=2.0)
     L = g.n_centres
+    assert L == (30, 45, 20, 35)
     rng = np.random.default_rng(1)
-    w_star = rng.normal(0.0, 3.0, (2, 4, L + 1))
-    w0 = w_star + rng.normal(0.0, 1.0, (2, 4, L + 1))
+    w_star = [[rng.normal(0.0, 3.0, n + 1) for n in L] for _ in range(2)]
+    w0 = [[w + rng.normal(0.0, 1.0, w.size) for w in axis] for axis in w_star]
     c = SlidingModeController([a.hysteresis for a in st.axes], (g, g), st.control_period_s,
                               initial_weights=w0, reference_weights=w_star)
     p, s = c.setup((40.0, 40.0))
@@ -269,9 +273,9 @@ def test_leakage_pulls_the_weights_toward_W_star_not_zero():
         for k, sub in enumerate(("m", "c", "k", "co")):
             gam = g.gamma(sub)
             gam[0] = 0.0
-            expect = w_star[i, k] + (1.0 - c.dt_s * gam * g.sigma_mod_per_s) ** n * (w0[i, k] - w_star[i, k])
+            expect = w_star[i][k] + (1.0 - c.dt_s * gam * g.sigma_mod_per_s) ** n * (w0[i][k] - w_star[i][k])
             np.testing.assert_allclose(W[k], expect, rtol=1e-10, atol=1e-12)
-        assert log[10 + i] == pytest.approx(np.linalg.norm(W - w_star[i]), rel=1e-12)
+        assert log[10 + i] == pytest.approx(np.linalg.norm(np.concatenate(W) - np.concatenate(w_star[i])), rel=1e-12)
 
 
 def test_projection_keeps_the_weights_in_their_ball(study):
