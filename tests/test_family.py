@@ -22,10 +22,6 @@ STAGES = Path(__file__).parent / "stages"
 
 #: Stages that miss a family target today, with what was measured (scripts/family_table.py).
 KNOWN_FAILURES = {
-    "slow_light_50k": "identified and designed since the dynamics fit's grid start (the ARX start fitted the 100 Hz, "
-                      "zeta 0.005 resonance at 1.3 kHz, overdamped), but the PD comparator diverges: largest error "
-                      "1050 um on multisine and 2136 um on the circle (beyond half the reference's span); SMC+RBF "
-                      "and PI meet the targets",
 }
 
 FILES = sorted(STAGES.glob("*.toml"))

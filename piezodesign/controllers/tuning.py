@@ -44,6 +44,7 @@ this plant, can only be placed above the resonance (below it the loop needs phas
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 
@@ -55,7 +56,88 @@ from piezodesign.controllers.pid import PIDGains, discrete_coefficients
 from piezodesign.stage.plant import axis_model, discretize
 
 __all__ = ["TuningResult", "loop_plant", "pid_tf", "analyze_loop", "tune_pi", "tune_pd",
-           "best_pd", "design_comparators", "default_comparators"]
+           "best_pd", "design_comparators", "default_comparators", "rate_limit_locus",
+           "rate_limit_margin"]
+
+
+# ---------------------------------------------------------------- the slew limit
+@functools.lru_cache(maxsize=1)
+def rate_limit_locus(n_rho=160, n_per_period=4000, periods=6):
+    """The describing-function locus ``-1/N(rho)`` of a rate limiter.
+
+    For an input ``A sin(w t)`` a rate limiter of rate ``R`` passes the sine unchanged while
+    ``rho = R / (A w) >= 1`` and below it turns it into a slewing wave; its first harmonic over
+    the input's is ``N(rho)`` (computed here: the limiter run over ``periods`` periods, the last
+    one read).  ``N`` depends on ``rho`` alone, so the locus ``-1/N`` is one curve, from -1
+    (``rho = 1``) towards ``-j inf`` (``rho -> 0``, ``N -> 4 rho / pi`` at -90 deg).  A loop
+    ``L(e^{j w T})`` broken at the limiter that meets the locus at a ``rho`` the amplifier's
+    voltage range can reach predicts a limit cycle (:func:`rate_limit_margin`).
+
+    Parameters
+    ----------
+    n_rho : int, optional
+        Points of ``rho`` in ``(0.002, 1]``.
+    n_per_period : int, optional
+        Samples per period of the limiter's run.
+    periods : int, optional
+        Periods run (the last read).
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        ``rho`` (descending from 1) and ``-1/N(rho)`` (complex).
+    """
+    rho = np.r_[1.0, np.geomspace(0.999, 0.002, int(n_rho) - 1)]
+    th = np.linspace(0.0, 2 * np.pi * periods, n_per_period * periods + 1)
+    x = np.sin(th)
+    d = rho * (th[1] - th[0])
+    y = np.zeros((th.size, rho.size))
+    for k in range(1, th.size):
+        y[k] = y[k - 1] + np.clip(x[k] - y[k - 1], -d, d)
+    t = th[-n_per_period - 1:-1]
+    h = np.exp(-1j * t)
+    N = np.mean(y[-n_per_period - 1:-1] * h[:, None], axis=0) / np.mean(np.sin(t) * h)
+    return rho, -1.0 / N
+
+
+def rate_limit_margin(Lw, w_rad_s, slew_V_per_s, half_range_V):
+    """How far a loop stays from the rate limiter's describing-function locus, as a gain factor.
+
+    At each frequency ``w`` a sine at the limiter's input reaches at most ``half_range_V`` (the
+    amplifier's range), so only ``rho >= rho_min(w) = slew / (w half_range)`` is reachable: the
+    part of the locus of :func:`rate_limit_locus` from -1 to ``-1/N(rho_min)``.  The margin is
+    the smallest ``|-1/N(rho)| / |L(w)|`` over the frequencies where ``L``'s phase is that of a
+    reachable point of the locus: the factor by which the loop could grow before it meets the
+    locus (at ``rho = 1`` it is the ordinary gain margin).
+
+    Parameters
+    ----------
+    Lw : ndarray
+        The loop ``L(e^{j w T})`` broken at the limiter (complex, one per frequency).
+    w_rad_s : ndarray
+        The frequencies (rad/s).
+    slew_V_per_s : float
+        The rate limit.
+    half_range_V : float
+        Half the amplifier's voltage range.
+
+    Returns
+    -------
+    float
+        The margin (``inf`` where no reachable point of the locus shares ``L``'s phase).
+    """
+    rho, G = rate_limit_locus()
+    ph_G = np.angle(G)
+    ph_G = np.where(ph_G > 0, ph_G - 2 * np.pi, ph_G)   # -1 +- 0j at the start: -180 deg
+    ph_G = np.maximum.accumulate(ph_G)
+    mag_G = np.abs(G)
+    rho_min = np.minimum(1.0, float(slew_V_per_s) / (float(half_range_V) * np.asarray(w_rad_s)))
+    ph_reach = np.interp(-rho_min, -rho, ph_G)          # the locus' phase at rho_min (rho descends)
+    ph = np.angle(Lw)
+    m = (ph <= ph_reach) & (rho_min < 1.0)
+    if not np.any(m):
+        return np.inf
+    return float(np.min(np.interp(ph[m], ph_G, mag_G) / np.abs(Lw[m])))
 
 
 # ---------------------------------------------------------------- validation
@@ -195,7 +277,11 @@ class _Loop:
 
     The searches use this numpy evaluation (about a hundred microseconds per candidate);
     every returned design is re-checked with python-control (:func:`analyze_loop`).
+    ``rate_limit`` (``(slew_V_per_s, half_range_V)``, None by default): the limits also hold the
+    loop's margin to the slew limit's describing-function locus (:func:`rate_limit_margin`).
     """
+
+    rate_limit = None
 
     def __init__(self, P, damping=None):
         self.P = P
@@ -317,6 +403,9 @@ def _limits_met(loop, Lw, gm, ms, pm_min):
     if ms is not None and loop.ms(Lw) > ms:
         return False
     if pm_min is not None and loop.phase_margin(Lw) < pm_min:
+        return False
+    if loop.rate_limit is not None and rate_limit_margin(Lw, loop.w, *loop.rate_limit) < \
+            10 ** ((6.0 if gm is None else gm) / 20):
         return False
     return True
 
@@ -648,6 +737,13 @@ def _required_C(loop, wc, pm_deg):
     if abs(Pc) == 0:
         raise DesignError(f"the plant has no gain at {wc / 2 / np.pi:g} Hz")
     return np.exp(1j * np.radians(-180.0 + pm_deg)) / Pc, Pc
+
+
+def _c_at(gains, loop):
+    """``C(z)`` of ``gains`` on ``loop``'s frequency grid."""
+    kp, kiT, a, b = discrete_coefficients(gains, loop.dt)
+    C = kp + (kiT * loop.z / (loop.z - 1.0) if kiT > 0 else 0.0)
+    return C + (b * (loop.z - 1.0) / (loop.z - a) if b > 0 else 0.0)
 
 
 def _enforce(result_fn, gains, gm, ms, scale):
@@ -1037,7 +1133,7 @@ def tune_pd(plant_tf, crossover_Hz, phase_margin_deg, *, tf_s=None, gain_margin_
 
 
 def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitivity=None,
-            tf_s=None, dt_s=None, delay_samples, name="PD", corners=()):
+            tf_s=None, dt_s=None, delay_samples, name="PD", corners=(), rate_limit=None):
     """The PD with the largest ``kp`` that is stable and meets the margins.
 
     ``kp`` sets what the PD leaves of a low-frequency disturbance, ``1/(1 + kp)``.  The
@@ -1071,6 +1167,13 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
     corners : sequence of CornerAxis, optional
         The corners of an uncertainty set (:func:`~piezodesign.controllers.robust.corner_axes`)
         where the loop must meet the same limits too; the result is re-checked exactly at each.
+    rate_limit : (float, float), optional
+        ``(slew_V_per_s, half_range_V)`` of the amplifier: the loop (nominal and at every corner)
+        must then also keep the gain margin to the slew limit's describing-function locus over
+        the amplitudes the voltage range allows (:func:`rate_limit_margin`).  A PD with a large
+        ``kp`` on a lightly damped resonance meets its linear margins and still diverges once a
+        transient drives the command into the slew limit (``slow_light_50k``: ``kp`` 3.7, 1050 um
+        of error on the multisine task); None (default): not checked.
 
     Returns
     -------
@@ -1097,6 +1200,11 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
     loop = _Loop(P)
     corners = tuple(corners)
     loops = [loop] + _corner_loops(corners, dt)
+    if rate_limit is not None:
+        rate_limit = (number("rate_limit[0] (slew_V_per_s)", rate_limit[0], positive=True),
+                      number("rate_limit[1] (half_range_V)", rate_limit[1], positive=True))
+        for lp in loops:
+            lp.rate_limit = rate_limit
     nyq = np.pi / dt
     best = (0.0, None)
     n_zeros = 20 if corners else 60   # fewer derivative zeros when each is checked at every corner

@@ -560,7 +560,7 @@ def _envelope(stage, models, w_rad_s):
 
 
 def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto",
-                     refused=None):
+                     refused=None, rate_limit=None):
     """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
 
     PD: the largest ``kp`` (:func:`~piezodesign.controllers.tuning.best_pd`); PI: the
@@ -590,6 +590,9 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
     refused : dict, optional
         When given, a PD or PI the limits refuse is recorded there (:func:`design_study`) and
         returned as None, instead of raising.
+    rate_limit : (float, float), optional
+        The amplifier's ``(slew_V_per_s, half_range_V)``: the PD keeps its gain margin to the
+        slew limit's describing-function locus too (:func:`~piezodesign.controllers.tuning.best_pd`).
 
     Returns
     -------
@@ -611,12 +614,20 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
     pd = _refusable(refused, "PD", axis, lambda: best_pd(
         G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
         max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
-        name=f"PD_{axis}", corners=corners))
+        name=f"PD_{axis}", corners=corners, rate_limit=rate_limit))
     pi = _refusable(refused, "PI", axis, lambda: tune_pi(
         G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
         phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
         name=f"PI_{axis}", corners=corners, resonance_filter=resonance_filter))
     return pd, pi
+
+
+def _rate_limit(stage):
+    """The amplifier's ``(slew_V_per_s, half_range_V)``, or None without a finite slew limit."""
+    slew = getattr(stage, "slew_V_per_s", None)
+    if slew is None or not np.isfinite(slew):
+        return None
+    return float(slew), 0.5 * float(stage.v_max_V - stage.v_min_V)
 
 
 def _refusable(refused, label, axis, design):
@@ -761,7 +772,7 @@ def design_study(stage, spec=None, *, refused=None):
             bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                                  delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
         pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i],
-                                  resonance_filter=filt, refused=refused)
+                                  resonance_filter=filt, refused=refused, rate_limit=_rate_limit(stage))
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
     # the coupling sub-networks read the other axis' measured position through the low-pass the
