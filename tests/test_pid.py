@@ -279,3 +279,60 @@ def test_the_coupling_compensation_holds_a_reading_beyond_the_travel_at_the_trav
         pid_step(p, s, 0.0, np.array([40.0, far]), np.array([[41.0, 0.0, 0.0], [58.0, 0.0, 0.0]]), v, log)
         assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - 200.0 * 0.03 + 0.25, rel=1e-14)
         assert log[c.log_names.index("u_x_um")] == pytest.approx(41.0 - c.coupling_um(0, far) + 0.25, rel=1e-14)
+
+
+def test_the_rate_limit_locus_starts_at_minus_one_and_the_margin_reads_it():
+    rho, G = tuning.rate_limit_locus()
+    assert G[0] == pytest.approx(-1.0, abs=1e-3)
+    assert np.all(np.diff(np.abs(G)) >= -1e-9)           # |-1/N| grows as the limiter slews more
+    i = int(np.argmin(np.abs(rho - 0.3)))
+    point = G[i] / 2.0                                    # half way to the locus at rho = 0.3
+    w = np.array([1.0])
+    # reachable: rho_min = slew / (half range w) = 0.1 <= 0.3
+    assert tuning.rate_limit_margin(np.array([point]), w, 0.1 * 70.0, 70.0) == pytest.approx(2.0, rel=0.02)
+    # not reachable: the voltage range caps the amplitude at rho_min = 0.5
+    assert tuning.rate_limit_margin(np.array([point]), w, 0.5 * 70.0, 70.0) == np.inf
+
+
+def test_the_pd_keeps_its_margin_to_the_slew_limit_on_a_lightly_damped_slow_stage():
+    """slow_light_50k's identified axis (97.5 Hz, zeta 0.008, 50 kHz, 3 samples): the PD of the
+    linear margins alone (kp 3.7) meets the slew limit's locus and diverged in the simulation
+    (1050 um on the multisine task); with the amplifier's slew limit it keeps 6 dB to it."""
+    G = control.tf([(2 * np.pi * 97.53) ** 2], [1.0, 2 * 0.00806 * 2 * np.pi * 97.53, (2 * np.pi * 97.53) ** 2])
+    kw = dict(dt_s=2e-5, delay_samples=3, max_sensitivity=2.0)
+    rl = (1e4, 70.0)
+    free = tuning.best_pd(G, **kw)
+    held = tuning.best_pd(G, rate_limit=rl, **kw)
+    P = tuning.loop_plant(G, dt_s=2e-5, delay_samples=3)
+
+    def margin(g):
+        w = np.logspace(0, np.log10(np.pi / 2e-5), 20000)
+        Lw = control.frequency_response(tuning.pid_tf(g, 2e-5) * P, w).complex.ravel()
+        return tuning.rate_limit_margin(Lw, w, *rl)
+    assert margin(free.gains) < 1.0
+    assert margin(held.gains) >= 10 ** (6 / 20) * 0.98
+    assert held.gains.kp < 0.1 * free.gains.kp
+    assert held.gain_margin_dB >= 6.0 and held.phase_margin_deg >= 30.0 and held.max_sensitivity <= 2.0
+
+
+@pytest.mark.slow
+def test_the_coupling_read_is_chosen_from_the_two_axis_loop():
+    """Unfiltered for the PI on the default set (stable at every corner, no peak above 1.25x the
+    filtered read's); filtered for the PD there (its cross loop nearly oscillates at the fastest
+    corner) and for the PI on a fast, lightly damped stage (unstable at corners)."""
+    from piezodesign.controllers.resonance import ResonanceFilter, choose_coupling_read, coupling_filter
+    from piezodesign.controllers.robust import corner_axes
+    from piezodesign.stage.uncertainty import UncertaintySet
+
+    def choose(f_Hz, zeta, dt, d, gains, slope):
+        cs = corner_axes(2 * np.pi * f_Hz, zeta, 1.0, d, UncertaintySet())
+        return choose_coupling_read([(c, c) for c in cs], (gains, gains), (slope, slope), coupling_filter(cs), dt)
+    pi_default = PIDGains(kp=0.0691, ki=270.6, name="PI", resonance_filter=ResonanceFilter("lowpass", 115.74))
+    pd_default = PIDGains(kp=0.009445, kd=1.072e-6, tf_s=5e-5, name="PD")
+    pi_fast = PIDGains(ki=1163.5, name="PI", resonance_filter=ResonanceFilter("lowpass", 514.4))
+    read, m = choose(450.0, 0.05, 1e-4, 1, pi_default, 0.012)
+    assert read is None and m["unfiltered"] <= 1.25 and m["nominal_ratio"] < 0.6, m
+    read, m = choose(450.0, 0.05, 1e-4, 1, pd_default, 0.012)
+    assert read is not None and m["unfiltered"] > 1.25, m
+    read, m = choose(2000.0, 0.005, 2e-5, 0, pi_fast, 0.05)
+    assert read is not None and m["unfiltered"] == np.inf, m

@@ -138,17 +138,19 @@ def test_every_controller_holds_on_every_corner_short_run(designed):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="PI at 2.41x its nominal RMS on the sine task at corner 15 (257 Hz, "
-                   "zeta 0.01): its coupling compensation reads Y through the low-pass and misses Y's "
-                   "ringing; read unfiltered 1.70x here, but 13.2 um RMS on the family's fast_light_50k")
 def test_the_pi_holds_on_every_corner_on_every_paper_task_full_length(designed):
     """The PI on each paper task at full length, at all 32 corners: within 2x its nominal RMS.
 
     The sine task drives Y open loop by a voltage: at the slowest, least damped corners
-    (257 Hz, zeta 0.01) Y rings and the ringing reaches X through the coupling; the PI's
-    compensation reads Y through the coupling low-pass and misses it.
+    (257 Hz, zeta 0.01) Y rings and the ringing reaches X through the coupling; read through the
+    coupling low-pass the PI's compensation missed it (2.41x at corner 15).  The read is chosen
+    from the identified models (:func:`~piezodesign.study.registry.coupling_read`): on this
+    stage, unfiltered.
     """
+    from piezodesign.study.registry import coupling_read
     stage, study = designed
+    read, measured = coupling_read(study)
+    assert read is None, f"the PI's coupling read on the default stage is filtered: {measured}"
     worst = {}
     for task in TASKS:
         ref = study.reference(task)

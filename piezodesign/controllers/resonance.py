@@ -32,6 +32,7 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
 __all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "design_resonance_filter", "coupling_filter",
+           "choose_coupling_read",
            "COUPLING_FILTER_FRACTION", "DampingLoop", "NO_DAMPING", "damping_coefficients", "damping_ratios",
            "design_damping_loop"]
 
@@ -574,3 +575,141 @@ def design_damping_loop(corners, dt_s, *, gain_margin_dB=6.0, phase_margin_deg=3
                 z = -np.inf
         measured.append((K.describe(), z))
     return best[1], measured
+
+
+# ---------------------------------------------------------------- the coupling compensation's read
+#: The unfiltered read is chosen when it leaves the worst-corner peak of the cross transfer (the
+#: other axis' input to this axis' position) at most this factor above the filtered read's.
+COUPLING_READ_SHARE = 1.25
+
+
+def _cross_loop(corners, gains, slopes, read, dt, other_open):
+    """The two-axis discrete loop at one corner pair: ``(A_cl, B_w, C_x)``, the input at Y's plant
+    input and the output X's position (module docstring of :func:`choose_coupling_read`)."""
+    from scipy.linalg import expm
+    from scipy.signal import tf2ss
+    from piezodesign.controllers.tuning import pid_tf
+    d = corners[0].delay_samples
+    A = np.zeros((4, 4))
+    B = np.zeros((4, 2))
+    for i, c in enumerate(corners):
+        w = c.w_rad_s
+        A[2 * i, 2 * i + 1] = 1.0
+        A[2 * i + 1, 2 * i] = -w * w
+        A[2 * i + 1, 2 * i + 1] = -2 * c.zeta * w
+        A[2 * i + 1, 2 * (1 - i)] += w * w * slopes[i]      # the coupling acts at the input
+        B[2 * i + 1, i] = w * w * c.gain
+    M = expm(np.block([[A, B], [np.zeros((2, 6))]]) * dt)
+    n = 4 + 2 * d
+    Ap = np.zeros((n, n))
+    Bp = np.zeros((n, 2))
+    Ap[:4, :4], Bp[:4] = M[:4, :4], M[:4, 4:]
+    pos = np.zeros((2, n))
+    pos[0, 0] = pos[1, 2] = 1.0
+    Cm = pos
+    if d:                                                  # d samples of delay on the measurement
+        Ap[4:6, :4] = pos[:, :4]
+        for k in range(1, d):
+            Ap[4 + 2 * k:6 + 2 * k, 2 + 2 * k:4 + 2 * k] = np.eye(2)
+        Cm = np.zeros((2, n))
+        Cm[:, 2 + 2 * d:4 + 2 * d] = np.eye(2)
+    blocks = []                                            # (num, den, from axis, to axis): u_to -= H y_from
+    for i in range(2):
+        if i == 1 and other_open:
+            continue
+        C = pid_tf(gains[i], dt)
+        num, den = np.ravel(C.num[0][0]), np.ravel(C.den[0][0])
+        if gains[i].resonance_filter is not None:
+            fn, fd = gains[i].resonance_filter.discrete(dt)
+            num, den = np.convolve(num, fn), np.convolve(den, fd)
+        blocks.append((num, den, i, i))
+        if gains[i].damping is not None:
+            blocks.append((*gains[i].damping.discrete(dt), i, i))
+        fn, fd = (np.array([1.0]), np.array([1.0])) if read is None else read.discrete(dt)
+        blocks.append((slopes[i] * fn, fd, 1 - i, i))
+    ss = [tf2ss(np.atleast_1d(nm), np.atleast_1d(dn)) for nm, dn, _, _ in blocks]
+    size = n + sum(s[0].shape[0] for s in ss)
+    Acl = np.zeros((size, size))
+    Acl[:n, :n] = Ap
+    off = n
+    for (a, b, c, dd), (_, _, j, i) in zip(ss, blocks):
+        k = a.shape[0]
+        Acl[:n, off:off + k] -= np.outer(Bp[:, i], np.ravel(c))
+        Acl[:n, :n] -= float(np.ravel(dd)[0]) * np.outer(Bp[:, i], Cm[j])
+        Acl[off:off + k, off:off + k] = a
+        Acl[off:off + k, :n] += np.outer(np.ravel(b), Cm[j])
+        off += k
+    Bw = np.zeros(size)
+    Bw[:n] = Bp[:, 1]
+    Cx = np.zeros(size)
+    Cx[0] = 1.0
+    return Acl, Bw, Cx
+
+
+def _peak(Acl, Bw, Cx, dt, n_w=3000):
+    """The peak over frequency of ``|C_x (zI - A_cl)^-1 B_w|`` (``inf`` when the loop is unstable)."""
+    if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1.0:
+        return np.inf
+    eye = np.eye(Acl.shape[0])
+
+    def mag(w):
+        z = np.exp(1j * w * dt)
+        rhs = np.broadcast_to(Bw.astype(complex), (w.size, Bw.size))[..., None]
+        return np.abs(np.linalg.solve(z[:, None, None] * eye[None] - Acl[None], rhs)[..., 0] @ Cx)
+    w = np.logspace(0, np.log10(0.999 * np.pi / dt), n_w)
+    h = mag(w)
+    k = int(np.argmax(h))
+    return float(max(h[k], np.max(mag(np.linspace(w[max(k - 1, 0)], w[min(k + 1, w.size - 1)], 200)))))
+
+
+def choose_coupling_read(corners, gains, slopes, filtered, dt_s, share=COUPLING_READ_SHARE):
+    """Whether a comparator's coupling compensation reads the other axis unfiltered or through ``filtered``.
+
+    The compensation ``-c_i y_j`` of a measurement ``d`` periods old cancels the coupling at the
+    reference's frequencies either way; at the other axis' resonance the unfiltered read also
+    cancels most of its ringing (a phase error of ``w_n d T`` only), but it adds a velocity-like
+    cross term that, on a lightly damped fast stage, destabilises the pair of resonances.  The
+    choice is read from the identified models: the two-axis loop (each axis
+    ``gain w_n^2 / (s^2 + 2 zeta w_n s + w_n^2)`` at a corner, the coupling ``c_i`` acting at its
+    input, ZOH, the corner's delay, each controller and the compensation through the read),
+    with the other axis open loop (a voltage-driven axis, the sine task) and closed, at every
+    corner.  The unfiltered read is chosen when it is stable at every corner in both and the
+    peak of the transfer from the other axis' input to this axis' position is nowhere above
+    ``share`` times the filtered read's.
+
+    Parameters
+    ----------
+    corners : sequence of (CornerAxis, CornerAxis)
+        The corners, one pair (x, y) each, the nominal first.
+    gains : (PIDGains, PIDGains)
+        The controllers (x, y).
+    slopes : (float, float)
+        The identified coupling's slope ``c_i`` of each axis (um per um).
+    filtered : ResonanceFilter
+        The low-pass of :func:`coupling_filter`.
+    dt_s : float
+        Control period (s).
+    share : float, optional
+        See above.
+
+    Returns
+    -------
+    read : ResonanceFilter or None
+        ``filtered``, or None for the unfiltered read.
+    measured : dict
+        ``"unfiltered"``: the larger over the two configurations (``"other_open"``, ``"both_closed"``)
+        of the worst-corner peak unfiltered over filtered (``inf``: unstable at a corner);
+        ``"nominal_ratio"``: the same ratio at the nominal corner.
+    """
+    dt = number("dt_s", dt_s, positive=True)
+    out = {}
+    for other_open in (True, False):
+        pk = np.array([[_peak(*_cross_loop(pair, gains, slopes, r, dt, other_open), dt) for r in (filtered, None)]
+                       for pair in corners])
+        worst = np.max(pk, axis=0)
+        key = "other_open" if other_open else "both_closed"
+        out[key] = float(worst[1] / worst[0]) if np.isfinite(worst[1]) else np.inf
+        out[key + "_nominal"] = float(pk[0, 1] / pk[0, 0]) if np.isfinite(pk[0, 1]) else np.inf
+    out["unfiltered"] = max(out["other_open"], out["both_closed"])
+    out["nominal_ratio"] = max(out["other_open_nominal"], out["both_closed_nominal"])
+    return (None if out["unfiltered"] <= share else filtered), out

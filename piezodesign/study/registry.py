@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from piezodesign.controllers.pid import PID
-from piezodesign.controllers.resonance import coupling_filter
+from piezodesign.controllers.resonance import choose_coupling_read, coupling_filter
 from piezodesign.controllers.smc import SlidingModeController
 from piezodesign.controllers.smc_design import paper_gains
 from piezodesign.errors import ConfigError
@@ -124,14 +124,41 @@ def _tuned_pid(study, label, coupling=True):
         return PID.for_stage(study.stage, study.models, gains, name=label)
     # the corners the comparators were tuned on, both axes (the nominal alone without a set)
     corners = [c for a in study.axes for c, _ in (a.pi or a.pd).corner_margins.corners]
-    # both read the other axis through the low-pass: unfiltered, the PD's loop (Ms = 2 near the
-    # resonance) oscillated through both axes' resonances, and the PI put the open-loop ringing of a
-    # lightly damped other axis into its command (fast_light_50k, sine task: 13.2 um RMS unfiltered,
-    # 0.0014 um filtered); the price is the default set's slowest corners, where the filtered
-    # compensation misses the other axis' 257 Hz ringing (PI 2.41x its nominal RMS, 1.70x unfiltered)
+    filtered = coupling_filter(corners)
+    # the PD reads the other axis through the low-pass: unfiltered, its loop (Ms = 2 near the
+    # resonance) oscillated through both axes' resonances on the default set's fastest corner.
+    # The PI's read is chosen from the identified models (coupling_read): unfiltered it cancels the
+    # other axis' ringing at the default set's slowest corners (1.70x its nominal RMS there against
+    # 2.41x filtered), and on fast_light_50k it destabilises the pair of resonances (13.2 um RMS)
+    read = coupling_read(study)[0] if label == "PI" else filtered
     return PID.for_stage(study.stage, study.models, gains, name=label,
                          coupling=tuple(tuple(a.coupling) for a in study.axes),
-                         coupling_filter=coupling_filter(corners))
+                         coupling_filter=read)
+
+
+def coupling_read(study):
+    """The PI's coupling read for a study (:func:`~piezodesign.controllers.resonance.choose_coupling_read`
+    on the identified axes, the PI's gains and every corner), computed once per study.
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    (ResonanceFilter or None, dict)
+        The read (None: unfiltered) and what was measured.
+    """
+    cached = getattr(study, "_pi_coupling_read", None)
+    if cached is not None:
+        return cached
+    per_axis = [[c for c, _ in a.pi.corner_margins.corners] for a in study.axes]
+    filtered = coupling_filter(per_axis[0] + per_axis[1])
+    slopes = tuple(float(a.coupling[0]) if len(a.coupling) else 0.0 for a in study.axes)
+    out = choose_coupling_read(list(zip(*per_axis)), tuple(a.pi.gains for a in study.axes), slopes,
+                               filtered, study.stage.control_period_s)
+    object.__setattr__(study, "_pi_coupling_read", out)
+    return out
 
 
 def pd(study):
