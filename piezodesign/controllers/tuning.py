@@ -1231,6 +1231,13 @@ def best_pd(plant_tf, *, gain_margin_dB=6.0, phase_margin_deg=30.0, max_sensitiv
                    best[1], gm, ms, scale)
     res = _enforce_corners(res, corners, gm, ms, pm, scale, lambda g: _analyze(g, P, d, spec, (note,)),
                            "the best PD")
+    if rate_limit is not None:
+        import dataclasses
+        worst = min(rate_limit_margin(lp.Pw * _c_at(res.gains, lp), lp.w, *rate_limit) for lp in loops)
+        res = dataclasses.replace(res, notes=res.notes + (
+            f"margin to the slew limit's describing-function locus ({rate_limit[0]:g} V/s over"
+            f" +-{rate_limit[1]:g} V): {20 * np.log10(worst):.2f} dB at the worst of {len(loops)} loop(s)"
+            f" (held >= {6.0 if gm is None else gm} dB)",))
     if pm is not None and res.phase_margin_deg < pm - 0.01:
         raise DesignError(f"the best PD found misses the phase margin on re-check"
                           f" ({res.phase_margin_deg:.2f} < {pm} deg)")
