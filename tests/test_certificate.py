@@ -302,3 +302,35 @@ def test_eta2_above_the_bound_is_not_what_rejects_the_perturbation_of_the_sample
     # without the integral action eta2 = 2 (|P| + delta_eps) leaves most of the step as error: S stays in the
     # (wide) layer, where the switching term is a small linear gain
     assert late["no integral, eta2 2x"][0] > 0.5 * bound and late["no integral, eta2 2x"][1] < phi
+
+
+def test_peak_gains_of_a_slow_stage_at_a_fast_rate_are_those_of_the_loop_as_it_runs():
+    """200 Hz at 20 kHz with two samples of delay (slow_20k_d2's designed gains): the loop is stable (max |z|
+    0.9978), and its peak gains are computed on the state space, not on polynomials (the product of the
+    factors with roots near z = 1 put a pole of R outside the unit circle: 1.8e14 um per um, NaN).  The
+    residual's impulse response to the error agrees with the kernel-order realisation of the Lyapunov check."""
+    from piezodesign.controllers.certificate import loop_lyapunov, loop_norms, residual_impulses
+    from piezodesign.controllers.rbf import SubNetwork
+    from piezodesign.controllers.resonance import ResonanceFilter
+    from piezodesign.controllers.smc import SMCGains
+    nets = tuple(SubNetwork.covering(lo, hi, 60) for lo, hi in ((-2e4, 2e4), (-300.0, 300.0), (-10.0, 160.0),
+                                                               (-10.0, 160.0)))
+    g = SMCGains(942.39, 7.9585e-7, 4.2195, (7.335e-4, 3.6675e-3, 1.467e-2, 0.0), nets, gamma_bias=0.016901,
+                 boundary_layer_um_per_s=5.3019e6, velocity_filter_s=2.5e-5, reference_inputs=True,
+                 resonance_filter=ResonanceFilter("lowpass", 51.434, 0.7))
+    loop = dict(w_rad_s=2 * np.pi * 199.98, zeta=0.0309, dt_s=5e-5, delay_samples=2, gain=1.1213)
+    n = loop_norms(g, **loop)
+    assert n.bounded and 0.99 < n.max_pole_radius < 1.0
+    parts = (n.e_per_dw, n.s_per_dw, n.e_per_noise, n.s_per_noise, n.sf_per_dw, n.sf_per_noise)
+    assert all(np.isfinite(parts)) and n.e_per_dw < 1e4 and n.e_per_noise < 10, parts
+    ly = loop_lyapunov(g, **loop)
+    bw = np.zeros(ly.A.shape[0])
+    bw[2:4] = -1.0                           # the two delayed commands and the networks, counted from W
+    bw[-1] = -1.0
+    x, h = bw / ly.scale, np.zeros(20000)
+    for k in range(h.size):
+        h[k] = x[0] * ly.scale[0]
+        x = ly.A @ x
+    assert n.e_per_dw == pytest.approx(np.sum(np.abs(h)), rel=1e-6)
+    h_e, _ = residual_impulses(g, n=h.size, **{k: v for k, v in loop.items()})
+    assert np.sum(np.abs(h_e)) == pytest.approx(np.sum(np.abs(h)), rel=1e-6)

@@ -140,9 +140,85 @@ def _filter(sys, u):
 
 
 def _l1(sys, dt_s, n):
+    """``sum |h_k|`` over the first ``n`` samples of the impulse response of ``sys`` (a transfer
+    function run by :func:`_filter`, or a state-space system run by :func:`_ss_impulse`)."""
+    import control
+    if isinstance(sys, control.StateSpace):
+        return float(np.sum(np.abs(_ss_impulse(sys, n))))
     u = np.zeros(n)
     u[0] = 1.0
     return float(np.sum(np.abs(_filter(sys, u))))
+
+
+def _ss_impulse(sys, n, block=512):
+    """Impulse response ``h_0 = D``, ``h_k = C A^(k-1) B`` of a discrete SISO state-space system, ``n`` samples.
+
+    Computed on the state-space matrices, in blocks of ``block`` samples (``X_(k+m) = A^m X_k``):
+    no polynomial is formed.  The certified loop's transfer-function polynomials are products of
+    factors with roots near ``z = 1`` (a slow resonance at a fast rate, the networks' integrator):
+    at 20 kHz with a 200 Hz stage their product put a pole of ``R`` at ``|z| = 1.0008`` (the loop's
+    poles are inside, at most 0.9978) and left the integrator's zero uncancelled, and the
+    transfer-function norms came out as 1e14 um per um and NaN.
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (sys.A, sys.B, sys.C, sys.D))
+    n = int(n)
+    h = np.zeros(n)
+    h[0] = D[0, 0] if D.size else 0.0
+    if n == 1 or A.size == 0:
+        return h
+    m = min(n - 1, int(block))
+    X = np.empty((A.shape[0], m))
+    x = B[:, 0].copy()
+    for j in range(m):
+        X[:, j] = x
+        x = A @ x
+    Am = np.linalg.matrix_power(A, m)
+    k = 1
+    while k < n:
+        take = min(m, n - k)
+        h[k:k + take] = C[0] @ X[:, :take]
+        X = Am @ X
+        k += take
+    return h
+
+
+def _loop_pieces(gains, w_rad_s, zeta, dt_s, delay_samples, gain):
+    """The certified loop's pieces as discrete state-space systems (python-control).
+
+    Each piece is of low order (the ZOH plant, the delay, the velocity filter, the reaching gain
+    with the networks' integrator, the resonance filter) and is realised on its own; the loop is
+    their series and feedback interconnection in state space, never a product of polynomials.
+
+    Returns
+    -------
+    dict
+        ``plant`` (ZOH, no delay), ``Pd`` (with the delay), ``V`` (velocity filter), ``C`` (the
+        reaching gain and the integrator, ``F`` in series), ``F`` (1 without a filter), ``sv``
+        (``V + lambda``), ``L`` (the loop), ``Tn`` (``L / (1 + L)``), ``Sn`` (``1 / (1 + L)``),
+        ``eta``, ``K_I``.
+    """
+    import control
+    from piezodesign.controllers.smc_design import lumped_integral_gain
+    phi = gains.boundary_layer_um_per_s
+    eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
+    K_I = lumped_integral_gain(gains)
+    d = int(delay_samples)
+
+    def ss(num, den):
+        return control.ss(control.tf(num, den, dt_s))
+    plant = ss(*zoh_second_order(gain, w_rad_s, zeta, dt_s))
+    Pd = plant if d == 0 else plant * ss([1.0], [1.0] + [0.0] * d)
+    a = dt_s / (gains.velocity_filter_s + dt_s)
+    V = ss([a / dt_s, -a / dt_s], [1.0, -(1.0 - a)])
+    filt = gains.resonance_filter
+    F = ss([1.0], [1.0]) if filt is None else ss(*filt.discrete(dt_s))
+    C = ss([eta, -eta + K_I * dt_s], [1.0, -1.0]) * F
+    sv = V + gains.lambda_per_s
+    L = Pd * C * sv
+    Tn = control.feedback(L, 1)
+    Sn = 1 - Tn
+    return {"plant": plant, "Pd": Pd, "V": V, "C": C, "F": F, "sv": sv, "L": L, "Tn": Tn, "Sn": Sn,
+            "eta": float(eta), "K_I": float(K_I)}
 
 
 def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
@@ -174,39 +250,32 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
         loop is unstable.
     """
     import control
-    from piezodesign.controllers.smc_design import lumped_integral_gain, smc_loop
-    phi = gains.boundary_layer_um_per_s
-    eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
-    K_I = lumped_integral_gain(gains)
-    filt = gains.resonance_filter
-    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
-                 gains.velocity_filter_s, gain, filt)
-    rho = float(np.max(np.abs(control.feedback(L, 1).poles())))
+    from piezodesign.controllers.smc_design import smc_loop
+    pieces = _loop_pieces(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
+    eta, K_I = pieces["eta"], pieces["K_I"]
+    # the closed loop's poles from its state-space realisation (the polynomial of 1 + L has roots
+    # clustered near z = 1 on a slow stage at a fast rate: its roots are not accurate there)
+    rho = float(np.max(np.abs(np.linalg.eigvals(np.asarray(pieces["Tn"].A, float)))))
     if not rho < 1.0:
         inf = float("inf")
         return LoopNorms(inf, inf, inf, inf, inf, inf, rho, -inf, -inf, float(eta), float(K_I), False)
+    L = smc_loop(w_rad_s, zeta, dt_s, delay_samples, gains.lambda_per_s, eta, K_I,
+                 gains.velocity_filter_s, gain, gains.resonance_filter)
     with warnings.catch_warnings():
         # python-control says when it falls back from its 'poly' to its 'frd' method: the
         # fallback is the accurate one, and the note is noise on a user's terminal
         warnings.filterwarnings("ignore", message="stability_margins: Falling back", category=UserWarning)
         gm, pm, _, _, _, _ = control.stability_margins(L)
     gm_dB = float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float("inf")
-    z = control.tf([1, 0], [1], dt_s)
-    plant = control.tf(*zoh_second_order(gain, w_rad_s, zeta, dt_s), dt_s)
-    a = dt_s / (gains.velocity_filter_s + dt_s)
-    V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
-    F = 1 if filt is None else control.tf(*filt.discrete(dt_s), dt_s)
-    sens = 1 / (1 + L)
-    R = control.minreal(plant * sens / (1 - z ** -1), verbose=False)
-    Tn = control.minreal(L * sens, verbose=False)
-    Sn = control.minreal(sens, verbose=False)
     n = int(min(400000, max(20000, 30.0 / max(1.0 - rho, 1e-9))))
+    plant, Sn, sv, F = pieces["plant"], pieces["Sn"], pieces["sv"], pieces["F"]
 
-    def l1(sys):
-        return _l1(control.minreal(sys, verbose=False), dt_s, n)
-    sv = V + gains.lambda_per_s
-    return LoopNorms(l1(R), l1(sv * R), l1(Tn), l1(sv * Sn), l1(F * sv * R), l1(F * sv * Sn),
-                     rho, gm_dB, float(pm), float(eta), float(K_I))
+    def l1_R(front):
+        """``||front R||_1``, ``R = plant Sn / (1 - z^-1)``: the running sum of ``front plant Sn``'s
+        impulse response (``plant Sn`` has a zero at ``z = 1``: the sum decays)."""
+        return float(np.sum(np.abs(np.cumsum(_ss_impulse(front * plant * Sn, n)))))
+    return LoopNorms(l1_R(1), l1_R(sv), _l1(pieces["Tn"], dt_s, n), _l1(sv * Sn, dt_s, n),
+                     l1_R(F * sv), _l1(F * sv * Sn, dt_s, n), rho, gm_dB, float(pm), float(eta), float(K_I))
 
 
 def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, coupling_um, gain=1.0,
@@ -511,31 +580,9 @@ def layer_from_error_spec(error_spec_um, *, lambda_per_s, eta_s, eta2_min_um, et
                         f" {smallest:.4g} um")
 
 
-def _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain):
-    """The pieces of the certified loop in error coordinates: the delayed plant, the velocity
-    filter, the reaching-and-networks gain with the resonance filter, the loop."""
-    import control
-    from piezodesign.controllers.smc_design import lumped_integral_gain
-    phi = gains.boundary_layer_um_per_s
-    eta = gains.eta1_s + (gains.eta2_um / phi if phi > 0 else 0.0)
-    K_I = lumped_integral_gain(gains)
-    z = control.tf([1, 0], [1], dt_s)
-    plant = control.sample_system(control.tf([gain * w_rad_s ** 2], [1, 2 * zeta * w_rad_s, w_rad_s ** 2]), dt_s)
-    Pd = plant * z ** -int(delay_samples)
-    a = dt_s / (gains.velocity_filter_s + dt_s)
-    V = a * (1 - z ** -1) / dt_s / (1 - (1 - a) * z ** -1)
-    filt = gains.resonance_filter
-    F = 1 if filt is None else control.tf(*filt.discrete(dt_s), dt_s)
-    C = (eta + K_I * dt_s / (z - 1)) * F
-    return plant, Pd, V, C, Pd * C * (V + gains.lambda_per_s), z
-
-
-def _response(sys, n, dt_s, impulse=False):
-    import control
-    u = np.zeros(int(n)) if impulse else np.ones(int(n))
-    if impulse:
-        u[0] = 1.0
-    return _filter(control.minreal(sys, verbose=False), u)
+def _step(sys, n):
+    """Step response of a discrete SISO state-space system, ``n`` samples (the running sum of its impulse response)."""
+    return np.cumsum(_ss_impulse(sys, n))
 
 
 def linear_transient(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n, offset_um=0.0,
@@ -578,13 +625,14 @@ def linear_transient(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n, 
     y_rate_um_per_s : ndarray, shape (n,)
         The position's rate predicted (um/s), for the hysteresis model error's rate.
     """
-    plant, Pd, V, C, L, _ = _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
+    p = _loop_pieces(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
     lam = gains.lambda_per_s
     d, D = float(offset_um), float(disturbance_um)
-    y_of = Pd * (1 + C * lam) / (1 + L)      # the feedforward and the command go through the delay
-    y_dis = plant / (1 + L)                  # the disturbance enters at the plant's input
-    y = _response(y_of, n, dt_s) * d + _response(y_dis, n, dt_s) * D
-    s = _response((V + lam) * y_of, n, dt_s) * d - lam * d + _response((V + lam) * y_dis, n, dt_s) * D
+    y_of = p["Pd"] * (1 + p["C"] * lam) * p["Sn"]      # the feedforward and the command go through the delay
+    y_dis = p["plant"] * p["Sn"]                       # the disturbance enters at the plant's input
+    n = int(n)
+    y = _step(y_of, n) * d + _step(y_dis, n) * D
+    s = _step(p["sv"] * y_of, n) * d - lam * d + _step(p["sv"] * y_dis, n) * D
     return y - d, s, np.gradient(y, dt_s)
 
 
@@ -617,9 +665,9 @@ def residual_impulses(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0, n)
     h_s : ndarray, shape (n,)
         um/s of ``S`` per um of residual change.
     """
-    plant, _, V, C, L, z = _error_loop(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
-    R = plant / (1 + L) / (1 - z ** -1)
-    return _response(R, n, dt_s, impulse=True), _response((V + gains.lambda_per_s) * R, n, dt_s, impulse=True)
+    p = _loop_pieces(gains, w_rad_s, zeta, dt_s, delay_samples, gain)
+    ps = p["plant"] * p["Sn"]              # R = plant Sn / (1 - z^-1): the running sum of plant Sn's response
+    return _step(ps, n), _step(p["sv"] * ps, n)
 
 
 @dataclass(frozen=True)
