@@ -1,8 +1,8 @@
 """The stability bound ``eta2 > |P| + delta_eps`` (Eq. 29) and its companions, checked with numbers.
 
 * ``|P|`` (:func:`estimate_perturbation`): the identified hysteresis model's worst error on
-  held-out data (um), plus the configured perturbation amplitude, plus the creep a step
-  leaves uncompensated (um).
+  held-out data (um), plus the perturbation amplitude of the hold record, plus the creep a
+  step leaves uncompensated over the longest run (:func:`creep_decades`) (um).
 * ``delta_eps`` (:func:`estimate_delta_eps`): the worst residual of the four
   sub-networks fitted offline to the identified ``G`` over the operating set.
 * :func:`check_design`: the bound, ``lambda > 0``, ``eta1 > 0``, ``Gamma`` symmetric
@@ -29,7 +29,7 @@ from piezodesign.checks import number
 from piezodesign.errors import ConfigError, StabilityConditionError
 from piezodesign.controllers.rbf import SUBNETS, fit_offline
 
-__all__ = ["PerturbationBound", "estimate_perturbation", "NetworkFit", "estimate_delta_eps",
+__all__ = ["PerturbationBound", "estimate_perturbation", "CREEP_FROM_S", "creep_decades", "NetworkFit", "estimate_delta_eps",
            "identified_G", "Check", "BoundReport", "check_design", "LyapunovCheck", "lyapunov_check",
            "loop_state_from_run", "LYAPUNOV_HORIZON_S", "PaperLyapunovCheck", "paper_lyapunov_check",
            "combine_ok"]
@@ -89,6 +89,41 @@ class PerturbationBound:
         """
         return {"hysteresis_um": self.hysteresis_um, "disturbance_um": self.disturbance_um,
                 "creep_um": self.creep_um, "total_um": self.total_um}
+
+
+#: The hold record's first judged sample (s): its creep-per-decade trend is fitted from there on.
+CREEP_FROM_S = 0.05
+
+
+def creep_decades(run_s, from_s=CREEP_FROM_S):
+    """Decades of time a run of ``run_s`` spans after ``from_s``: how many decades of creep ``|P|`` allows.
+
+    The hold record measures the creep per decade of time (a ``log t`` trend from ``from_s``); a
+    run that moves the output and lasts ``run_s`` leaves up to that creep per decade, over the
+    output's motion, for every decade from ``from_s`` to ``run_s`` uncompensated (the hysteresis
+    model was fitted at the identification's pace, and a task starts settled at its first point).
+    One decade at least.
+
+    Parameters
+    ----------
+    run_s : float
+        Length of the longest run the estimate must cover (s).
+    from_s : float, optional
+        Where the hold record's creep trend starts (s).
+
+    Returns
+    -------
+    float
+        ``max(1, log10(run_s / from_s))``.
+
+    Raises
+    ------
+    ConfigError
+        If a value is not a positive finite number, naming it.
+    """
+    run_s = number("run_s", run_s, positive=True)
+    from_s = number("from_s", from_s, positive=True)
+    return float(max(1.0, np.log10(run_s / from_s)))
 
 
 def estimate_perturbation(holdout_max_pct, output_range_um, disturbance_um=0.0, creep_um=0.0):

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezodesign.controllers.stability import CREEP_FROM_S
 from piezodesign.controllers.certificate import (certify_axis, finite_or_none, json_check, json_parts, loop_norms,
                                                  required_input_rate)
 from piezodesign.stage.simulate import Reference, simulate
@@ -92,7 +93,7 @@ def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7)
     res = simulate(stage, None, Reference("hold", zeros, zeros, zeros, volt), duration_s, seed=seed)
     y = res.y_meas_um[:, axis]
     t = res.t_s
-    sel = t >= 0.05
+    sel = t >= CREEP_FROM_S
     noise = float(np.std(np.diff(y[sel])) / np.sqrt(2.0))
     n_s = max(int(round(0.005 / dt)), 1)
     ys = _smooth(y[sel], n_s)

@@ -32,7 +32,8 @@ from piezodesign.stage.simulate import Reference, circle, multisine, simulate, s
 from piezodesign.controllers.resonance import coupling_filter, design_resonance_filter
 from piezodesign.controllers.robust import corner_axes
 from piezodesign.controllers.smc_design import OperatingSet, design_smc
-from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
+from piezodesign.controllers.stability import (check_design, creep_decades, estimate_delta_eps, estimate_perturbation,
+                                               identified_G)
 from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
@@ -729,7 +730,9 @@ def design_study(stage, spec=None, *, refused=None):
         fit = estimate_delta_eps(nets, identified_G(w, zeta, coupling))
         loop = _in_span(span, np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)])
         out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
-        creep_um = hold.creep_per_decade * out_range
+        # the creep a step leaves, over the output range, for every decade of the longest task after the
+        # hold record's first judged sample (one decade left short_bipolar's y axis at 0.61 um of |P| against 0.41)
+        creep_um = hold.creep_per_decade * out_range * creep_decades(max(t.duration_s for t in TASKS.values()))
         P = estimate_perturbation(ident.holdout_max_pct, out_range, hold.perturbation_um, creep_um)
         corners = corner_axes(w, zeta, gain, stage.delay_samples, spec.uncertainty)
         filt, filt_measured = design_resonance_filter(

@@ -5,7 +5,8 @@ On the paper's tasks ``|S|`` never leaves the quasi-sliding band of the certific
 that judges samples outside it has nothing to judge there.  Two runs make ``S`` leave it:
 
 * ``reaching``: the stage starts at rest (settled at 0 V) and the reference holds at
-  :data:`HOLD_FRACTION` of the travel: the loop reaches from that offset;
+  :data:`HOLD_FRACTION` of the travel (further where the sampled loop's Lyapunov level set is
+  wider, :func:`scenario_hold_um`): the loop reaches from that offset;
 * ``disturbance_step``: the stage starts settled on the same held reference, and a step of
   :data:`DISTURBANCE_FRACTION` of the travel is added to both axes' input at
   :data:`STEP_TIME_S`.
@@ -41,7 +42,8 @@ from piezodesign.controllers.stability import lyapunov_check
 from piezodesign.errors import SimulationError
 from piezodesign.stage.simulate import Reference, simulate
 
-__all__ = ["Scenario", "SCENARIOS", "HOLD_FRACTION", "DISTURBANCE_FRACTION", "STEP_TIME_S", "scenario_band",
+__all__ = ["Scenario", "SCENARIOS", "HOLD_FRACTION", "DISTURBANCE_FRACTION", "STEP_TIME_S", "LEVEL_SET_OFFSET",
+           "scenario_hold_um", "scenario_band",
            "run_scenario", "band_allowance", "judge_band", "axis_lyapunov_check"]
 
 #: The held reference, as a fraction of the travel (both axes).
@@ -96,7 +98,7 @@ def _hold_reference(x_um):
                      f"held at {x.tolist()} um")
 
 
-def scenario_band(study, axis):
+def scenario_band(study, axis, hold_um=None):
     """The certificate of one axis on the held reference: its band ``s_bound`` and ``error_bound``.
 
     The reference does not move (its rate is zero); ``P`` moves at the hold record's
@@ -107,6 +109,8 @@ def scenario_band(study, axis):
     study : StudyDesign
     axis : int
         0 (X) or 1 (Y).
+    hold_um : float, optional
+        The held reference (um); default :data:`HOLD_FRACTION` of the travel.
 
     Returns
     -------
@@ -120,7 +124,8 @@ def scenario_band(study, axis):
     w = 2 * np.pi * a.dynamics.natural_freq_Hz
     norms = loop_norms(g, w_rad_s=w, zeta=a.dynamics.damping_ratio, dt_s=dt, delay_samples=stage.delay_samples,
                        gain=a.smc.gain)
-    x0 = np.full(8, HOLD_FRACTION * stage.travel_um)
+    hold_um = HOLD_FRACTION * stage.travel_um if hold_um is None else float(hold_um)
+    x0 = np.full(8, hold_um)
     zero = np.zeros(8)
     _, slope = held_networks(g, a.network_fit.weights, (zero, zero, x0, x0))
     m = a.measured
@@ -129,8 +134,47 @@ def scenario_band(study, axis):
                         p_rate_um_per_s=m["hold"].perturbation_rate_um_per_s, noise_rms_um=m["hold"].noise_rms_um,
                         held_noise_slope=slope, p_um=a.bound.perturbation.total_um,
                         delta_eps_um=a.bound.delta_eps_um,
-                        required_input_max_um=HOLD_FRACTION * stage.travel_um + a.bound.perturbation.total_um,
+                        required_input_max_um=hold_um + a.bound.perturbation.total_um,
                         error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg)
+
+
+#: The reaching run's offset from rest is at least this many times the sampled loop's Lyapunov level
+#: set's ``|e|`` bound: a start inside the set judges nothing.
+LEVEL_SET_OFFSET = 2.0
+
+
+def scenario_hold_um(study):
+    """The held reference of the scenarios, per axis (um).
+
+    :data:`HOLD_FRACTION` of the travel, or :data:`LEVEL_SET_OFFSET` times the ``|e|`` bound of
+    the sampled loop's ultimate level set (:func:`~piezodesign.controllers.certificate.loop_lyapunov`
+    on the held reference's residual and noise) when that is further: a reaching run that starts
+    inside the set gives the Lyapunov check nothing to judge.  Within the range the stage reaches
+    (``study.tasks``).
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    ndarray, shape (2,)
+    """
+    stage = study.stage
+    out = np.full(2, HOLD_FRACTION * stage.travel_um)
+    reach = next(iter(study.tasks.values())).reach_um if study.tasks else None
+    for i, a in enumerate(study.axes):
+        lyap = loop_lyapunov(a.smc.gains, w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz,
+                             zeta=a.dynamics.damping_ratio, dt_s=stage.control_period_s,
+                             delay_samples=stage.delay_samples, gain=a.smc.gain)
+        ce = scenario_band(study, i, out[i])
+        if lyap is None or ce.s_bound_um_per_s is None:
+            continue
+        need = LEVEL_SET_OFFSET * lyap.error_bound_um(lyap.level(ce.parts["dw_per_period_um"],
+                                                                 ce.parts["noise_peak_um"]))
+        if need > out[i]:
+            out[i] = need if reach is None else min(need, float(reach[i][1]))
+    return out
 
 
 def axis_lyapunov_check(study, result, axis, certificate, settle_s=None):
@@ -256,14 +300,14 @@ def run_scenario(study, controller, scenario, seed=0):
     stage = study.stage
     dt = stage.control_period_s
     n = int(round(scenario.duration_s / dt))
-    x0 = np.full(2, HOLD_FRACTION * stage.travel_um)
+    x0 = scenario_hold_um(study)
     dist = None
     D = scenario.disturbance_fraction * stage.travel_um
     k0 = int(round(scenario.step_s / dt))
     if D:
         dist = np.zeros((n, 2))
         dist[k0:, :] = D
-    certs = [scenario_band(study, i) for i in range(2)]
+    certs = [scenario_band(study, i, x0[i]) for i in range(2)]
     try:
         res = simulate(stage, controller, _hold_reference(x0), scenario.duration_s, seed=seed,
                        start=scenario.start, disturbance_um=dist)
