@@ -2,13 +2,15 @@
 
 Each ``tests/stages/*.toml`` (written by ``scripts/make_family.py``; the envelope is stated in
 README.md and docs/family.md) goes through :func:`piezodesign.study.family.run_stage`: the
-design must succeed, and on every task (as it fits the stage) SMC+RBF must stay within
+design must succeed, ``validate_study`` on the circle (certificate, Lyapunov check, scenarios) must
+hold, and on every task (as it fits the stage) SMC+RBF must stay within
 ``max(0.3 um, 0.1 % of travel)`` RMS with voltage steps of at most 0.1 V per period, and no
 designed controller (SMC+RBF, PD, PI) may diverge.  The runs are two periods of each task (the
 first not measured), to keep the test lean; ``scripts/family_table.py`` runs the paper's three.
 
 A stage that still misses a target is marked ``xfail(strict=True)`` with what was measured:
-the day it passes, the mark must go.
+the day it passes, the mark must go.  Each stage is designed and run once (the module's ``rows``
+cache): the targets and the validation are two tests on the same row.
 """
 
 from pathlib import Path
@@ -28,17 +30,37 @@ KNOWN_FAILURES = {
                       "and PI meet the targets",
 }
 
+#: Stages whose validation fails today, honestly (the certificate cannot be given), with what was measured
+#: (``validate_study`` on the circle, as ``run_stage`` runs it; docs/family.md).
+VALIDATION_FAILURES = {
+    "slow_heavy_5k": "SLOW_HEAVY",
+    "slow_light_50k": "SLOW_LIGHT",
+    "small_noisy": "SMALL_NOISY",
+}
+
 FILES = sorted(STAGES.glob("*.toml"))
 
 
-def _params():
+def _params(known):
     out = []
     for p in FILES:
         marks = [pytest.mark.slow]
-        if p.stem in KNOWN_FAILURES:
-            marks.append(pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[p.stem]))
+        if p.stem in known:
+            marks.append(pytest.mark.xfail(strict=True, reason=known[p.stem]))
         out.append(pytest.param(p, id=p.stem, marks=marks))
     return out
+
+
+@pytest.fixture(scope="module")
+def rows():
+    """``run_stage`` once per stage file, shared by the targets' and the validation's tests."""
+    return {}
+
+
+def _row(rows, path):
+    if path not in rows:
+        rows[path] = run_stage(path, periods=2)
+    return rows[path]
 
 
 def test_family_spans_the_envelope():
@@ -62,9 +84,9 @@ def test_family_spans_the_envelope():
     assert {s.axes[0].hysteresis.kind for s in stages} == {"classical", "asymmetric"}
 
 
-@pytest.mark.parametrize("path", _params())
-def test_family_stage_meets_the_targets(path):
-    row = run_stage(path, periods=2)
+@pytest.mark.parametrize("path", _params(KNOWN_FAILURES))
+def test_family_stage_meets_the_targets(path, rows):
+    row = _row(rows, path)
     assert row.designed, row.design_error
     assert set(row.runs) == {(c, t) for c in FAMILY_CONTROLLERS for t in TASKS}
     for task, fit in row.tasks.items():     # every reference the stage runs is inside its reach
@@ -74,3 +96,12 @@ def test_family_stage_meets_the_targets(path):
                 assert reach[0] - 1e-9 <= run[0] and run[1] <= reach[1] + 1e-9, (task, n)
     failures = row.failures()
     assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("path", _params(VALIDATION_FAILURES))
+def test_family_stage_validates(path, rows):
+    """``validate_study`` on the circle holds: every condition, the certificate beside what the run observed,
+    the sampled loop's Lyapunov check (judged: "not judged" is not a pass) and the scenarios' band checks."""
+    row = _row(rows, path)
+    assert row.designed, row.design_error
+    assert row.validation_ok is True, "\n".join([f"validate: {row.validation_ok}"] + row.validation_failed)

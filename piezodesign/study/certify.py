@@ -48,7 +48,7 @@ class HoldEstimates:
     perturbation_rate_um_per_s : float
         Largest rate of that residual, smoothed over 5 ms (um/s).
     step_um : float
-        The step's size (um).
+        The step's size (um): the held position's trend at 1 s less the position before the step.
     """
 
     noise_rms_um: float
@@ -101,7 +101,10 @@ def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7)
     A = np.column_stack([np.ones_like(ts), np.log10(ts)])
     coef, *_ = np.linalg.lstsq(A, ys, rcond=None)
     resid = ys - A @ coef
-    step = float(abs(coef[0]))
+    # the step is the move from the rest before it (the record's first sample, at 0 V), not the held position:
+    # as the held position it put small_noisy's creep at 39 % per decade (1.5 % on the stage; its hold sits
+    # at 0.1 um, 3 um above its rest)
+    step = float(abs(coef[0] - y[0]))
     pert = float(max(np.max(np.abs(resid)) - noise / np.sqrt(n_s), 0.0))
     rate = float(np.max(np.abs(np.diff(_smooth(resid, n_s)))) / dt) if resid.size > n_s + 1 else 0.0
     return HoldEstimates(noise, float(abs(coef[1]) / max(step, 1e-12)), pert, rate, step)

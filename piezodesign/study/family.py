@@ -69,6 +69,8 @@ class FamilyRow:
         (worst axis).
     validation_ok : bool or None
         :attr:`~piezodesign.study.experiments.Validation.ok` (None: not judged).
+    validation_failed : list of str
+        What failed or was not judged in that validation, with the numbers.
     seconds : dict
         Wall time of design, validation and runs (s).
     """
@@ -82,6 +84,7 @@ class FamilyRow:
     tasks: dict = field(default_factory=dict)
     runs: dict = field(default_factory=dict)
     validation_ok: object = None
+    validation_failed: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
 
     @property
@@ -126,6 +129,35 @@ def _diverged(res, metrics, span_um):
     """A run diverges when its largest error exceeds half the reference's span on an axis."""
     worst = max(m["max_um"] for m in metrics.values())
     return bool(not np.isfinite(worst) or worst > 0.5 * span_um), worst
+
+
+def _validation_failed(v):
+    """What failed or was not judged in a validation, as sentences with the numbers."""
+    out = [f"{c.name}: {c.value:.4g} vs {c.limit:.4g}" for a in v.study.axes for c in a.bound.failed()]
+    for t, per in v.certificate.items():
+        for n, e in per.items():
+            for f in e["failed"]:
+                what = f
+                if f.endswith("observed |P| within the estimate"):
+                    what += f" ({e['p_observed_um']:.4g} vs {e['p_estimated_um']:.4g} um)"
+                elif f.endswith("observed delta_eps within the estimate"):
+                    what += f" ({e['delta_eps_observed_um']:.4g} vs {e['delta_eps_estimated_um']:.4g} um)"
+                elif f.endswith("measured error within the bound"):
+                    what += f" ({e['measured_max_error_um']:.4g} vs {e['error_bound_um']} um)"
+                elif f.endswith("error bound within the specification (um)"):
+                    c = next(c for c in e["conditions"] if c["name"] == f)
+                    what += f" ({c['value']} vs {c['limit']:.4g} um)"
+                out.append(f"{t} {what}")
+    for n, ver in v.lyapunov_verdicts().items():
+        if ver["ok"] is not True:
+            out.append(f"{n}: Lyapunov check {'not judged' if ver['ok'] is None else 'fails'}: {ver['n_increasing']}"
+                       f" of {ver['n_judged']} judged samples rise ({ver['runs']})")
+    for sc, per in v.scenarios.items():
+        for n, e in per.items():
+            if e["band"]["ok"] is False:
+                out.append(f"{sc} {n}: band check fails (|S| at {e['band']['s_over_allowed']}, |e| at"
+                           f" {e['band']['e_over_allowed']} of the allowed)")
+    return out
 
 
 def run_stage(config, *, periods=2, tasks=None, controllers=FAMILY_CONTROLLERS, validate=True):
@@ -188,7 +220,9 @@ def run_stage(config, *, periods=2, tasks=None, controllers=FAMILY_CONTROLLERS, 
     row.tasks = {t: study.tasks[t].to_dict() for t in tasks}
     if validate:
         t0 = time.perf_counter()
-        row.validation_ok = experiments.validate_study(study, "circle", ["circle"]).ok
+        v = experiments.validate_study(study, "circle", ["circle"])
+        row.validation_ok = v.ok
+        row.validation_failed = _validation_failed(v)
         row.seconds["validate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ctrls = experiments.controllers_of(study, list(controllers))
