@@ -334,3 +334,17 @@ def test_peak_gains_of_a_slow_stage_at_a_fast_rate_are_those_of_the_loop_as_it_r
     assert n.e_per_dw == pytest.approx(np.sum(np.abs(h)), rel=1e-6)
     h_e, _ = residual_impulses(g, n=h.size, **{k: v for k, v in loop.items()})
     assert np.sum(np.abs(h_e)) == pytest.approx(np.sum(np.abs(h)), rel=1e-6)
+
+
+def test_hold_record_creep_is_a_fraction_of_the_step_from_rest():
+    """small_noisy holds at 0.1 um, 2.6 um above its rest at 0 V: creep per decade as a fraction of the held
+    position was 39 % there; of the step from rest it is the stage's 1.5 % (to the log-t fit), and without
+    creep it is none."""
+    from piezodesign.io.config import load_config
+    from piezodesign.study.certify import hold_record_estimates
+    stage, _ = load_config(Path(__file__).parent / "stages" / "small_noisy.toml")
+    h = hold_record_estimates(stage, 0, hold_V=50.0, seed=47)
+    assert 2.0 < h.step_um < 3.5
+    assert 0.012 < h.creep_per_decade < 0.02, h
+    flat = hold_record_estimates(stage.without("creep"), 0, hold_V=50.0, seed=47)
+    assert flat.creep_per_decade < 0.002, flat
