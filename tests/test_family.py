@@ -33,9 +33,22 @@ KNOWN_FAILURES = {
 #: Stages whose validation fails today, honestly (the certificate cannot be given), with what was measured
 #: (``validate_study`` on the circle, as ``run_stage`` runs it; docs/family.md).
 VALIDATION_FAILURES = {
-    "slow_heavy_5k": "SLOW_HEAVY",
-    "slow_light_50k": "SLOW_LIGHT",
-    "small_noisy": "SMALL_NOISY",
+    "p615_identified": "the reaching run (179 um from rest) leaves the band the certified loop allows: |e| at 1.44 (x)"
+                       " and 1.32 (y) of it (|S| at 0.89 / 0.92); it passed while the predicted transient came from"
+                       " polynomials whose tail did not decay (|S| 57 000 um/s allowed after 0.1 s); the allowance"
+                       " carries the hold record's P rate (1.33 um/s), not the creep of a 179 um jump (not verified)",
+    "slow_heavy_5k": "observed |P| 25.17 (x) and 24.56 (y) um against 16.65 / 16.69 um estimated: the stage starts cycled"
+                     " over its +-200 V amplifier range, the model knows the +-142.9 V it was identified on, and the"
+                     " inverse starts 24 um off; the Lyapunov check rises on 24422 of 46481 (x) and 22945 of 48054 (y)"
+                     " judged samples, nearly all on the circle task",
+    "slow_light_50k": "error bound 93.8 (x) and 94.2 (y) um against the 2 um specification (1 % of travel): the hold"
+                      " record's disturbance and its rate are the 100 Hz, zeta 0.005 resonance ringing after the"
+                      " step (the observed |P| is 1.1-1.5 um); the Lyapunov check rises on 9663 / 9672 of 19198"
+                      " judged samples of the reaching run",
+    "small_noisy": "error bound 0.324 (x) and 0.258 (y) um against the 0.1 um specification (1 % of travel; measured"
+                   " 0.013 um): the residual's rate part alone is 0.21 um, the 20 nm noise's 5-sigma peak through"
+                   " ||T_n||_1 0.115 um; observed delta_eps 0.028 um on x against 0.0117 um (the identified coupling's"
+                   " error, which the estimate does not hold); the Lyapunov check of x judges nothing",
 }
 
 FILES = sorted(STAGES.glob("*.toml"))
