@@ -2,13 +2,15 @@
 
 Each ``tests/stages/*.toml`` (written by ``scripts/make_family.py``; the envelope is stated in
 README.md and docs/family.md) goes through :func:`piezodesign.study.family.run_stage`: the
-design must succeed, and on every task (as it fits the stage) SMC+RBF must stay within
+design must succeed, ``validate_study`` on the circle (certificate, Lyapunov check, scenarios) must
+hold, and on every task (as it fits the stage) SMC+RBF must stay within
 ``max(0.3 um, 0.1 % of travel)`` RMS with voltage steps of at most 0.1 V per period, and no
 designed controller (SMC+RBF, PD, PI) may diverge.  The runs are two periods of each task (the
 first not measured), to keep the test lean; ``scripts/family_table.py`` runs the paper's three.
 
 A stage that still misses a target is marked ``xfail(strict=True)`` with what was measured:
-the day it passes, the mark must go.
+the day it passes, the mark must go.  Each stage is designed and run once (the module's ``rows``
+cache): the targets and the validation are two tests on the same row.
 """
 
 from pathlib import Path
@@ -28,17 +30,50 @@ KNOWN_FAILURES = {
                       "(slew-limit margin) no longer diverges (1.05/0.89/1.05 um RMS), SMC+RBF and PI within target",
 }
 
+#: Stages whose validation fails today, honestly (the certificate cannot be given), with what was measured
+#: (``validate_study`` on the circle, as ``run_stage`` runs it; docs/family.md).
+VALIDATION_FAILURES = {
+    "p615_identified": "the reaching run (179 um from rest) leaves the band the certified loop allows: |e| at 1.44 (x)"
+                       " and 1.32 (y) of it (|S| at 0.89 / 0.92); it passed while the predicted transient came from"
+                       " polynomials whose tail did not decay (|S| 57 000 um/s allowed after 0.1 s); the allowance"
+                       " carries the hold record's P rate (1.33 um/s), not the creep of a 179 um jump (not verified)",
+    "slow_heavy_5k": "observed |P| 25.17 (x) and 24.56 (y) um against 16.65 / 16.69 um estimated: the stage starts cycled"
+                     " over its +-200 V amplifier range, the model knows the +-142.9 V it was identified on, and the"
+                     " inverse starts 24 um off; the Lyapunov check rises on 24422 of 46481 (x) and 22945 of 48054 (y)"
+                     " judged samples, nearly all on the circle task",
+    "slow_light_50k": "error bound 93.8 (x) and 94.2 (y) um against the 2 um specification (1 % of travel): the hold"
+                      " record's disturbance and its rate are the 100 Hz, zeta 0.005 resonance ringing after the"
+                      " step (the observed |P| is 1.1-1.5 um); the Lyapunov check rises on 9663 / 9672 of 19198"
+                      " judged samples of the reaching run",
+    "small_noisy": "error bound 0.324 (x) and 0.258 (y) um against the 0.1 um specification (1 % of travel; measured"
+                   " 0.013 um): the residual's rate part alone is 0.21 um, the 20 nm noise's 5-sigma peak through"
+                   " ||T_n||_1 0.115 um; observed delta_eps 0.028 um on x against 0.0117 um (the identified coupling's"
+                   " error, which the estimate does not hold); the Lyapunov check of x judges nothing",
+}
+
 FILES = sorted(STAGES.glob("*.toml"))
 
 
-def _params():
+def _params(known):
     out = []
     for p in FILES:
         marks = [pytest.mark.slow]
-        if p.stem in KNOWN_FAILURES:
-            marks.append(pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[p.stem]))
+        if p.stem in known:
+            marks.append(pytest.mark.xfail(strict=True, reason=known[p.stem]))
         out.append(pytest.param(p, id=p.stem, marks=marks))
     return out
+
+
+@pytest.fixture(scope="module")
+def rows():
+    """``run_stage`` once per stage file, shared by the targets' and the validation's tests."""
+    return {}
+
+
+def _row(rows, path):
+    if path not in rows:
+        rows[path] = run_stage(path, periods=2)
+    return rows[path]
 
 
 def test_family_spans_the_envelope():
@@ -62,9 +97,9 @@ def test_family_spans_the_envelope():
     assert {s.axes[0].hysteresis.kind for s in stages} == {"classical", "asymmetric"}
 
 
-@pytest.mark.parametrize("path", _params())
-def test_family_stage_meets_the_targets(path):
-    row = run_stage(path, periods=2)
+@pytest.mark.parametrize("path", _params(KNOWN_FAILURES))
+def test_family_stage_meets_the_targets(path, rows):
+    row = _row(rows, path)
     assert row.designed, row.design_error
     assert set(row.runs) == {(c, t) for c in FAMILY_CONTROLLERS for t in TASKS}
     for task, fit in row.tasks.items():     # every reference the stage runs is inside its reach
@@ -74,3 +109,12 @@ def test_family_stage_meets_the_targets(path):
                 assert reach[0] - 1e-9 <= run[0] and run[1] <= reach[1] + 1e-9, (task, n)
     failures = row.failures()
     assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("path", _params(VALIDATION_FAILURES))
+def test_family_stage_validates(path, rows):
+    """``validate_study`` on the circle holds: every condition, the certificate beside what the run observed,
+    the sampled loop's Lyapunov check (judged: "not judged" is not a pass) and the scenarios' band checks."""
+    row = _row(rows, path)
+    assert row.designed, row.design_error
+    assert row.validation_ok is True, "\n".join([f"validate: {row.validation_ok}"] + row.validation_failed)
