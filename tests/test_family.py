@@ -23,12 +23,7 @@ from piezodesign.study.experiments import TASKS
 STAGES = Path(__file__).parent / "stages"
 
 #: Stages that miss a family target today, with what was measured (scripts/family_table.py).
-KNOWN_FAILURES = {
-    "slow_light_50k": "validate_study stops on a RuntimeWarning (invalid value in multiply) in "
-                      "controllers/certificate.linear_transient for SMC+RBF's scenarios (the 100 Hz, zeta 0.008, "
-                      "3-sample loop's predicted transient overflows); run_stage itself meets every target: the PD "
-                      "(slew-limit margin) no longer diverges (1.05/0.89/1.05 um RMS), SMC+RBF and PI within target",
-}
+KNOWN_FAILURES = {}
 
 #: Stages whose validation fails today, honestly (the certificate cannot be given), with what was measured
 #: (``validate_study`` on the circle, as ``run_stage`` runs it; docs/family.md).
