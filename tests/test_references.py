@@ -318,6 +318,19 @@ def test_compiled_activations_match_subnetwork_and_the_formula(z, centres, width
     assert np.all(out[cut] == 0.0) and np.all(formula[cut] <= math.exp(-RBF_EXP_CUTOFF) * (1 + 1e-12))
 
 
+@given(z=st.lists(st.floats(-500.0, 500.0), min_size=1, max_size=20),
+       centres=st.lists(st.floats(-300.0, 300.0), min_size=1, max_size=40), width=st.floats(0.05, 200.0))
+def test_sparse_activations_are_the_compiled_steps(z, centres, width):
+    """The offline fit's sparse matrix: the compiled step's activations, row by row, cutoff included."""
+    centres = np.array(centres)
+    sparse_rows = SubNetwork(centres, width).sparse_activations(z).toarray()
+    assert sparse_rows.shape == (len(z), centres.size + 1)
+    for zi, row in zip(z, sparse_rows):
+        out = np.zeros(centres.size + 1)
+        rbf_activations(zi, centres, width, 0.0, 0.0, out)         # one exp each: the formula with the cutoff
+        np.testing.assert_allclose(row, out, rtol=1e-13, atol=0.0)
+
+
 def test_activations_at_hand_points():
     # centres 0 and 2, width 1, z = 1: exp(-1/2) each; z = 0: 1 and exp(-2)
     out = np.zeros(3)

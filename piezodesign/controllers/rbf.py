@@ -7,7 +7,8 @@ by the one input its term depends on (:data:`SUBNET_INPUTS`); the paper does not
 centres and widths, so :meth:`SubNetwork.covering` spreads them over the interval the
 input visits (see docs/method.md).  The compiled activations used by the controller are
 :func:`piezodesign.kernels.rbf.rbf_activations`; :meth:`SubNetwork.activations` is the
-same formula in numpy, for the offline fit.
+same formula in numpy, and :meth:`SubNetwork.sparse_activations` the same with the step's
+cutoff, as a sparse matrix, for the offline fit.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
-from piezodesign.kernels.rbf import rbf_outputs, uniform_spacing
+from piezodesign.kernels.rbf import RBF_EXP_CUTOFF, rbf_outputs, uniform_spacing
 
 __all__ = ["SubNetwork", "fit_offline", "weight_set_radius", "SUBNETS", "SUBNET_INPUTS"]
 
@@ -132,6 +133,43 @@ class SubNetwork:
                                np.exp(-0.5 * ((z[:, None] - self.centres[None, :]) / self.width) ** 2)],
                               axis=1)
 
+    def sparse_activations(self, z):
+        """Activation matrix at the inputs ``z``, bias first, with the step's cutoff, as a sparse matrix.
+
+        The Gaussians whose exponent is at or below ``-RBF_EXP_CUTOFF`` are 0, as in the
+        compiled step (:mod:`piezodesign.kernels.rbf`); the others are :meth:`activations`'.
+
+        Parameters
+        ----------
+        z : array_like, shape (N,)
+            Inputs, in the sub-network's unit.
+
+        Returns
+        -------
+        scipy.sparse.csr_matrix, shape (N, L + 1)
+        """
+        from scipy import sparse
+        z = np.atleast_1d(np.asarray(z, float))
+        c = np.asarray(self.centres, float)
+        order = np.argsort(c, kind="stable")
+        cs = c[order]
+        reach = self.width * np.sqrt(2.0 * RBF_EXP_CUTOFF)
+        lo = np.searchsorted(cs, z - reach, side="left")
+        hi = np.searchsorted(cs, z + reach, side="right")
+        k = int(max(np.max(hi - lo, initial=0), 0))
+        idx = lo[:, None] + np.arange(k)[None, :]
+        keep = idx < hi[:, None]
+        idx = np.minimum(idx, cs.size - 1)
+        a = -0.5 * ((z[:, None] - cs[idx]) / self.width) ** 2
+        keep &= a > -RBF_EXP_CUTOFF
+        rows = np.broadcast_to(np.arange(z.size)[:, None], idx.shape)[keep]
+        cols = order[idx[keep]] + 1
+        vals = np.exp(a[keep])
+        n = z.size
+        return sparse.csr_matrix((np.concatenate([np.ones(n), vals]),
+                                  (np.concatenate([np.arange(n), rows]), np.concatenate([np.zeros(n, int), cols]))),
+                                 shape=(n, c.size + 1))
+
     def output(self, z, weights, *, bias=True):
         """The sub-network's output ``W' sigma(z)`` at the inputs ``z``.
 
@@ -200,10 +238,13 @@ def fit_offline(nets, inputs, target, ridge=1e-9):
     residual : ndarray (N,)
         ``target - estimate``; its largest magnitude is the ``delta_eps`` of Eq. (18).
     """
-    Phi = np.concatenate([n.activations(z) for n, z in zip(nets, inputs)], axis=1)
+    from scipy import sparse
+    # the step's activations (cutoff included), sparse: each row has a few dozen Gaussians per
+    # sub-network, so the normal equations cost O(N x active^2), not O(N x (4 L)^2)
+    Phi = sparse.hstack([n.sparse_activations(z) for n, z in zip(nets, inputs)], format="csr")
     target = np.asarray(target, float)
     # ridge-regularised normal equations: the four biases are collinear
-    A = Phi.T @ Phi
+    A = (Phi.T @ Phi).toarray()
     A[np.diag_indices_from(A)] += ridge * max(np.trace(A) / A.shape[0], 1.0)
     w = np.linalg.solve(A, Phi.T @ target)
     residual = target - Phi @ w
