@@ -32,7 +32,8 @@ from piezodesign.stage.simulate import Reference, circle, multisine, simulate, s
 from piezodesign.controllers.resonance import coupling_filter, design_resonance_filter
 from piezodesign.controllers.robust import corner_axes
 from piezodesign.controllers.smc_design import OperatingSet, design_smc
-from piezodesign.controllers.stability import check_design, estimate_delta_eps, estimate_perturbation, identified_G
+from piezodesign.controllers.stability import (check_design, creep_decades, estimate_delta_eps, estimate_perturbation,
+                                               identified_G)
 from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
@@ -560,7 +561,7 @@ def _envelope(stage, models, w_rad_s):
 
 
 def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", resonance_filter="auto",
-                     refused=None):
+                     refused=None, rate_limit=None):
     """The PD and PI of one identified axis, for the spec's margins over its uncertainty set.
 
     PD: the largest ``kp`` (:func:`~piezodesign.controllers.tuning.best_pd`); PI: the
@@ -590,6 +591,9 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
     refused : dict, optional
         When given, a PD or PI the limits refuse is recorded there (:func:`design_study`) and
         returned as None, instead of raising.
+    rate_limit : (float, float), optional
+        The amplifier's ``(slew_V_per_s, half_range_V)``: the PD keeps its gain margin to the
+        slew limit's describing-function locus too (:func:`~piezodesign.controllers.tuning.best_pd`).
 
     Returns
     -------
@@ -611,12 +615,20 @@ def tune_comparators(w_rad_s, zeta, gain, dt_s, delay_samples, spec, axis="x", r
     pd = _refusable(refused, "PD", axis, lambda: best_pd(
         G, gain_margin_dB=spec.gain_margin_dB, phase_margin_deg=spec.phase_margin_deg,
         max_sensitivity=spec.max_sensitivity, dt_s=dt_s, delay_samples=delay_samples,
-        name=f"PD_{axis}", corners=corners))
+        name=f"PD_{axis}", corners=corners, rate_limit=rate_limit))
     pi = _refusable(refused, "PI", axis, lambda: tune_pi(
         G, gain_margin_dB=spec.gain_margin_dB, max_sensitivity=spec.max_sensitivity,
         phase_margin_min_deg=spec.phase_margin_deg, dt_s=dt_s, delay_samples=delay_samples,
         name=f"PI_{axis}", corners=corners, resonance_filter=resonance_filter))
     return pd, pi
+
+
+def _rate_limit(stage):
+    """The amplifier's ``(slew_V_per_s, half_range_V)``, or None without a finite slew limit."""
+    slew = getattr(stage, "slew_V_per_s", None)
+    if slew is None or not np.isfinite(slew):
+        return None
+    return float(slew), 0.5 * float(stage.v_max_V - stage.v_min_V)
 
 
 def _refusable(refused, label, axis, design):
@@ -729,7 +741,9 @@ def design_study(stage, spec=None, *, refused=None):
         fit = estimate_delta_eps(nets, identified_G(w, zeta, coupling))
         loop = _in_span(span, np.r_[np.linspace(0, 100, 500), np.linspace(100, 0, 500)])
         out_range = float(np.ptp(ident.model.evaluate(loop, state=ident.model.initial_state(0.0, "falling"))))
-        creep_um = hold.creep_per_decade * out_range
+        # the creep a step leaves, over the output range, for every decade of the longest task after the
+        # hold record's first judged sample (one decade left short_bipolar's y axis at 0.61 um of |P| against 0.41)
+        creep_um = hold.creep_per_decade * out_range * creep_decades(max(t.duration_s for t in TASKS.values()))
         P = estimate_perturbation(ident.holdout_max_pct, out_range, hold.perturbation_um, creep_um)
         corners = corner_axes(w, zeta, gain, stage.delay_samples, spec.uncertainty)
         filt, filt_measured = design_resonance_filter(
@@ -761,7 +775,7 @@ def design_study(stage, spec=None, *, refused=None):
             bound = check_design(d.gains, P, fit.delta_eps_um, visited, w_rad_s=w, zeta=zeta, dt_s=dt,
                                  delay_samples=stage.delay_samples, axis="xy"[i], gain=gain)
         pd, pi = tune_comparators(w, zeta, gain, dt, stage.delay_samples, spec, "xy"[i],
-                                  resonance_filter=filt, refused=refused)
+                                  resonance_filter=filt, refused=refused, rate_limit=_rate_limit(stage))
         axes.append(AxisDesign(ident, dyn, fits, coup, coup_rms, d, fit, bound, visited, pd, pi, coupling,
                                {"hold": hold, "kappa": model_error_rate(ident), "layer": layer}))
     # the coupling sub-networks read the other axis' measured position through the low-pass the
