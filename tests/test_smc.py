@@ -91,22 +91,13 @@ def runs(comparison):
     return out
 
 
-#: Paper tasks that miss the default stage's targets today, with what was measured (docs/method.md, 5).
-MISSES_THE_TARGET = {
-    "multisine": "0.115 um RMS (x) against 0.1: the loop is at its robust limit (K_I lambda 282 1/s) and the "
-                 "networks leave the hysteresis' direction-dependent error; a smaller bias share or leak "
-                 "reaches 0.1 um but takes the hysteresis-gain corners past 2x their nominal; one centre count "
-                 "for the four sub-networks does not (L 240 / 480 / 960: 0.103 / 0.108 / 0.140 um); a velocity "
-                 "sub-network 148 um/s wide with the others as designed gives 0.094 um at 1.84x, and needs a "
-                 "count per sub-network (docs/method.md, 5)",
-}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.xfail(strict=True, reason=MISSES_THE_TARGET[t]))
-                                  if t in MISSES_THE_TARGET else t for t in TASKS])
+@pytest.mark.parametrize("task", list(TASKS))
 def test_designed_smc_rbf_meets_the_targets(runs, task):
-    # issue 9's targets on the default stage: at most 0.1 um RMS on every paper task and 0.05 V per period
+    # issue 9's targets on the default stage: at most 0.1 um RMS on every paper task and 0.05 V per period.
+    # Measured with the designed counts 120 / 960 / 120 / 120 (the velocity sub-network 148 um/s wide):
+    # multisine 0.096 um (x), sine 0.036 um, circle 0.029 / 0.029 um; with one count of 120 for all four
+    # the multisine was 0.1165 um, with 240 0.103 um (docs/method.md, 5)
     _, m = runs["SMC+RBF", task]
     for axis, v in m.items():
         assert v["rms_um"] <= 0.1, f"{task} {axis}: RMS {v['rms_um']:.3f} um"
@@ -162,7 +153,8 @@ def test_weights_start_at_zero_and_adapt(study):
     W = r.signal("W_norm_x")            # logged after each period's update
     assert W[-1] > 1.0
     assert W[0] < 0.01 * W[-1]
-    assert np.all(c.weights(c.setup((40.0, 0.0))[1], 0) == 0)
+    w0 = c.weights(c.setup((40.0, 0.0))[1], 0)
+    assert [w.size for w in w0] == [n + 1 for n in g[0].n_centres] and all(np.all(w == 0) for w in w0)
 
 
 def test_the_coupling_network_reads_the_other_axis_through_a_low_pass(study):
@@ -260,11 +252,14 @@ def test_leakage_pulls_the_weights_toward_W_star_not_zero():
     # W - W* = (1 - dt K sigma_mod)^n (W0 - W*) for each Gaussian's weight; the biases do not leak
     from piezodesign.kernels.smc import smc_step
     st = p615_like()
-    g = SMCGains(300.0, 1e-4, 1.0, (0.01, 0.02, 0.03, 0.0), _nets(), gamma_bias=0.05, sigma_mod_per_s=2.0)
+    nets = (SubNetwork.covering(-50, 50, 30), SubNetwork.covering(-50, 50, 45),    # a count each
+            SubNetwork.covering(0, 110, 20), SubNetwork.covering(0, 200, 35))
+    g = SMCGains(300.0, 1e-4, 1.0, (0.01, 0.02, 0.03, 0.0), nets, gamma_bias=0.05, sigma_mod_per_s=2.0)
     L = g.n_centres
+    assert L == (30, 45, 20, 35)
     rng = np.random.default_rng(1)
-    w_star = rng.normal(0.0, 3.0, (2, 4, L + 1))
-    w0 = w_star + rng.normal(0.0, 1.0, (2, 4, L + 1))
+    w_star = [[rng.normal(0.0, 3.0, n + 1) for n in L] for _ in range(2)]
+    w0 = [[w + rng.normal(0.0, 1.0, w.size) for w in axis] for axis in w_star]
     c = SlidingModeController([a.hysteresis for a in st.axes], (g, g), st.control_period_s,
                               initial_weights=w0, reference_weights=w_star)
     p, s = c.setup((40.0, 40.0))
@@ -278,9 +273,9 @@ def test_leakage_pulls_the_weights_toward_W_star_not_zero():
         for k, sub in enumerate(("m", "c", "k", "co")):
             gam = g.gamma(sub)
             gam[0] = 0.0
-            expect = w_star[i, k] + (1.0 - c.dt_s * gam * g.sigma_mod_per_s) ** n * (w0[i, k] - w_star[i, k])
+            expect = w_star[i][k] + (1.0 - c.dt_s * gam * g.sigma_mod_per_s) ** n * (w0[i][k] - w_star[i][k])
             np.testing.assert_allclose(W[k], expect, rtol=1e-10, atol=1e-12)
-        assert log[10 + i] == pytest.approx(np.linalg.norm(W - w_star[i]), rel=1e-12)
+        assert log[10 + i] == pytest.approx(np.linalg.norm(np.concatenate(W) - np.concatenate(w_star[i])), rel=1e-12)
 
 
 def test_projection_keeps_the_weights_in_their_ball(study):
