@@ -11,6 +11,7 @@ from hypothesis import given, settings, strategies as st
 
 from piezodesign import runtime
 from piezodesign.controllers.guard import GuardConfig, GuardedController
+from piezodesign.controllers.spec import DesignSpec
 from piezodesign.errors import ArtefactError, ConfigError, DataError
 from piezodesign.io.artefacts import load_controller
 from piezodesign.stage.plant import p615_like
@@ -83,8 +84,8 @@ def test_save_state_warm_starts_and_faults_hold(design_artefacts, tmp_path):
     art = design_artefacts / "smc_rbf.json"
     rt = runtime.load(art)
     counts = rt.controller.gains[0].n_centres
-    # the designed default: a count per sub-network, the velocity one finer; the rows follow them
-    assert counts == (120, 960, 120, 120)
+    # the designed default counts (uneven counts: tests/test_smc_weight_law.py, the C included); the rows follow them
+    assert counts == DesignSpec().n_centres
     w0 = rt.weights()
     assert [[r.size for r in axis] for axis in w0] == [[n + 1 for n in counts]] * 2
     w0 = _flat(w0)
