@@ -117,7 +117,7 @@ def test_save_state_warm_starts_and_faults_hold(design_artefacts, tmp_path):
     short.pop("content_sha256")
     short["content_sha256"] = content_hash(short)
     (tmp_path / "short.json").write_text(json.dumps(short))
-    with pytest.raises(ArtefactError, match=r"weights\[x\]\[c\] must hold 961 weights"):
+    with pytest.raises(ArtefactError, match=rf"weights\[x\]\[c\] must hold {counts[1] + 1} weights"):
         rt.load_state(tmp_path / "short.json")
     # a state file of the format before the counts per sub-network is refused, naming the field
     old = dict(d, format="piezodesign.runtime-state/1")
