@@ -100,7 +100,8 @@ def test_plain_command_serves_the_measured_dbo_record(dbo_dir, capsys):
                              "holdout_rms_pct", "holdout_max_pct", "excluded", "dominant")})
     assert s["holdout_rms_pct"] <= 1.0 and s["holdout_max_pct"] <= 3.0
     # the lag is estimated, and not at the edge of the range searched
-    assert 1 <= s["lag_samples"] < s["lags_searched"][1]
+    assert s["lag_samples"] >= 1
+    assert s["lag_samples"] < s["lags_searched"][1]
     # the start-up transient (the README: the first ten rows) is excluded, and said so
     (ex,) = s["excluded"]
     assert ex["part"] == "train" and ex["start_row"] == 0 and 10 <= ex["stop_row"] <= 40

@@ -175,7 +175,10 @@ def test_resume_runs_only_the_remainder(nominal, cluster, dask_run, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_study(plan, ctx, out, scheduler=cluster, batch_size=4, progress=stop_after_first_batch)
     kept = read_rows(out / TABLE)
-    assert 1 <= len(kept) == seen[0] < len(plan.cases)     # the finished batch was kept, nothing else
+    # the finished batch was kept, nothing else
+    assert seen[0] >= 1
+    assert len(kept) == seen[0]
+    assert len(kept) < len(plan.cases)
     with pytest.raises(ConfigError, match="--resume"):
         run_study(plan, ctx, out, scheduler=cluster, progress=lambda rows: None)
     with pytest.raises(ConfigError, match="seed"):
