@@ -351,8 +351,8 @@ def smc_filter_blocks(L):
         Offsets of the filter coefficients (:data:`FILT_SIZE`, after the Lyapunov mass) and of
         its state (:data:`FILT_S_SIZE`, after the weights).
     """
-    n = _n_gaussians(L)
-    return SMC_CENTRES + n + n + 4 + 1, SMC_S_SCALED_WEIGHTS + n + 4
+    mass = smc_axis_blocks(L)[1]
+    return mass + 1, SMC_S_SCALED_WEIGHTS + _n_gaussians(L) + 4
 
 
 @njit(cache=True)
