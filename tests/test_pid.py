@@ -306,7 +306,7 @@ def test_the_pd_keeps_its_margin_to_the_slew_limit_on_a_lightly_damped_slow_stag
     P = tuning.loop_plant(G, dt_s=2e-5, delay_samples=3)
 
     def margin(g):
-        w = np.logspace(0, np.log10(np.pi / 2e-5), 20000)
+        w = np.minimum(np.logspace(0, np.log10(np.pi / 2e-5), 20000), np.pi / 2e-5)   # rounding: not above Nyquist
         Lw = control.frequency_response(tuning.pid_tf(g, 2e-5) * P, w).complex.ravel()
         return tuning.rate_limit_margin(Lw, w, *rl)
     assert margin(free.gains) < 1.0
