@@ -348,3 +348,125 @@ def test_hold_record_creep_is_a_fraction_of_the_step_from_rest():
     assert 0.012 < h.creep_per_decade < 0.02, h
     flat = hold_record_estimates(stage.without("creep"), 0, hold_V=50.0, seed=47)
     assert flat.creep_per_decade < 0.002, flat
+
+
+STAGES = Path(__file__).parent / "stages"
+
+
+def test_the_hold_record_judges_the_perturbation_after_the_ringing_and_still_sees_one():
+    """slow_light_50k (100 Hz, zeta 0.005, 50 kHz): judged from 0.05 s the hold record's residual is the
+    resonance ringing after the step (hundreds of um/s); judged from ``hold_settle_s`` of the resonance the
+    design identifies there (97.5 Hz, 0.0081) it is the perturbation's, and ten times the perturbation
+    still shows as several times the amplitude and the rate."""
+    from piezodesign.controllers.stability import CREEP_FROM_S
+    from piezodesign.io.config import load_config
+    from piezodesign.study.certify import HOLD_SETTLE_DECAYS, hold_record_estimates, hold_settle_s
+    stage, _ = load_config(STAGES / "slow_light_50k.toml")
+    w, zeta = 2 * np.pi * 97.53, 0.00806
+    settle = hold_settle_s(w, zeta)
+    assert settle == pytest.approx(HOLD_SETTLE_DECAYS / (zeta * w)) and settle > 2.0
+    assert hold_settle_s(2 * np.pi * 2000.0, 0.1) == CREEP_FROM_S          # a damped fast stage: as before
+    raw = hold_record_estimates(stage, 0, hold_V=50.0, seed=47)
+    judged = hold_record_estimates(stage, 0, hold_V=50.0, seed=47, settle_s=settle)
+    assert raw.perturbation_rate_um_per_s > 100 * judged.perturbation_rate_um_per_s, (raw, judged)
+    assert raw.perturbation_um > 10 * judged.perturbation_um
+    a = stage.perturbation_um[0]
+    true_rate = 2 * np.pi * stage.perturbation_freq_Hz[0] * a
+    assert judged.perturbation_rate_um_per_s > 0.5 * true_rate, (judged, true_rate)
+    loud = dataclasses.replace(stage, perturbation_um=(10 * a, 10 * a))
+    heard = hold_record_estimates(loud, 0, hold_V=50.0, seed=47, settle_s=settle)
+    assert heard.perturbation_um > 5 * judged.perturbation_um
+    assert heard.perturbation_rate_um_per_s > 5 * judged.perturbation_rate_um_per_s
+    assert heard.creep_per_decade == pytest.approx(judged.creep_per_decade, rel=0.05)   # the creep fit is kept
+
+
+def test_the_noise_part_is_a_gaussian_peak_through_the_l2_norm_and_is_exceeded_when_the_noise_is_underestimated(study):
+    """White Gaussian noise through the certified loop's T_n: its peak over a record of the circle's length stays
+    within k sigma ||T_n||_2 (k for a 1e-3 chance over the record), reaches more than half of it (the bound is
+    not vacuous), and is exceeded when the noise is three times the estimate."""
+    from scipy.signal import fftconvolve
+    from scipy.stats import norm
+    from piezodesign.controllers.certificate import (NOISE_EXCEEDANCE_PROBABILITY, _loop_pieces, _ss_impulse,
+                                                     loop_norms, noise_peak_sigmas)
+    a = study.axes[0]
+    dt = study.stage.control_period_s
+    loop = dict(w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz, zeta=a.dynamics.damping_ratio, dt_s=dt,
+                delay_samples=study.stage.delay_samples, gain=a.smc.gain)
+    norms = loop_norms(a.smc.gains, **loop)
+    h = _ss_impulse(_loop_pieces(a.smc.gains, loop["w_rad_s"], loop["zeta"], dt, loop["delay_samples"],
+                                 loop["gain"])["Tn"], 20000)
+    assert np.sqrt(np.sum(h * h)) == pytest.approx(norms.e_per_noise_l2, rel=1e-6)
+    assert norms.e_per_noise_l2 < norms.e_per_noise
+    n = int(round(TASKS["circle"].duration_s / dt))
+    k = noise_peak_sigmas(n)
+    assert k == pytest.approx(norm.isf(NOISE_EXCEEDANCE_PROBABILITY / (2 * n)))
+    sigma = 0.01
+    bound = k * sigma * norms.e_per_noise_l2
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        peak = float(np.max(np.abs(fftconvolve(rng.normal(0.0, sigma, n), h)[:n])))
+        assert 0.5 * bound < peak <= bound, (peak, bound)
+        assert 3 * peak > bound                            # three times the noise estimated: exceeded
+    # the certificate's noise part is that peak (no held sub-network on the default stage's x: slope 0)
+    ce = certify_axis_for(study, 0, noise_rms_um=sigma, record_samples=n)
+    assert ce.parts["error_noise_part_um"] == pytest.approx(bound, rel=1e-9)
+    assert ce.parts["error_noise_part_l1_um"] == pytest.approx(5 * sigma * norms.e_per_noise, rel=1e-9)
+
+
+def certify_axis_for(study, i, *, noise_rms_um, record_samples):
+    from piezodesign.controllers.certificate import certify_axis, loop_norms
+    a = study.axes[i]
+    loop = dict(w_rad_s=2 * np.pi * a.dynamics.natural_freq_Hz, zeta=a.dynamics.damping_ratio,
+                dt_s=study.stage.control_period_s, delay_samples=study.stage.delay_samples, gain=a.smc.gain)
+    return certify_axis(a.smc.gains, loop_norms(a.smc.gains, **loop), axis="x", task="t", dt_s=loop["dt_s"],
+                        reference_rate_um_per_s=0.0, p_rate_um_per_s=0.0, noise_rms_um=noise_rms_um, p_um=1.0,
+                        delta_eps_um=0.1, required_input_max_um=1.0, error_spec_um=1.0, gm_min_dB=6.0,
+                        pm_min_deg=30.0, record_samples=record_samples)
+
+
+def test_the_creep_after_a_motion_scales_with_the_motion():
+    """The reaching allowance's creep: a jump J at t = 0 creeps at c J / (ln 10 t) (taken at CREEP_FROM_S
+    before it), twice the jump twice the rate, none without creep."""
+    from piezodesign.controllers.stability import CREEP_FROM_S
+    from piezodesign.study.scenarios import creep_rate_after_motion
+    dt, n, c = 1e-4, 4000, 0.016
+    t = np.arange(n) * dt
+    y_rate = np.zeros(n)
+    y_rate[0] = 179.0 / dt
+    r = creep_rate_after_motion(y_rate, dt, c)
+    late = t >= CREEP_FROM_S
+    np.testing.assert_allclose(r[late], c * 179.0 / (np.log(10.0) * t[late]), rtol=1e-6)
+    np.testing.assert_allclose(r[~late], c * 179.0 / (np.log(10.0) * CREEP_FROM_S), rtol=1e-6)
+    np.testing.assert_allclose(creep_rate_after_motion(2 * y_rate, dt, c), 2 * r, rtol=1e-9)
+    assert not np.any(creep_rate_after_motion(y_rate, dt, 0.0))
+
+
+def test_validation_starts_the_stage_and_the_inverse_where_the_identification_record_starts():
+    """On a span below 0 V (slow_heavy_5k: -142.9..142.9 V of +-200 V) validation starts both at the span's low
+    end: a fall from the stage's rest there leaves every operator in its falling state, the state the record
+    starts from and the model's; on a span from 0 V (the default stage) it starts as every run does."""
+    import types
+    from piezodesign.errors import ConfigError
+    from piezodesign.kernels.hysteresis import hyst_evaluate
+    from piezodesign.io.config import load_config
+    from piezodesign.stage.simulate import Reference, simulate
+    from piezodesign.study.certify import validation_approach_V
+    from piezodesign.study.experiments import identification_span_V
+    stage, _ = load_config(STAGES / "slow_heavy_5k.toml")
+    lo, hi = identification_span_V(stage)
+    assert validation_approach_V(types.SimpleNamespace(stage=stage)) == (lo, lo) and lo < 0
+    assert validation_approach_V(types.SimpleNamespace(stage=p615_like())) is None
+    h = stage.axes[0].hysteresis
+    fell = h.initial_state(0.0, "falling")
+    hyst_evaluate(h.pack(), fell, np.linspace(0.0, lo, 2000), 1e-3)
+    path = np.r_[np.linspace(lo, hi, 3000), np.linspace(hi, 0.0, 2000)]
+    y_fell = hyst_evaluate(h.pack(), fell, path, 1e-3)
+    y_there = hyst_evaluate(h.pack(), h.initial_state(lo, "falling"), path, 1e-3)
+    np.testing.assert_allclose(y_fell, y_there, atol=1e-9)
+    # at 0 V, from the rest as every run starts, and back up from the span's low end: another history
+    y_rest = hyst_evaluate(h.pack(), h.initial_state(0.0, "falling"), np.zeros(10), 1e-3)[-1]
+    y_back = hyst_evaluate(h.pack(), h.initial_state(lo, "falling"), np.linspace(lo, 0.0, 2000), 1e-3)[-1]
+    assert abs(y_rest - y_back) > 10.0, (y_rest, y_back)
+    zero = lambda t: np.zeros((np.asarray(t).size, 2))  # noqa: E731
+    with pytest.raises(ConfigError, match="approach_V"):
+        simulate(stage, None, Reference("v", zero, zero, zero, zero), 0.01, approach_V=(1.0, 0.0))

@@ -31,7 +31,7 @@ from piezodesign.kernels.layout import controller_layouts
 __all__ = ["Controller", "OpenLoop", "InverseFeedforward", "pack_controller"]
 
 
-def pack_controller(models, dt_s, own_params, own_state, y0_um):
+def pack_controller(models, dt_s, own_params, own_state, y0_um, approach_V=None):
     """Parameter and state arrays: two packed inverse models, the control period, then the controller's own part.
 
     The hysteresis states start as the stage does in :func:`piezodesign.stage.simulate.simulate`
@@ -48,6 +48,9 @@ def pack_controller(models, dt_s, own_params, own_state, y0_um):
         The controller's own parameters and state.
     y0_um : (float, float)
         Initial positions the inverse models settle at.
+    approach_V : (float, float), optional
+        The voltages the models fall to before they approach ``y0_um``, as the stage does
+        (``simulate(approach_V=...)``); default 0 V.
 
     Returns
     -------
@@ -55,7 +58,8 @@ def pack_controller(models, dt_s, own_params, own_state, y0_um):
         Laid out as :func:`~piezodesign.kernels.layout.controller_layouts` says.
     """
     hp = [m.pack() for m in models]
-    states = [m.settled_state(y)[0] for m, y in zip(models, y0_um)]
+    v_rest = (0.0, 0.0) if approach_V is None else tuple(float(v) for v in approach_V)
+    states = [m.settled_state(y, v_rest=v)[0] for m, y, v in zip(models, y0_um, v_rest)]
     own_params = np.asarray(own_params, float)
     own_state = np.asarray(own_state, float)
     layout = controller_layouts([h.size for h in hp], [x.size for x in states], (own_params.size, own_state.size))
@@ -100,13 +104,15 @@ class Controller:
         """The controller's own ``(params, state)`` arrays (none here)."""
         return np.zeros(0), np.zeros(0)
 
-    def setup(self, y0_um=(0.0, 0.0)):
+    def setup(self, y0_um=(0.0, 0.0), approach_V=None):
         """Parameter and initial state arrays for the kernel.
 
         Parameters
         ----------
         y0_um : (float, float)
             Initial positions the inverse models settle at (um).
+        approach_V : (float, float), optional
+            Where the models fall to before they approach ``y0_um`` (:func:`pack_controller`).
 
         Returns
         -------
@@ -114,7 +120,7 @@ class Controller:
             See :func:`pack_controller`.
         """
         own_p, own_s = self._own()
-        return pack_controller(self.models, self.dt_s, own_p, own_s, y0_um)
+        return pack_controller(self.models, self.dt_s, own_p, own_s, y0_um, approach_V)
 
 
 class InverseFeedforward(Controller):

@@ -69,13 +69,39 @@ from piezodesign.checks import number
 from piezodesign.controllers.stability import Check, combine_ok
 from piezodesign.stage.plant import zoh_second_order
 
-__all__ = ["NOISE_PEAK_SIGMAS", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
+__all__ = ["NOISE_PEAK_SIGMAS", "NOISE_EXCEEDANCE_PROBABILITY", "noise_peak_sigmas", "LoopNorms", "loop_norms", "required_input_rate", "AxisCertificate",
            "certify_axis", "layer_from_error_spec", "finite_or_none", "json_parts", "json_check",
            "linear_transient", "residual_impulses", "LoopLyapunov",
            "loop_lyapunov", "loop_state_names"]
 
-#: The sensor noise's peak, in RMS: 5 sigma (exceeded on a Gaussian sample with probability 6e-7).
+#: The sensor noise's peak, in RMS: 5 sigma (exceeded on a Gaussian sample with probability 6e-7).  The
+#: worst-case (l1) parts read it: the Lyapunov level, the scenarios' band check.
 NOISE_PEAK_SIGMAS = 5.0
+#: The probability the certificate's noise part may be exceeded on some sample of the whole record
+#: (:func:`noise_peak_sigmas`).
+NOISE_EXCEEDANCE_PROBABILITY = 1e-3
+
+
+def noise_peak_sigmas(n_samples, probability=NOISE_EXCEEDANCE_PROBABILITY):
+    """The k of a Gaussian's k-sigma peak that no sample of a record exceeds but with ``probability``.
+
+    Union bound over the samples: ``P(max_k |X_k| > k sigma) <= 2 n Q(k)``, so ``k = Q^-1(p / 2n)``
+    (6.0 for the circle's 377 000 samples at 20 kHz with ``p = 1e-3``), whatever their correlation.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples of the record.
+    probability : float, optional
+
+    Returns
+    -------
+    float
+    """
+    from scipy.stats import norm
+    n = max(int(n_samples), 1)
+    probability = number("probability", probability, positive=True)
+    return float(norm.isf(probability / (2.0 * n)))
 
 
 @dataclass(frozen=True)
@@ -105,6 +131,14 @@ class LoopNorms:
         (the adapted sub-networks only: a held sub-network has ``K = 0``).
     bounded : bool
         False when the loop is unstable: the norms are then infinite, and no bound exists.
+    e_per_w, s_per_w, sf_per_w : float
+        ``||plant S_n||_1`` and the same through ``V + lambda`` (and ``F``): a bounded residual
+        input ``w`` itself (not its change), the sensor noise through a held network.
+    e_per_noise_l2, s_per_noise_l2, sf_per_noise_l2 : float
+        The l2 norms of the noise's maps (``||T_n||_2``, ...): white noise of RMS ``sigma`` gives
+        an output of RMS ``sigma ||.||_2``.
+    e_per_w_l2, s_per_w_l2, sf_per_w_l2 : float
+        The l2 norms of the ``w`` maps.
     """
 
     e_per_dw: float
@@ -119,6 +153,15 @@ class LoopNorms:
     eta_s: float
     K_I_per_s: float
     bounded: bool = True
+    e_per_w: float = float("inf")
+    s_per_w: float = float("inf")
+    sf_per_w: float = float("inf")
+    e_per_noise_l2: float = float("inf")
+    s_per_noise_l2: float = float("inf")
+    sf_per_noise_l2: float = float("inf")
+    e_per_w_l2: float = float("inf")
+    s_per_w_l2: float = float("inf")
+    sf_per_w_l2: float = float("inf")
 
 
 def _filter(sys, u):
@@ -274,8 +317,14 @@ def loop_norms(gains, *, w_rad_s, zeta, dt_s, delay_samples, gain=1.0):
         """``||front R||_1``, ``R = plant Sn / (1 - z^-1)``: the running sum of ``front plant Sn``'s
         impulse response (``plant Sn`` has a zero at ``z = 1``: the sum decays)."""
         return float(np.sum(np.abs(np.cumsum(_ss_impulse(front * plant * Sn, n)))))
-    return LoopNorms(l1_R(1), l1_R(sv), _l1(pieces["Tn"], dt_s, n), _l1(sv * Sn, dt_s, n),
-                     l1_R(F * sv), _l1(F * sv * Sn, dt_s, n), rho, gm_dB, float(pm), float(eta), float(K_I))
+    h = {"e_n": _ss_impulse(pieces["Tn"], n), "s_n": _ss_impulse(sv * Sn, n), "sf_n": _ss_impulse(F * sv * Sn, n),
+         "e_w": _ss_impulse(plant * Sn, n), "s_w": _ss_impulse(sv * plant * Sn, n),
+         "sf_w": _ss_impulse(F * sv * plant * Sn, n)}
+    l1 = {k: float(np.sum(np.abs(v))) for k, v in h.items()}
+    l2 = {k: float(np.sqrt(np.sum(v * v))) for k, v in h.items()}
+    return LoopNorms(l1_R(1), l1_R(sv), l1["e_n"], l1["s_n"], l1_R(F * sv), l1["sf_n"], rho, gm_dB, float(pm),
+                     float(eta), float(K_I), True, l1["e_w"], l1["s_w"], l1["sf_w"], l2["e_n"], l2["s_n"], l2["sf_n"],
+                     l2["e_w"], l2["s_w"], l2["sf_w"])
 
 
 def required_input_rate(x_d, xd_dot, xd_ddot, x_other, dt_s, *, w_rad_s, zeta, coupling_um, gain=1.0,
@@ -434,7 +483,7 @@ def json_check(check):
 
 def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_rate_um_per_s, noise_rms_um,
                  p_um, delta_eps_um, required_input_max_um, error_spec_um, gm_min_dB, pm_min_deg,
-                 held_noise_slope=0.0):
+                 held_noise_slope=0.0, record_samples=1_000_000):
     """State the conditions and the guaranteed ultimate bounds of one axis on one task.
 
     Parameters
@@ -462,12 +511,25 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
     gm_min_dB, pm_min_deg : float
         The design's margin specification.
     held_noise_slope : float, optional
-        Largest slope (um per um) of a held sub-network fed by a measurement: the noise
-        moves its output by up to ``2 slope n_max`` in one period.
+        Largest slope (um per um) of a held sub-network fed by a measurement: the other axis'
+        sensor noise reaches the residual input through it, as ``slope n``.
+    record_samples : int, optional
+        Samples of the run the bounds are stated for (the noise part's peak, :func:`noise_peak_sigmas`).
 
     Returns
     -------
     AxisCertificate
+
+    Notes
+    -----
+    The bounds are the worst case of the residual's rate (``||R||_1`` times its largest change per
+    period) plus the sensor noise's part, stated for white Gaussian noise of the estimated RMS on
+    each axis, independent between the axes: the noise of this axis through ``T_n`` and of the
+    other through a held network's slope and ``plant S_n`` give a Gaussian output of RMS
+    ``sigma sqrt(||T_n||_2^2 + slope^2 ||plant S_n||_2^2)``, whose peak over the record stays within
+    ``k`` of it but with probability :data:`NOISE_EXCEEDANCE_PROBABILITY` (``k`` from
+    ``record_samples``).  The worst-case noise part (``||T_n||_1 n_max + ||plant S_n||_1 slope n_max``,
+    ``n_max`` = :data:`NOISE_PEAK_SIGMAS` RMS on every sample) is in ``parts`` beside it.
     """
     for name, x in (("reference_rate_um_per_s", reference_rate_um_per_s), ("p_rate_um_per_s", p_rate_um_per_s),
                     ("noise_rms_um", noise_rms_um), ("error_spec_um", error_spec_um),
@@ -485,13 +547,30 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
     lam = gains.lambda_per_s
     phi = gains.boundary_layer_um_per_s
     # the residual input's largest change in one period (um): its rate, and the noise through held networks
+    # (the Lyapunov level and the scenarios' band check read this worst case)
     dw = dt_rate * dt_s + 2.0 * held_noise_slope * n_max
     parts.update({"held_noise_slope": held_noise_slope, "dw_per_period_um": dw})
-    s_bound = norms.s_per_dw * dw + norms.s_per_noise * n_max
-    sf_bound = norms.sf_per_dw * dw + norms.sf_per_noise * n_max     # the filtered S the layer acts on
-    e_direct = norms.e_per_dw * dw + norms.e_per_noise * n_max
+    # the bounds: the rate's worst case through R, and the noise as a Gaussian through the l2 norms.  The
+    # noise through a held network is a bounded input (slope n), not a change per period: summed through
+    # ||R||_1 as 2 slope n_max per period it was 0.19 of small_noisy's 0.32 um
+    dw_rate = dt_rate * dt_s
+    sigma = noise_rms_um
+    k_sig = noise_peak_sigmas(record_samples)
+
+    def noise_part(l2_n, l2_w):
+        return k_sig * sigma * float(np.hypot(l2_n, held_noise_slope * l2_w if held_noise_slope else 0.0))
+    s_bound = norms.s_per_dw * dw_rate + noise_part(norms.s_per_noise_l2, norms.s_per_w_l2)
+    sf_bound = norms.sf_per_dw * dw_rate + noise_part(norms.sf_per_noise_l2, norms.sf_per_w_l2)   # the filtered S
+    e_direct = norms.e_per_dw * dw_rate + noise_part(norms.e_per_noise_l2, norms.e_per_w_l2)
     e_surface = s_bound / lam if lam > 0 else float("inf")
-    parts.update({"error_bound_direct_um": e_direct, "error_bound_surface_um": e_surface,
+    parts.update({"dw_rate_per_period_um": dw_rate, "noise_peak_sigmas": k_sig,
+                  "record_samples": int(record_samples), "noise_exceedance_probability": NOISE_EXCEEDANCE_PROBABILITY,
+                  "e_per_noise_l2": norms.e_per_noise_l2, "e_per_w": norms.e_per_w, "e_per_w_l2": norms.e_per_w_l2,
+                  "error_rate_part_um": norms.e_per_dw * dw_rate,
+                  "error_noise_part_um": noise_part(norms.e_per_noise_l2, norms.e_per_w_l2),
+                  "error_noise_part_l1_um": norms.e_per_noise * n_max + (norms.e_per_w * held_noise_slope * n_max
+                                                                         if held_noise_slope else 0.0),
+                  "error_bound_direct_um": e_direct, "error_bound_surface_um": e_surface,
                   "sf_bound_um_per_s": sf_bound})
     e_bound = min(e_direct, e_surface)
     if not norms.bounded:

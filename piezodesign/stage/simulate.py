@@ -394,7 +394,7 @@ def _per_period(name, a, n):
 
 
 def simulate(stage, controller, reference, duration_s, *, seed=0, start="reference",
-             sensor_faults=None, disturbance_um=None, sensor_bias_um=(0.0, 0.0)):
+             sensor_faults=None, disturbance_um=None, sensor_bias_um=(0.0, 0.0), approach_V=None):
     """Run ``controller`` on ``stage`` following ``reference`` for ``duration_s``.
 
     Parameters
@@ -420,6 +420,12 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
         A disturbance added to the stage's input (displacement-equivalent um), e.g. a step.
     sensor_bias_um : (float, float)
         A constant offset of the measurement (um).
+    approach_V : (float, float), optional
+        Voltages at or below 0 V: after its cycle, back at 0 V, each controlled axis falls to this
+        voltage before it approaches its start (or, with ``"rest"``, returns to 0 V), and the
+        controller's inverse models start there too (``controller.setup(approach_V=...)``).  Below
+        0 V a fall leaves every operator of the stage and of a model in its falling state there, the
+        state an identification record starting there assumes.  Default: from 0 V.
 
     Returns
     -------
@@ -458,18 +464,25 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
         pert = pert + _per_period("disturbance_um", disturbance_um, n)
     if start not in ("reference", "rest"):
         raise ConfigError(f"start must be 'reference' or 'rest', got {start!r}")
+    if approach_V is not None:
+        approach_V = np.asarray(approach_V, float).reshape(2)
+        if not (np.all(np.isfinite(approach_V)) and np.all(approach_V <= 0.0)):
+            raise ConfigError(f"approach_V must be two finite voltages at or below 0 V, got {approach_V.tolist()}")
     hp = [ax.hysteresis.pack() for ax in stage.axes]
     hs, u0, y0 = [], np.zeros(2), np.zeros(2)
     for i, ax in enumerate(stage.axes):
         h = ax.hysteresis
+        va = 0.0 if approach_V is None or not np.isnan(v_override[0, i]) else float(approach_V[i])
         if start == "rest" or not np.isnan(v_override[0, i]):
             # cycled over its range and back at 0 V, then (voltage-driven) ramped to its first voltage
             v0 = 0.0 if start == "rest" else v_override[0, i]
-            state, u0[i] = _advanced(h, np.linspace(0.0, v0, 2000), v0)
+            path = np.linspace(0.0, v0, 2000) if va == 0.0 else np.r_[np.linspace(0.0, va, 2000),
+                                                                        np.linspace(va, v0, 2000)]
+            state, u0[i] = _advanced(h, path, v0)
             y0[i] = u0[i]
         else:
             y0[i] = ref[0, i, 0]
-            state, u0[i] = h.settled_state(y0[i])
+            state, u0[i] = h.settled_state(y0[i], v_rest=va)   # a fall from 0 V to va: falling there
         hs.append(state)
     X0 = np.zeros(4)
     X0[0], X0[2] = stage.rest_positions(u0)
@@ -481,7 +494,9 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     taus = np.asarray(stage.creep_time_constants_s, float)
     creep_w = stage.creep_weights() if stage.creep_pct_per_decade > 0 else np.zeros(0)
     creep_a = 1.0 - np.exp(-dt / taus) if creep_w.size else np.zeros(0)
-    cp, cs = controller.setup(y0_um=tuple(y0))  # its inverse starts as the stage did
+    # its inverse starts as the stage did
+    cp, cs = (controller.setup(y0_um=tuple(y0)) if approach_V is None else
+              controller.setup(y0_um=tuple(y0), approach_V=tuple(approach_V)))
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
     done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, y_override, y_mask, pert,

@@ -24,13 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezodesign.checks import number
 from piezodesign.controllers.stability import CREEP_FROM_S
 from piezodesign.controllers.certificate import (certify_axis, finite_or_none, json_check, json_parts, loop_norms,
                                                  required_input_rate)
 from piezodesign.stage.simulate import Reference, simulate
 
-__all__ = ["HoldEstimates", "hold_record_estimates", "model_error_rate", "held_networks", "certify_study", "observe",
-           "AxisObservation", "judge_entry", "diverged_entry", "with_gains"]
+__all__ = ["HoldEstimates", "hold_record_estimates", "hold_settle_s", "HOLD_SETTLE_DECAYS", "HOLD_JUDGED_S", "model_error_rate", "held_networks", "certify_study", "observe",
+           "AxisObservation", "judge_entry", "diverged_entry", "with_gains", "validation_approach_V"]
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,46 @@ def _smooth(y, n):
     return np.convolve(y, k, mode="valid")
 
 
-def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7):
+#: The hold record's residual is judged from this many decay times ``1 / (zeta w)`` of the identified
+#: resonance after the step (:func:`hold_settle_s`): before, it holds the resonance's ringing.
+HOLD_SETTLE_DECAYS = 15.0
+#: The hold record runs at least this long after its settle time (s).
+HOLD_JUDGED_S = 2.0
+
+
+def hold_settle_s(w_rad_s, zeta):
+    """When the hold record's residual starts to be judged: the step's ringing decayed.
+
+    ``max(CREEP_FROM_S, HOLD_SETTLE_DECAYS / (zeta w))`` with the identified resonance: the
+    linear response to the step is the plant's, not a perturbation.  On ``slow_light_50k`` (100 Hz,
+    zeta 0.005; identified 97.5 Hz, 0.0081) the ringing's decay time is 0.32 s and, judged from
+    0.05 s, the residual's rate was 702 um/s (the error bound 94 um against a 2 um specification);
+    from this settle time (3.0 s) it is 0.79 um/s.
+
+    Parameters
+    ----------
+    w_rad_s : float
+        Identified natural frequency (rad/s).
+    zeta : float
+        Identified damping ratio.
+
+    Returns
+    -------
+    float
+        Seconds after the step's start.
+    """
+    w_rad_s = number("w_rad_s", w_rad_s, positive=True)
+    zeta = number("zeta", zeta, positive=True)
+    return max(CREEP_FROM_S, HOLD_SETTLE_DECAYS / (zeta * w_rad_s))
+
+
+def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7, settle_s=None):
     """Step one axis to ``hold_V`` (in 10 ms) and hold it; estimate noise, creep and perturbation.
+
+    The noise (sample differences) and the creep's ``log t`` trend are taken from
+    :data:`~piezodesign.controllers.stability.CREEP_FROM_S` on; the perturbation and its rate
+    from the residual after ``settle_s`` (:func:`hold_settle_s`, once the resonance is
+    identified): what comes before is the plant's ringing after the step, and is discarded.
 
     Parameters
     ----------
@@ -75,9 +114,12 @@ def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7)
     hold_V : float, optional
         The held voltage (V).
     duration_s : float, optional
-        Length of the record (s).
+        Length of the record (s), at least ``settle_s`` plus :data:`HOLD_JUDGED_S`.
     seed : int, optional
         Noise seed of the run.
+    settle_s : float, optional
+        When the residual starts to be judged (s); default ``CREEP_FROM_S`` (the resonance not
+        yet known: the chirps' plausibility check reads that record).
 
     Returns
     -------
@@ -85,6 +127,9 @@ def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7)
     """
     dt = stage.control_period_s
     ramp_s = 0.01
+    settle_s = CREEP_FROM_S if settle_s is None else max(float(number("settle_s", settle_s, nonneg=True)),
+                                                         CREEP_FROM_S)
+    duration_s = max(float(duration_s), settle_s + HOLD_JUDGED_S)
 
     def volt(t):
         v = np.minimum(np.asarray(t) / ramp_s, 1.0) * hold_V
@@ -105,8 +150,9 @@ def hold_record_estimates(stage, axis=0, *, hold_V=50.0, duration_s=3.0, seed=7)
     # as the held position it put small_noisy's creep at 39 % per decade (1.5 % on the stage; its hold sits
     # at 0.1 um, 3 um above its rest)
     step = float(abs(coef[0] - y[0]))
-    pert = float(max(np.max(np.abs(resid)) - noise / np.sqrt(n_s), 0.0))
-    rate = float(np.max(np.abs(np.diff(_smooth(resid, n_s)))) / dt) if resid.size > n_s + 1 else 0.0
+    judged = resid[ts >= settle_s]
+    pert = float(max(np.max(np.abs(judged)) - noise / np.sqrt(n_s), 0.0))
+    rate = float(np.max(np.abs(np.diff(_smooth(judged, n_s)))) / dt) if judged.size > n_s + 1 else 0.0
     return HoldEstimates(noise, float(abs(coef[1]) / max(step, 1e-12)), pert, rate, step)
 
 
@@ -139,6 +185,34 @@ def model_error_rate(identification, smooth_s=0.01):
     dr = np.abs(np.diff(_smooth(r, n))) / dt
     dy = np.abs(np.diff(_smooth(np.asarray(hold.output, float), n))) / dt
     return float(dr.max() / max(dy.max(), 1e-12))
+
+
+def validation_approach_V(study):
+    """Where validation starts the stage and the inverse from: the identification span's low end, below 0 V.
+
+    The simulator starts a stage cycled over its whole amplifier range and back at 0 V, and the
+    inverse at its model's falling state at 0 V.  The identification record starts at the span's
+    low end (:func:`~piezodesign.study.experiments.identification_span_V`), reached from there; a
+    model has no operator beyond the span, so where the span reaches below 0 V its falling state at
+    0 V is a history it was never identified on (on ``slow_heavy_5k``, +-142.9 V of a +-200 V
+    amplifier, the model's output there is 44.7 um against the stage's 17.8 um, and the inverse
+    started 24 um off).  A fall from 0 V to the span's low end leaves every operator of the stage and
+    of the model in its falling state there: the state the identification record starts from.  The
+    validation's runs start from it (``simulate(approach_V=...)``); where the span starts at or above
+    0 V the record starts on a rise from the rest, and the runs start at 0 V as before.
+
+    Parameters
+    ----------
+    study : StudyDesign
+
+    Returns
+    -------
+    (float, float) or None
+        The voltages (V) of both axes, or None where the span does not reach below 0 V.
+    """
+    from piezodesign.study.experiments import identification_span_V
+    lo = identification_span_V(study.stage)[0]
+    return (lo, lo) if lo < 0.0 else None
 
 
 def _task_signals(study, task, dt_s):
@@ -245,7 +319,8 @@ def certify_study(study, tasks=None):
                 p_rate_um_per_s=p_rate, noise_rms_um=m["hold"].noise_rms_um, held_noise_slope=slope,
                 p_um=a.bound.perturbation.total_um, delta_eps_um=a.bound.delta_eps_um,
                 required_input_max_um=float(np.max(np.abs(G_d)) / a.smc.gain + a.bound.perturbation.total_um),
-                error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg)
+                error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg,
+                record_samples=t.size)
     return out
 
 

@@ -715,7 +715,7 @@ def design_study(stage, spec=None, *, refused=None):
     spec = DesignSpec() if spec is None else spec
     axes = []
     dt = stage.control_period_s
-    from piezodesign.study.certify import hold_record_estimates, model_error_rate
+    from piezodesign.study.certify import hold_record_estimates, hold_settle_s, model_error_rate
     idents = [identify_hysteresis_on_stage(stage, i, n_operators=spec.n_operators, seed=spec.seed + 1 + i)
               for i in range(2)]
     tasks = fit_study_tasks(stage, tuple(d.model for d in idents))
@@ -732,6 +732,10 @@ def design_study(stage, spec=None, *, refused=None):
         coup, coup_rms = identify_coupling_on_stage(stage, i, seed=spec.seed + 30 + i)
         w = 2 * np.pi * dyn.natural_freq_Hz
         zeta = dyn.damping_ratio
+        # the perturbation and its rate judged once the step's ringing has decayed (the first record, read
+        # before the resonance is known, kept the ringing: 702 um/s of P rate on slow_light_50k)
+        hold = hold_record_estimates(stage, i, hold_V=float(_in_span(span, 50.0)) if span[0] >= 0 else 0.5 * span[1],
+                                     seed=spec.seed + 40 + i, settle_s=hold_settle_s(w, zeta))
         sigma_v = hold.noise_rms_um * np.sqrt(2.0) / dt * np.sqrt(0.5)
         op = OperatingSet.from_references(vis_all[i] + [_envelope(stage, [d.model for d in idents], w)],
                                           lam=0.1 * w, velocity_noise_um_per_s=sigma_v)
@@ -796,7 +800,7 @@ def design_study(stage, spec=None, *, refused=None):
 controllers_of = registry.build
 
 
-def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None, reference=None):
+def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None, reference=None, approach_V=None):
     """Run one task on ``stage``.
 
     Parameters
@@ -810,6 +814,8 @@ def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None,
         Run length and unmeasured start (default the task's own).
     reference : Reference, optional
         The reference to run (a study's :meth:`StudyDesign.reference`); default the paper's.
+    approach_V : (float, float), optional
+        Where the stage and the inverse start from (:func:`~piezodesign.stage.simulate.simulate`).
 
     Returns
     -------
@@ -826,7 +832,8 @@ def run_task(stage, controller, task, seed=0, *, duration_s=None, settle_s=None,
         raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
     t = TASKS[task]
     ref = paper_reference(task) if reference is None else reference
-    res = simulate(stage, controller, ref, t.duration_s if duration_s is None else duration_s, seed=seed)
+    res = simulate(stage, controller, ref, t.duration_s if duration_s is None else duration_s, seed=seed,
+                   approach_V=approach_V)
     return res, res.metrics(t.settle_s if settle_s is None else settle_s)
 
 
@@ -1029,22 +1036,27 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True, run
         offset, a disturbance step): the Lyapunov and band checks judge samples there.
     runs : dict, optional
         ``task -> (SimulationResult, metrics)`` of SMC+RBF already run on the study's reference
-        with the study's seed (:func:`run_task`, as :func:`compare` runs it): reused, not run again.
+        with the study's seed (:func:`run_task`, as :func:`compare` runs it): reused, not run again,
+        where the validation starts the stage as they did (on a span reaching below 0 V it starts
+        the stage and the inverse at the span's low end,
+        :func:`~piezodesign.study.certify.validation_approach_V`, and runs its own).
 
     Returns
     -------
     Validation
     """
-    from piezodesign.study.certify import certify_study, diverged_entry, judge_entry, observe
+    from piezodesign.study.certify import certify_study, diverged_entry, judge_entry, observe, validation_approach_V
     from piezodesign.study.scenarios import SCENARIOS, axis_lyapunov_check, run_scenario
     c = controllers_of(study, ["SMC+RBF"])["SMC+RBF"]
     certify_tasks = [task] if certify_tasks is None else list(certify_tasks)
     certs = certify_study(study, certify_tasks)
-    certificate, given, runs = {}, dict(runs or {}), {}
+    approach = validation_approach_V(study)
+    # runs made from another start are not the validation's: reused only where the start is the same
+    certificate, given, runs = {}, dict(runs or {}) if approach is None else {}, {}
     for t in certify_tasks:
         try:
             runs[t] = given[t] if t in given else run_task(study.stage, c, t, seed=study.spec.seed,
-                                                           reference=study.reference(t))
+                                                           reference=study.reference(t), approach_V=approach)
         except SimulationError as err:     # divergence: the consequence of a failed condition
             certificate[t] = {n: diverged_entry(ce, str(err)) for n, ce in certs[t].items()}
             continue
@@ -1052,7 +1064,7 @@ def validate_study(study, task="circle", certify_tasks=None, scenarios=True, run
                           for n, ce in certs[t].items()}
     runs = {**given, **runs}
     res, metrics = runs[task] if task in runs else run_task(study.stage, c, task, seed=study.spec.seed,
-                                                            reference=study.reference(task))
+                                                            reference=study.reference(task), approach_V=approach)
     band = certs[task] if task in certs else certify_study(study, [task])[task]
     checks = []
     for i, name in enumerate("xy"):

@@ -38,13 +38,13 @@ import numpy as np
 
 from piezodesign.controllers.certificate import (certify_axis, finite_or_none, linear_transient, loop_lyapunov,
                                                  loop_norms, residual_impulses)
-from piezodesign.controllers.stability import lyapunov_check
+from piezodesign.controllers.stability import CREEP_FROM_S, lyapunov_check
 from piezodesign.errors import SimulationError
 from piezodesign.stage.simulate import Reference, simulate
 
 __all__ = ["Scenario", "SCENARIOS", "HOLD_FRACTION", "DISTURBANCE_FRACTION", "STEP_TIME_S", "LEVEL_SET_OFFSET",
            "scenario_hold_um", "scenario_band",
-           "run_scenario", "band_allowance", "judge_band", "axis_lyapunov_check"]
+           "run_scenario", "band_allowance", "judge_band", "axis_lyapunov_check", "creep_rate_after_motion"]
 
 #: The held reference, as a fraction of the travel (both axes).
 HOLD_FRACTION = 0.1
@@ -135,7 +135,8 @@ def scenario_band(study, axis, hold_um=None):
                         held_noise_slope=slope, p_um=a.bound.perturbation.total_um,
                         delta_eps_um=a.bound.delta_eps_um,
                         required_input_max_um=hold_um + a.bound.perturbation.total_um,
-                        error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg)
+                        error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg,
+                        record_samples=int(round(max(sc.duration_s for sc in SCENARIOS) / dt)))
 
 
 #: The reaching run's offset from rest is at least this many times the sampled loop's Lyapunov level
@@ -218,6 +219,43 @@ def _tail(x):
     return np.maximum.accumulate(np.abs(np.asarray(x, float))[::-1])[::-1]
 
 
+def creep_rate_after_motion(y_rate_um_per_s, dt_s, creep_per_decade, from_s=CREEP_FROM_S):
+    """The creep's rate that the stage's own motion leaves, by the certificate's creep model (um/s).
+
+    The certificate's creep part of ``|P|`` is a share of a step per decade of time after it
+    (:func:`~piezodesign.controllers.stability.creep_decades`, from the hold record's ``log t``
+    trend, which starts at ``from_s``): a move ``dy`` at ``t_j`` creeps by ``c |dy| log10(t / t_j)``, at
+    the rate ``c |dy| / (ln 10 (t - t_j))``, taken at ``from_s`` before ``from_s`` (the record does not
+    say more).  Summed over every period's motion (superposition of the ``log t`` law):
+    ``c / ln 10 sum_j |dy_j| / max(t_k - t_j, from_s)``.  After a 179 um jump (``p615_identified``'s
+    reaching run, ``c`` 1.6 % per decade) that is 25 um/s at 0.05 s, against the hold record's
+    1.33 um/s of perturbation rate.
+
+    Parameters
+    ----------
+    y_rate_um_per_s : ndarray
+        The stage's measured rate, per period (um/s).
+    dt_s : float
+        Control period (s).
+    creep_per_decade : float
+        Creep per decade, as a fraction of the step (the hold record's).
+    from_s : float, optional
+        Where the ``log t`` law is measured from (s).
+
+    Returns
+    -------
+    ndarray
+        The creep's rate in each period (um/s).
+    """
+    from scipy.signal import fftconvolve
+    dy = np.abs(np.asarray(y_rate_um_per_s, float)) * dt_s
+    n = dy.size
+    if n == 0 or creep_per_decade <= 0.0:
+        return np.zeros(n)
+    tau = np.maximum(np.arange(n) * dt_s, from_s)
+    return creep_per_decade / np.log(10.0) * np.maximum(fftconvolve(dy, 1.0 / tau)[:n], 0.0)
+
+
 def band_allowance(s_pred, e_pred, h_s, h_e, dw_um, s_noise, e_noise):
     """What the certified loop allows ``|S|`` and ``|e|`` along a transient, sample by sample.
 
@@ -297,6 +335,7 @@ def run_scenario(study, controller, scenario, seed=0):
         A diverged run fails every axis, with the simulator's message.
     """
     from piezodesign.controllers.stability import combine_ok
+    from piezodesign.study.certify import validation_approach_V
     stage = study.stage
     dt = stage.control_period_s
     n = int(round(scenario.duration_s / dt))
@@ -310,7 +349,7 @@ def run_scenario(study, controller, scenario, seed=0):
     certs = [scenario_band(study, i, x0[i]) for i in range(2)]
     try:
         res = simulate(stage, controller, _hold_reference(x0), scenario.duration_s, seed=seed,
-                       start=scenario.start, disturbance_um=dist)
+                       start=scenario.start, disturbance_um=dist, approach_V=validation_approach_V(study))
     except SimulationError as err:
         # divergence: the consequence of a failed condition; every axis fails, with the message
         return {"xy"[i]: {"scenario": scenario.name, "description": scenario.description,
@@ -347,7 +386,8 @@ def run_scenario(study, controller, scenario, seed=0):
             # the held networks
             m, p = a.measured, ce.parts
             y_rate = np.abs(np.gradient(_smooth(res.y_meas_um[k0:, i], 10), dt))
-            dw = dt * (m["hold"].perturbation_rate_um_per_s + m["kappa"] * y_rate) \
+            dw = dt * (m["hold"].perturbation_rate_um_per_s + m["kappa"] * y_rate
+                       + creep_rate_after_motion(y_rate, dt, m["hold"].creep_per_decade)) \
                 + 2.0 * p["held_noise_slope"] * p["noise_peak_um"]
             allowed_s, allowed_e = band_allowance(s_pred, e_pred, h_s, h_e, dw,
                                                   p["s_per_noise"] * p["noise_peak_um"],
