@@ -28,22 +28,24 @@ KNOWN_FAILURES = {}
 #: Stages whose validation fails today, honestly (the certificate cannot be given), with what was measured
 #: (``validate_study`` on the circle, as ``run_stage`` runs it; docs/family.md).
 VALIDATION_FAILURES = {
-    "p615_identified": "the reaching run (179 um from rest) leaves the band the certified loop allows: |e| at 1.44 (x)"
-                       " and 1.32 (y) of it (|S| at 0.89 / 0.92); it passed while the predicted transient came from"
-                       " polynomials whose tail did not decay (|S| 57 000 um/s allowed after 0.1 s); the allowance"
-                       " carries the hold record's P rate (1.33 um/s), not the creep of a 179 um jump (not verified)",
-    "slow_heavy_5k": "observed |P| 25.17 (x) and 24.56 (y) um against 16.65 / 16.69 um estimated: the stage starts cycled"
-                     " over its +-200 V amplifier range, the model knows the +-142.9 V it was identified on, and the"
-                     " inverse starts 24 um off; the Lyapunov check rises on 24422 of 46481 (x) and 22945 of 48054 (y)"
-                     " judged samples, nearly all on the circle task",
-    "slow_light_50k": "error bound 93.8 (x) and 94.2 (y) um against the 2 um specification (1 % of travel): the hold"
-                      " record's disturbance and its rate are the 100 Hz, zeta 0.005 resonance ringing after the"
-                      " step (the observed |P| is 1.1-1.5 um); the Lyapunov check rises on 9663 / 9672 of 19198"
-                      " judged samples of the reaching run",
-    "small_noisy": "error bound 0.324 (x) and 0.258 (y) um against the 0.1 um specification (1 % of travel; measured"
-                   " 0.013 um): the residual's rate part alone is 0.21 um, the 20 nm noise's 5-sigma peak through"
-                   " ||T_n||_1 0.115 um; observed delta_eps 0.028 um on x against 0.0117 um (the identified coupling's"
-                   " error, which the estimate does not hold); the Lyapunov check of x judges nothing",
+    "fast_heavy_25k": "the reaching run (from rest to 3 um; started at the identification span's low end, -71.4 V, the"
+                      " offset is +3.39 um) leaves the band the certified loop allows: |e| at 1.23 (x) and 1.23 (y) of"
+                      " it, |S| at 1.15, 0.7 ms in; the amplifier's 1e4 V/s slew limit, which the linear loop does not"
+                      " model: without the amplifier's limits the same run stays at 0.86; it validated in session 5 with"
+                      " the -1.31 um offset of the old start (0.70), and from that start a +3.3 um offset gives 1.95",
+    "slow_heavy_5k": "the Lyapunov check rises over 5 ms on 25631 of 50453 (x) and 25239 of 50296 (y) judged samples,"
+                     " nearly all on the circle task (not analysed); the observed |P| is now within its estimate"
+                     " (started at the identification span's low end: 6.6 / 7.3 um against 16.6 / 16.7 um; from the"
+                     " old start 25.2 / 24.6 um)",
+    "slow_light_50k": "error bound 4.04 (x) and 4.17 (y) um against the 2 um specification (measured 0.05 um): the"
+                      " loop's ||R||_1 is 5 300 um per um, and the reference's rate alone (30 um/s) gives 3.2 um of it;"
+                      " the Lyapunov check rises on 9683 of 19218 (x) judged samples of the reaching run (V_k+N / V_k"
+                      " up to 104: the identified damping ratio 0.0081 against the stage's 0.005); the disturbance"
+                      " step's |e| reaches 1.01 of the band on x",
+    "small_noisy": "observed delta_eps 0.028 um on x against 0.0117 um estimated: the identified coupling is off by"
+                   " 0.0275 um along the circle (a quadratic term 0.020 where the stage's coupling is linear), an error"
+                   " the estimate does not hold; the Lyapunov check of x judges nothing (no sample outside its level"
+                   " set on any run); the error bound now 0.037 / 0.038 um against the 0.1 um specification",
 }
 
 FILES = sorted(STAGES.glob("*.toml"))
