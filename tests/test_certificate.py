@@ -470,3 +470,29 @@ def test_validation_starts_the_stage_and_the_inverse_where_the_identification_re
     zero = lambda t: np.zeros((np.asarray(t).size, 2))  # noqa: E731
     with pytest.raises(ConfigError, match="approach_V"):
         simulate(stage, None, Reference("v", zero, zero, zero, zero), 0.01, approach_V=(1.0, 0.0))
+
+
+@pytest.mark.slow
+def test_from_the_span_low_end_the_identified_model_follows_the_stage_and_from_the_old_start_it_does_not():
+    """slow_heavy_5k: the identified model against the stage along the circle's voltages (-7..67 V), both started
+    in their falling state at 0 V (every run's start; the model's is a history beyond its span) and both after a
+    fall to the span's low end (validation's start): on a 30 +- 37 V sine 26.9 um apart against 7.2 um on x
+    (session 6; along the circle run's own voltages 26.8 against 7.2)."""
+    from piezodesign.io.config import load_config
+    from piezodesign.kernels.hysteresis import hyst_evaluate
+    from piezodesign.study.experiments import identification_span_V, identify_hysteresis_on_stage
+    stage, _ = load_config(STAGES / "slow_heavy_5k.toml")
+    lo, _ = identification_span_V(stage)
+    model = identify_hysteresis_on_stage(stage, 0).model
+    h = stage.axes[0].hysteresis
+    t = np.arange(0.0, 8.0, 1e-3)
+    v = 30.0 + 37.0 * np.sin(2 * np.pi * 0.5 * t)
+
+    def apart(v_rest):
+        path = np.r_[np.linspace(0.0, v_rest, 2000), np.linspace(v_rest, v[0], 2000), v]
+        ys = hyst_evaluate(h.pack(), h.initial_state(0.0, "falling"), path, 1e-3)
+        ym = hyst_evaluate(model.pack(), model.initial_state(v_rest, "falling"), path[2000:], 1e-3)
+        return float(np.max(np.abs(ys[-v.size:] - ym[-v.size:])))
+    old, new = apart(0.0), apart(lo)
+    print(f"model against stage: {old:.3g} um from the rest, {new:.3g} um from the span's low end")
+    assert old > 3 * new, (old, new)
