@@ -469,10 +469,10 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
         if not (np.all(np.isfinite(approach_V)) and np.all(approach_V <= 0.0)):
             raise ConfigError(f"approach_V must be two finite voltages at or below 0 V, got {approach_V.tolist()}")
     hp = [ax.hysteresis.pack() for ax in stage.axes]
-    hs, u0, y0 = [], np.zeros(2), np.zeros(2)
+    hs, u0, y0, v_from = [], np.zeros(2), np.zeros(2), np.zeros(2)
     for i, ax in enumerate(stage.axes):
         h = ax.hysteresis
-        va = 0.0 if approach_V is None or not np.isnan(v_override[0, i]) else float(approach_V[i])
+        va = v_from[i] = 0.0 if approach_V is None or not np.isnan(v_override[0, i]) else float(approach_V[i])
         if start == "rest" or not np.isnan(v_override[0, i]):
             # cycled over its range and back at 0 V, then (voltage-driven) ramped to its first voltage
             v0 = 0.0 if start == "rest" else v_override[0, i]
@@ -496,7 +496,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     creep_a = 1.0 - np.exp(-dt / taus) if creep_w.size else np.zeros(0)
     # its inverse starts as the stage did
     cp, cs = (controller.setup(y0_um=tuple(y0)) if approach_V is None else
-              controller.setup(y0_um=tuple(y0), approach_V=tuple(approach_V)))
+              controller.setup(y0_um=tuple(y0), approach_V=tuple(v_from)))
     out = [np.zeros((n, 2)) for _ in range(4)]
     log = np.zeros((n, max(len(controller.log_names), 1)))
     done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, y_override, y_mask, pert,
