@@ -40,7 +40,7 @@ VALIDATION_FAILURES = {
     "slow_light_50k": "error bound 4.04 (x) and 4.17 (y) um against the 2 um specification (measured 0.05 um): the"
                       " loop's ||R||_1 is 5 300 um per um, and the reference's rate alone (30 um/s) gives 3.2 um of it;"
                       " the Lyapunov check rises on 9683 of 19218 (x) judged samples of the reaching run (V_k+N / V_k"
-                      " up to 104: the identified damping ratio 0.0081 against the stage's 0.005); the disturbance"
+                      " up to 104; not analysed: the identified damping ratio is 0.0081, the stage's 0.005); the disturbance"
                       " step's |e| reaches 1.01 of the band on x",
     "small_noisy": "observed delta_eps 0.028 um on x against 0.0117 um estimated: the identified coupling is off by"
                    " 0.0275 um along the circle (a quadratic term 0.020 where the stage's coupling is linear), an error"
