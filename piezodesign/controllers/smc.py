@@ -162,6 +162,11 @@ class SMCGains:
         A filter on the other axis' measured position ahead of the coupling sub-network
         (:func:`~piezodesign.controllers.resonance.coupling_filter`, a low-pass well below the
         resonances); None: the raw measurement.
+    velocity_input_filter : ResonanceFilter, dict or None
+        A low-pass on the velocity sub-network's input (``x_d'`` with ``reference_inputs``,
+        else the estimated velocity) well above the tasks' frequencies; None: the input as is.
+        A short fast move (a small step) then barely moves the input, so what the velocity
+        Gaussians learned at a standstill stays in the estimate (docs/method.md, 5).
     notes : dict
         Free-form notes of the design that produced the gains (not compared).
 
@@ -190,6 +195,7 @@ class SMCGains:
     reference_inputs: bool = False
     resonance_filter: object = None
     coupling_filter: object = None
+    velocity_input_filter: object = None
     notes: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
@@ -212,6 +218,7 @@ class SMCGains:
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "resonance_filter", ResonanceFilter.coerce(self.resonance_filter))
         object.__setattr__(self, "coupling_filter", ResonanceFilter.coerce(self.coupling_filter))
+        object.__setattr__(self, "velocity_input_filter", ResonanceFilter.coerce(self.velocity_input_filter))
 
     @property
     def n_centres(self):
@@ -281,8 +288,9 @@ class SMCGains:
             :mod:`piezodesign.kernels.smc`).  A ``W*`` outside the box ``|W| <= w_max_um`` is
             clipped into it, as the weights themselves are.
         """
-        if (self.resonance_filter is not None or self.coupling_filter is not None) and dt_s is None:
-            raise ConfigError("SMCGains.pack needs dt_s for the resonance and coupling filters")
+        if (self.resonance_filter is not None or self.coupling_filter is not None
+                or self.velocity_input_filter is not None) and dt_s is None:
+            raise ConfigError("SMCGains.pack needs dt_s for the resonance, coupling and velocity input filters")
         L = self.n_centres
         if reference_weights is None:
             reference_weights = [np.zeros(n + 1) for n in L]
@@ -310,7 +318,8 @@ class SMCGains:
             centres=np.concatenate([n.centres for n in self.nets]),
             reference_weights=reference_weights, lyapunov_mass_s2=lyapunov_mass_s2,
             filter=filter_coefficients(self.resonance_filter, dt_s),
-            coupling_filter=filter_coefficients(self.coupling_filter, dt_s))
+            coupling_filter=filter_coefficients(self.coupling_filter, dt_s),
+            velocity_input_filter=filter_coefficients(self.velocity_input_filter, dt_s))
 
 
 class SlidingModeController(Controller):
@@ -393,7 +402,8 @@ class SlidingModeController(Controller):
         s = layout.axis_state.pack(last_position_um=0.0, velocity_um_per_s=0.0, started=0.0, adaptation_hold=0.0,
                                    resum_countdown=0.0, scales=zero, deviation_sq_sums_um2=zero,
                                    reference_deviation_sums_um2=zero, reference_sq_sums_um2=zero,
-                                   scaled_weights=np.zeros(sum(L) + 4), filter=zero, coupling_filter=zero)
+                                   scaled_weights=np.zeros(sum(L) + 4), filter=zero, coupling_filter=zero,
+                                   velocity_input_filter=zero)
         smc_set_axis_weights(s, L, weights)
         return s
 

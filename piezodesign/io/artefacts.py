@@ -103,6 +103,7 @@ def _smc_gains_to_dict(g):
     d["w_radius_um"] = None if not np.isfinite(g.w_radius_um) else g.w_radius_um
     d["resonance_filter"] = None if g.resonance_filter is None else g.resonance_filter.to_dict()
     d["coupling_filter"] = None if g.coupling_filter is None else g.coupling_filter.to_dict()
+    d["velocity_input_filter"] = None if g.velocity_input_filter is None else g.velocity_input_filter.to_dict()
     d["nets"] = [{"centres": n.centres.tolist(), "width": n.width} for n in g.nets]
     return d
 
@@ -203,7 +204,8 @@ def controller_from_dict(d, source="<artefact>"):
         gains = []
         for i, g in enumerate(d["gains"]):
             # absent: written before the filters existed
-            g = {"resonance_filter": None, "coupling_filter": None, **g} if isinstance(g, dict) else g
+            g = ({"resonance_filter": None, "coupling_filter": None, "velocity_input_filter": None, **g}
+                 if isinstance(g, dict) else g)
             _keys(g, _SMC_FIELDS + ("nets",), f"{source}: gains[{i}]")
             kw = {f: g[f] for f in _SMC_FIELDS}
             kw["K"] = tuple(kw["K"])

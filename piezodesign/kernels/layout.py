@@ -333,7 +333,7 @@ def smc_axis_blocks(L):
     n = _n_gaussians(L)
     ws = SMC_CENTRES + n
     mass = ws + n + 4
-    return ws, mass, mass + 1 + 2 * FILT_SIZE, SMC_S_SCALED_WEIGHTS + n + 4 + 2 * FILT_S_SIZE
+    return ws, mass, mass + 1 + 3 * FILT_SIZE, SMC_S_SCALED_WEIGHTS + n + 4 + 3 * FILT_S_SIZE
 
 
 @njit(cache=True)
@@ -394,6 +394,25 @@ def smc_coupling_filter_blocks(L):
     """
     fp, fs = smc_filter_blocks(L)
     return fp + FILT_SIZE, fs + FILT_S_SIZE
+
+
+@njit(cache=True)
+def smc_velocity_input_filter_blocks(L):
+    """Where the velocity input's low-pass sits in an SMC axis block and axis state (at their ends).
+
+    Parameters
+    ----------
+    L : tuple of 4 int
+        The Gaussian counts per sub-network (:func:`smc_counts`).
+
+    Returns
+    -------
+    params, state : int
+        Offsets of the low-pass coefficients (:data:`FILT_SIZE`, after the coupling input's)
+        and of its state (:data:`FILT_S_SIZE`, after the coupling input's state).
+    """
+    cp, cs = smc_coupling_filter_blocks(L)
+    return cp + FILT_SIZE, cs + FILT_S_SIZE
 
 
 SMC_S_AXES = 0        # the state of axis x starts here; the state of axis y follows; then the work area
@@ -691,6 +710,7 @@ def smc_layouts(L):
     ws, mass, pb, sb = smc_axis_blocks(L)
     fp, fs = smc_filter_blocks(L)
     cp, cs = smc_coupling_filter_blocks(L)
+    vp, vs = smc_velocity_input_filter_blocks(L)
     work, _, _, work_size = smc_work_blocks(L)
     scalars = sorted(SMC_SCALARS.items(), key=lambda kv: kv[1])
     return AxisLayouts(
@@ -699,7 +719,8 @@ def smc_layouts(L):
             ("K", SMC_K, 4), ("widths", SMC_WIDTHS, 4), ("spacings", SMC_SPACINGS, 4),
             ("ratios", SMC_RATIOS, 4), ("centres", SMC_CENTRES, n),
             ("reference_weights", ws, n + 4), ("lyapunov_mass_s2", mass, None),
-            ("filter", fp, FILT_SIZE), ("coupling_filter", cp, FILT_SIZE)]),
+            ("filter", fp, FILT_SIZE), ("coupling_filter", cp, FILT_SIZE),
+            ("velocity_input_filter", vp, FILT_SIZE)]),
         Layout("sliding-mode state", _two_axes(SMC_S_AXES, sb) + [("work", work, work_size)]),
         Layout("sliding-mode axis state", [
             ("last_position_um", SMC_S_LAST_Y, None), ("velocity_um_per_s", SMC_S_VELOCITY, None),
@@ -708,7 +729,7 @@ def smc_layouts(L):
             ("deviation_sq_sums_um2", SMC_S_DEV_SQ, 4), ("reference_deviation_sums_um2", SMC_S_REF_DEV, 4),
             ("reference_sq_sums_um2", SMC_S_REF_SQ, 4),
             ("scaled_weights", SMC_S_SCALED_WEIGHTS, n + 4), ("filter", fs, FILT_S_SIZE),
-            ("coupling_filter", cs, FILT_S_SIZE)]))
+            ("coupling_filter", cs, FILT_S_SIZE), ("velocity_input_filter", vs, FILT_S_SIZE)]))
 
 
 def pid_layouts(state_sizes):
@@ -847,6 +868,6 @@ __all__ = ["Layout", "HysteresisLayouts", "ControllerLayouts", "AxisLayouts", "h
            "controller_layouts", "smc_layouts", "pid_layouts", "hyst_blocks", "hyst_state_slots",
            "controller_blocks", "controller_state_blocks", "smc_axis_blocks", "smc_filter_blocks",
            "smc_counts", "smc_read_counts", "smc_net_offsets",
-           "smc_coupling_filter_blocks", "smc_work_blocks",
+           "smc_coupling_filter_blocks", "smc_velocity_input_filter_blocks", "smc_work_blocks",
            "guard_layouts"]
 __all__ += sorted(k for k, v in list(globals().items()) if k.isupper() and isinstance(v, (int, dict)))

@@ -50,7 +50,7 @@ from piezodesign.kernels.layout import (
     smc_counts, smc_read_counts, smc_work_blocks,
 )
 from piezodesign.kernels.filters import biquad_step
-from piezodesign.kernels.layout import smc_coupling_filter_blocks, smc_filter_blocks
+from piezodesign.kernels.layout import smc_coupling_filter_blocks, smc_filter_blocks, smc_velocity_input_filter_blocks
 from piezodesign.kernels.rbf import rbf_window
 
 __all__ = ["smc_step", "smc_axis_weights", "smc_set_axis_weights", "RESUM_PERIOD_STEPS", "SCALE_MIN"]
@@ -134,6 +134,10 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
     # none): fed the raw measurement, it put an open-loop axis' ringing into this axis' command
     cfp, cfs = smc_coupling_filter_blocks(L)
     zin[3] = biquad_step(p, cfp, s, cfs, y_other, first)
+    # the velocity sub-network reads its input through a low-pass (the identity when none): what it
+    # learns at a standstill stays where a short fast move takes its input (docs/method.md 5)
+    vfp, vfs = smc_velocity_input_filter_blocks(L)
+    zin[1] = biquad_step(p, vfp, s, vfs, zin[1], first)
     ws, mass, _, _ = smc_axis_blocks(L)
     lo = window[:4]
     hi = window[4:]
