@@ -91,21 +91,16 @@ def runs(comparison):
     return out
 
 
-#: Paper tasks that miss the default stage's targets today, with what was measured (docs/method.md, 5).
-MISSES_THE_TARGET = {
-    "multisine": "0.1165 um RMS (x) against 0.1 with 120 centres on each sub-network: the loop is at its robust "
-                 "limit (K_I lambda 282 1/s); one count for all four does not reach it (L 240 / 480 / 960: "
-                 "0.103 / 0.108 / 0.140 um); 960 on the velocity sub-network (n_centres m/c/k/co 120/960/120/120) "
-                 "gives 0.096 um at 1.81x on the corners, but the unseen 1 um step then overshoots 40 % against "
-                 "13 % and takes 0.085 V in a period against 0.042, so it is not the default (docs/method.md, 5)",
-}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.xfail(strict=True, reason=MISSES_THE_TARGET[t]))
-                                  if t in MISSES_THE_TARGET else t for t in TASKS])
+@pytest.mark.parametrize("task", list(TASKS))
 def test_designed_smc_rbf_meets_the_targets(runs, task):
-    # issue 9's targets on the default stage: at most 0.1 um RMS on every paper task and 0.05 V per period
+    """Issue 9's targets on the default stage: at most 0.1 um RMS on every paper task, 0.05 V per period.
+
+    Measured (x; circle x / y): sine 0.0355 um, multisine 0.0962 um, circle 0.0286 / 0.0289 um;
+    largest step 0.0050, 0.0121, 0.0018 V.  The multisine met it once the velocity sub-network
+    had 960 centres read through a low-pass on x_d' (120 each, no low-pass: 0.1165 um; 960 with
+    no low-pass: 0.0961 um but the unseen 1 um step overshot 40 %: docs/method.md, 5).
+    """
     _, m = runs["SMC+RBF", task]
     for axis, v in m.items():
         assert v["rms_um"] <= 0.1, f"{task} {axis}: RMS {v['rms_um']:.3f} um"
@@ -398,3 +393,32 @@ def test_smc_rbf_takes_a_1um_step_at_mid_travel(unseen_runs):
     x0, x1 = step_levels(res.t_s, x, STEP_T0_S)
     assert abs(x0 - (op - 0.5)) < 0.1 and abs(x1 - (op + 0.5)) < 0.1
     assert np.ptp(x[res.t_s >= STEP_T0_S]) < 1.5
+
+
+@pytest.mark.slow
+def test_the_velocity_input_low_pass_keeps_the_small_step_as_smooth_as_the_coarse_network(study, unseen_runs):
+    """The 960 velocity Gaussians hold their share of a standstill correction at velocity 0; the 1 um
+    step's x_d' (about 830 um/s for 2 ms) leaves them unless their input is low-passed.
+
+    Measured (default stage, x): with the designed low-pass (51 Hz) overshoot 11.2 %, largest step
+    0.0420 V after the step's start; without it 40.1 % and 0.0848 V; 120 velocity Gaussians, no
+    low-pass: 12.9 % and 0.0423 V (docs/method.md, 5).
+    """
+    from piezodesign.study import registry
+    from piezodesign.study.unseen import STEP_T0_S, smooth_step, step_levels, step_metrics, STEP_DURATION_S
+    assert study.axes[0].smc.gains.velocity_input_filter is not None
+
+    def overshoot_and_dv(res):
+        x = res.x_um[:, 0]
+        x0, x1 = step_levels(res.t_s, x, STEP_T0_S)
+        return step_metrics(res.t_s, x, x0, x1, STEP_T0_S).overshoot_pct, res.metrics(STEP_T0_S)["x"]["max_dv_V"]
+
+    res, op = unseen_runs["step"]
+    with_lp = overshoot_and_dv(res)
+    raw = dataclasses.replace(study, axes=tuple(dataclasses.replace(a, smc=dataclasses.replace(
+        a.smc, gains=a.smc.gains.with_options(velocity_input_filter=None))) for a in study.axes))
+    f_n = min(a.dynamics.natural_freq_Hz for a in study.axes)
+    step = smooth_step((op, op), 0, 1.0, STEP_T0_S, 1.0 / f_n)
+    without = overshoot_and_dv(simulate(raw.stage, registry.build(raw, ["SMC+RBF"])["SMC+RBF"], step, STEP_DURATION_S))
+    assert with_lp[0] <= 13.0 and with_lp[1] <= 0.045, with_lp
+    assert without[0] >= 2 * with_lp[0], (with_lp, without)

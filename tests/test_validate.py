@@ -25,7 +25,7 @@ def test_design_section_reads_into_a_spec(tmp_path):
     assert (spec.gain_margin_dB, spec.n_centres, spec.eta2_um) == (8.0, (20, 20, 20, 20), 2.5)
     # one count per sub-network: a table, the ones it leaves out at their defaults
     spec = design_from_dict({"design": {"n_centres": {"c": 480, "co": 60}}})
-    assert spec.n_centres == (120, 480, 120, 60) and DesignSpec().n_centres == (120, 120, 120, 120)
+    assert spec.n_centres == (120, 480, 120, 60) and DesignSpec().n_centres == (120, 960, 120, 120)
     with pytest.raises(ConfigError, match="design.bias_share must be at most 1"):
         design_from_dict({"design": {"bias_share": 1.5}})
     f = tmp_path / "s.toml"

@@ -335,6 +335,14 @@ MIN_INTEGRAL_GAIN_PER_S = 1.0
 #: (rad/s): a tenth of the paper's slowest task frequency (1 rad/s), so that the networks
 #: keep their integral action at the tasks' frequencies (docs/method.md, 4.3).
 LEAK_CORNER_RAD_S = 0.1
+#: The corner of the low-pass on the velocity sub-network's input, a fraction of the lowest
+#: resonance over the corners: well above the tasks' frequencies (the paper's multisine has
+#: harmonics to about 6 Hz; on the default stage the corner is 51 Hz), well below a small step's
+#: (its transition lasts one resonance period).  Without it the 960 velocity Gaussians hold their
+#: share of a standstill correction at velocity 0 only, and the unseen 1 um step, whose velocity
+#: leaves them for 2 ms, lost it: 40 % overshoot against 13 %; with it 11 % (0.05 / 0.1 / 0.3 /
+#: 0.5 / 1 of the resonance: 12.6 / 13.1 / 9.8 / 25.4 / 36.4 %; docs/method.md, 5).
+VELOCITY_INPUT_FRACTION = 0.2
 #: The search grid of the design: lambda and w_S as fractions of the natural frequency.
 LAMBDA_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
 W_S_FRACTIONS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
@@ -422,7 +430,7 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                n_centres=120, bias_share=BIAS_SHARE, eta2_factor=1.5, gm_min_dB=6.0, pm_min_deg=30.0,
                ms_max=2.0, uncertainty=None, velocity_filter_s=None, sigma_mod_per_s=None,
                v_range_V=(-20.0, 120.0), gain=1.0, resonance_filter=None, adapt_coupling=False,
-               error_spec_um=None, travel_um=None, coupling_filter=None):
+               error_spec_um=None, travel_um=None, coupling_filter=None, velocity_input_filter="auto"):
     """Design SMC+RBF gains for one axis from the plant's scale, robust over an uncertainty set.
 
     See the module docstring for the mapping.  The search runs ``lambda`` over
@@ -495,6 +503,12 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         (:func:`~piezodesign.controllers.resonance.coupling_filter`); None: the raw measurement.
         Outside the axis' own loop (the Gaussians of that sub-network are held at ``W*``), so
         it leaves the margins as they are.
+    velocity_input_filter : ResonanceFilter, None or "auto", optional
+        The low-pass the velocity sub-network reads its input through; by default
+        (``"auto"``) a second-order low-pass (damping 0.7) at :data:`VELOCITY_INPUT_FRACTION`
+        of the lowest resonance over the corners; None: the input as is.  With the reference
+        inputs the designed law uses it filters ``x_d'``, outside the loop, so it leaves the
+        margins as they are.
 
     Returns
     -------
@@ -626,12 +640,16 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
                  else float(sigma_mod_per_s))
     travel = operating_set.intervals[2][1] if travel_um is None else number("travel_um", travel_um, positive=True)
     radius = weight_set_radius((gamma_bias,) + K, travel + eta2_bound_um)
+    if isinstance(velocity_input_filter, str) and velocity_input_filter == "auto":
+        from piezodesign.controllers.resonance import ResonanceFilter
+        velocity_input_filter = ResonanceFilter(
+            "lowpass", VELOCITY_INPUT_FRACTION * min(c.w_rad_s for c in corners) / (2 * np.pi))
     gains = SMCGains(lam, 0.5 * eta, eta2, K, nets, gamma_bias=gamma_bias,
                      boundary_layer_um_per_s=phi, velocity_filter_s=tau,
                      sigma_mod_per_s=sigma_mod, w_radius_um=radius, w_max_um=10.0 * max(abs(a) for iv in operating_set.intervals[2:] for a in iv),
                      freeze_on_saturation=True, reference_inputs=True,
                      resonance_filter=resonance_filter, coupling_filter=coupling_filter,
-                     notes={"source": "design_smc"})
+                     velocity_input_filter=velocity_input_filter, notes={"source": "design_smc"})
     mapping = {
         "lambda_per_s": f"{lam / w_rad_s:.3g} w",
         "eta1_s": f"0.5 w_S / w^2 with w_S = {eta * w_rad_s ** 2 / w_rad_s:.3g} w",
@@ -659,6 +677,10 @@ def design_smc(w_rad_s, zeta, dt_s, delay_samples, operating_set, eta2_bound_um,
         "coupling_filter": ("none: the coupling sub-network reads the other axis' raw measurement"
                             if coupling_filter is None else coupling_filter.describe()
                             + " on the other axis' position, the coupling sub-network's input"),
+        "velocity_input_filter": ("none: the velocity sub-network reads x_d' as it is"
+                                  if velocity_input_filter is None else velocity_input_filter.describe()
+                                  + f" on x_d', the velocity sub-network's input ({VELOCITY_INPUT_FRACTION:g} of"
+                                  " the lowest corner resonance)"),
         "search": "; ".join(ends) if ends else "inside its grid",
         "force_units": "a gain G in force units of a plant of stiffness k is G / k here; m -> 1 / w^2",
     }

@@ -9,8 +9,8 @@ from piezodesign.kernels.layout import smc_counts
 from piezodesign.stage.uncertainty import UncertaintySet
 
 #: The default Gaussian counts of the sub-networks m, c, k, co: the velocity (c) sub-network
-#: finer than the others (docs/method.md 5, "The networks' resolution").
-DEFAULT_N_CENTRES = (120, 120, 120, 120)
+#: finer than the others, read through a low-pass (docs/method.md 5, "The networks' resolution").
+DEFAULT_N_CENTRES = (120, 960, 120, 120)
 
 __all__ = ["DesignSpec"]
 
@@ -33,11 +33,12 @@ class DesignSpec:
         ``eta2 = eta2_factor * (|P| + delta_eps)``, above 1 for a margin.
     n_centres : int or tuple of 4 int
         Gaussian centres of the RBF sub-networks m, c, k, co (one number: all four), held as
-        four counts (default :data:`DEFAULT_N_CENTRES`, 120 each: the position sub-network
-        spans the whole reachable travel, and on the default stage 30 centres there, 34 um
-        wide, cost the multisine task 0.143 um RMS against 0.101 um with 120; 960 on the
-        velocity sub-network brings the multisine to 0.096 um but triples the 1 um step's
-        overshoot, so it is not the default: docs/method.md 5).
+        four counts (default :data:`DEFAULT_N_CENTRES`, 120 / 960 / 120 / 120: the position
+        sub-network spans the whole reachable travel, and on the default stage 30 centres
+        there, 34 um wide, cost the multisine task 0.143 um RMS against 0.101 um with 120; 960
+        on the velocity sub-network, read through the design's low-pass on ``x_d'``, bring the
+        multisine from 0.1165 to 0.0962 um with the unseen 1 um step as smooth as with 120:
+        docs/method.md 5).
     sigma_mod_per_s : float, optional
         Leakage of the weight law toward ``W*`` (1/s); None (default): from the design
         (:data:`~piezodesign.controllers.smc_design.LEAK_CORNER_RAD_S`).
