@@ -73,8 +73,8 @@ def test_generated_c_matches_the_python_step(design_artefacts, tmp_path, tmp_pat
     filtered = [g.resonance_filter is not None for g in rt.controller.gains]
     assert filtered == [name != "pd"] * 2
     assert [getattr(g, "damping", None) is not None for g in rt.controller.gains] == [name == "pi_damped"] * 2
-    if name == "smc_rbf":   # and the coupling sub-network's input read through its low-pass
-        assert all(g.coupling_filter is not None for g in rt.controller.gains)
+    if name == "smc_rbf":   # and the coupling and velocity sub-networks' inputs read through their low-passes
+        assert all(g.coupling_filter is not None and g.velocity_input_filter is not None for g in rt.controller.gains)
     y, ref = _inputs(rt)
     rt.start(y[0])
     s = rt.state
