@@ -18,7 +18,7 @@ from piezodesign.kernels.layout import (
 __all__ = ["hysteresis_views", "feedforward_step"]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hysteresis_views(p, s):
     """Views of the two packed models and their states, and where the controller's part starts.
 

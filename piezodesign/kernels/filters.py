@@ -13,7 +13,7 @@ from piezodesign.kernels.layout import (
 __all__ = ["biquad_step", "damping_step"]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def biquad_step(p, pb, s, sb, x, first):
     """One step of ``y = b0 x + b1 x[-1] + b2 x[-2] - a1 y[-1] - a2 y[-2]``.
 
@@ -84,7 +84,7 @@ def damping_step(p, pb, s, sb, x, first):
     return _biquad(p, pb, s, sb, x)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _biquad(p, pb, s, sb, x):
     """The difference equation and the shift of the state."""
     y = (p[pb + FILT_B0] * x + p[pb + FILT_B1] * s[sb + FILT_S_X1] + p[pb + FILT_B2] * s[sb + FILT_S_X2]

@@ -22,7 +22,7 @@ __all__ = ["play_clamp", "play_operator", "play_bank", "state_size", "hyst_step"
            "hyst_evaluate", "hyst_invert"]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def play_clamp(p, v, r):
     """One sample of a play operator: its output ``p`` moved into ``[v - r, v + r]``.
 
@@ -123,7 +123,7 @@ def state_size(hp):
     return int(hyst_state_slots(int(hp[HYST_N]))[2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rate_factor(hp, state, dt):
     """The factor ``f = 1 + a |rho|`` of the rate-dependent weights (1 without rate dependence)."""
     n = int(hp[HYST_N])
@@ -137,7 +137,7 @@ def _rate_factor(hp, state, dt):
     return 1.0 + a * rho
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _advance(hp, state, v, dt):
     """Move the play operators to input ``v``; update the last input and the filtered rate."""
     n = int(hp[HYST_N])
@@ -151,7 +151,7 @@ def _advance(hp, state, v, dt):
     state[last] = v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hyst_step(hp, state, v, dt):
     """Forward model, one sample.
 
@@ -187,7 +187,7 @@ def hyst_step(hp, state, v, dt):
     return hp[HYST_OFFSET] + y
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hyst_inverse_step(hp, state, y, dt):
     """Inverse model, one sample: the input ``v`` whose forward output is ``y``.
 

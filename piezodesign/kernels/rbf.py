@@ -64,7 +64,7 @@ def uniform_spacing(centres, width):
     return float(h), math.exp(-(h * h) / (width * width))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rbf_window(z, mu, m0, L, width, spacing, ratio, out, o0):
     """The active Gaussians of one sub-network at input ``z`` (no bias), and where they are.
 
@@ -125,16 +125,20 @@ def rbf_window(z, mu, m0, L, width, spacing, ratio, out, o0):
     g0 = np.exp(a0)
     out[o0 + j0] = g0
     h = spacing
+    # the walks index with unsigned offsets (every index here is >= 0): numba then leaves out
+    # its negative-index wraparound, three integer instructions per access in these loops
+    um = np.uint64(m0)
+    uo = np.uint64(o0)
     # upward: g_{j+1} = g_j r, r <- r q
     hi = j0 + 1
     g = g0
     r = np.exp(c * (h * h - 2.0 * h * d0))
     while hi < L:
-        d = z - mu[m0 + hi]
+        d = z - mu[um + np.uint64(hi)]
         if not c * d * d > -RBF_EXP_CUTOFF:
             break
         g = g * r
-        out[o0 + hi] = g
+        out[uo + np.uint64(hi)] = g
         r = r * ratio
         hi += 1
     # downward
@@ -142,11 +146,11 @@ def rbf_window(z, mu, m0, L, width, spacing, ratio, out, o0):
     g = g0
     r = np.exp(c * (h * h + 2.0 * h * d0))
     while lo > 0:
-        d = z - mu[m0 + lo - 1]
+        d = z - mu[um + np.uint64(lo - 1)]
         if not c * d * d > -RBF_EXP_CUTOFF:
             break
         g = g * r
-        out[o0 + lo - 1] = g
+        out[uo + np.uint64(lo - 1)] = g
         r = r * ratio
         lo -= 1
     return lo, hi

@@ -62,6 +62,17 @@ RESUM_PERIOD_STEPS = 1024
 SCALE_MIN = 1e-3
 
 
+@njit(cache=True, inline="always")
+def _unsigned(x):
+    """``x`` (an offset or a count >= 0, int or float) as an unsigned index.
+
+    The loops over the active Gaussians index with these: numba leaves out its negative-index
+    wraparound for an unsigned index (three integer instructions per access, in loops that
+    are otherwise a few floating-point operations long).  Nothing of the arithmetic changes.
+    """
+    return np.uint64(x)
+
+
 @njit(cache=True)
 def _resum(p, s, L):
     """Fold the scales of one axis' weights back (``a_k = 1``) and recompute its running sums exactly."""
@@ -152,8 +163,9 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
             vb = SMC_S_SCALED_WEIGHTS + wk + SMC_W_GAUSSIANS    # V_j at s[vb + j], W*_j at p[wb + j]
             wb = ws + wk + SMC_W_GAUSSIANS
             ghat += s[SMC_S_SCALED_WEIGHTS + wk + SMC_W_BIAS]       # the bias, activation 1
-            for j in range(int(lo[k]), int(hi[k])):
-                ghat += (a * s[vb + j] + b * p[wb + j]) * scratch[gk + j]
+            uv, uw, ug = _unsigned(vb), _unsigned(wb), _unsigned(gk)
+            for j in range(_unsigned(lo[k]), _unsigned(hi[k])):
+                ghat += (a * s[uv + j] + b * p[uw + j]) * scratch[ug + j]
             gk += L[k]
     if p[SMC_USE_MODEL] != 0.0:
         travel = p[SMC_TRAVEL]
@@ -189,11 +201,12 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
                 step = dt * K * Sf / a
                 e2 = s[SMC_S_DEV_SQ + k]
                 we = s[SMC_S_REF_DEV + k]
-                for j in range(int(lo[k]), int(hi[k])):
-                    wsj = p[wb + j]
-                    e_old = s[vb + j] - wsj
-                    s[vb + j] -= step * scratch[gk + j]
-                    e_new = s[vb + j] - wsj
+                uv, uw, ug = _unsigned(vb), _unsigned(wb), _unsigned(gk)
+                for j in range(_unsigned(lo[k]), _unsigned(hi[k])):
+                    wsj = p[uw + j]
+                    e_old = s[uv + j] - wsj
+                    s[uv + j] -= step * scratch[ug + j]
+                    e_new = s[uv + j] - wsj
                     e2 += e_new * e_new - e_old * e_old
                     we += wsj * (e_new - e_old)
                     w = a * s[vb + j] + b * wsj
@@ -229,13 +242,14 @@ def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scra
                 wk += L[k] + 1
                 # inside the box after the update, inside after the projection (a convex
                 # combination with W*): only a sub-network with an entry outside is looked at
-                for j in range(int(lo[k]), int(hi[k] if outside & (1 << k) else lo[k])):
-                    wsj = p[wb + j]
-                    w = a * s[vb + j] + b * wsj
+                uv, uw = _unsigned(vb), _unsigned(wb)
+                for j in range(_unsigned(lo[k]), _unsigned(hi[k] if outside & (1 << k) else lo[k])):
+                    wsj = p[uw + j]
+                    w = a * s[uv + j] + b * wsj
                     if w > w_max or w < -w_max:
-                        e_old = s[vb + j] - wsj
-                        s[vb + j] = ((w_max if w > 0.0 else -w_max) - b * wsj) / a
-                        e_new = s[vb + j] - wsj
+                        e_old = s[uv + j] - wsj
+                        s[uv + j] = ((w_max if w > 0.0 else -w_max) - b * wsj) / a
+                        e_new = s[uv + j] - wsj
                         s[SMC_S_DEV_SQ + k] += e_new * e_new - e_old * e_old
                         s[SMC_S_REF_DEV + k] += wsj * (e_new - e_old)
                 if a < SCALE_MIN:
