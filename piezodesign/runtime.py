@@ -53,21 +53,27 @@ _NDARRAY = np.ndarray
 _FLOAT64 = np.dtype(np.float64)
 
 
-def _compiled_entry(kernel, args):
+def _compiled_entry(kernel, args, any_layout=()):
     """The compiled overload of numba dispatcher ``kernel`` for ``args``, called without dispatch.
 
-    ``kernel`` is run once on ``args`` (copies: nothing of the caller's changes) to compile or
-    load it.  The entry point does not check its arguments' types: call it only with arrays of
-    exactly these types.  A plain function (numba's JIT off) is returned as it is.
+    ``kernel`` is compiled (or loaded from the cache) for the types of ``args``, the float64
+    arrays at the positions ``any_layout`` typed as of any layout and alignment (numba's
+    ``'A'``: indexed through their strides, so any strided float64 array of that dimension is
+    read right), and run once on copies of ``args``.  The entry point does not check its
+    arguments' types: call it only with arrays of exactly these types (at ``any_layout``: a
+    float64 ndarray of that ``ndim``).  A plain function (numba's JIT off) is returned as it is.
     """
-    kernel(*[a.copy() if isinstance(a, np.ndarray) else a for a in args])
     overloads = getattr(kernel, "overloads", None)
-    if not overloads:
+    if overloads is None:
+        kernel(*[a.copy() if isinstance(a, np.ndarray) else a for a in args])
         return kernel
-    from numba import typeof
-    sig = tuple(typeof(a) for a in args)
-    cres = overloads.get(sig)
-    return kernel if cres is None else cres.entry_point
+    from numba import typeof, types
+    sig = tuple(types.Array(types.float64, a.ndim, "A", aligned=False) if i in any_layout else typeof(a)
+                for i, a in enumerate(args))
+    kernel.compile(sig)
+    entry = overloads[sig].entry_point
+    entry(*[a.copy() if isinstance(a, np.ndarray) else a for a in args])
+    return entry
 
 
 @dataclass(frozen=True)
@@ -180,8 +186,9 @@ class RuntimeController:
         self._log = self._out[GUARD_OUT_LOG:]
         self._overruns = 0
         self._dt_ns = int(self.dt_s * 1e9)
-        # the guarded step (self._kernel) through its runtime entry: t from the state, volts and log in one array
-        self._entry = _compiled_entry(runtime_step, (self._p, s, self._y, self._ref, self._out))
+        # the guarded step (self._kernel) through its runtime entry: t from the state, volts and log in one
+        # array; the measurement and the reference of any strides (step() then checks class, dtype, ndim only)
+        self._entry = _compiled_entry(runtime_step, (self._p, s, self._y, self._ref, self._out), any_layout=(2, 3))
 
     # ---------------------------------------------------------------- arrays
     @property
@@ -287,20 +294,20 @@ class RuntimeController:
 
         Notes
         -----
-        A float64 C-contiguous aligned writeable ndarray of the right shape (what
-        ``np.zeros(2)``, ``ref[k]`` of a C-ordered ``(N, 2, 3)`` array give) goes to the compiled
-        step as it is (the step checks the shapes); anything else is copied into the
-        controller's own arrays first (about 0.3 us per argument).  The compiled step is called
-        without numba's dispatch.  Either way the guard checks every value before anything
-        enters the state.
+        A float64 ndarray of the right dimension (what ``np.zeros(2)``, ``ref[k]`` of a
+        ``(N, 2, 3)`` record, a strided or read-only view give) goes to the compiled step as it
+        is: the step reads it through its strides and checks the shapes.  Anything else (a list,
+        float32, an ndarray subclass) is copied into the controller's own arrays first (about
+        0.3 us per argument).  The compiled step is called without numba's dispatch.  Either way
+        the guard checks every value before anything enters the state.
         """
         t0 = _clock_ns()
         y = measured_um
-        if not (y.__class__ is _NDARRAY and y.dtype is _FLOAT64 and y.ndim == 1 and y.flags.carray):
+        if not (y.__class__ is _NDARRAY and y.dtype is _FLOAT64 and y.ndim == 1):
             y = self._y
             y[:] = measured_um
         r = reference
-        if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.ndim == 2 and r.flags.carray):
+        if not (r.__class__ is _NDARRAY and r.dtype is _FLOAT64 and r.ndim == 2):
             r = self._ref
             r[:] = reference
         if not self._entry(self._p, self._s, y, r, self._out):     # a shape other than (2,), (2, 3)

@@ -281,9 +281,9 @@ def test_the_controller_step_allocates_nothing(design_artefacts, name):
     assert stepping == latched, f"{stepping} allocations over 500 steps, {latched} latched"
 
 
-def test_step_takes_c_arrays_as_they_are_and_copies_the_rest(design_artefacts):
-    """A float64 C array goes to the kernel as it is; a list, a strided view, float32, a read-only
-    array are copied in first: the same voltages and state either way."""
+def test_step_takes_float64_arrays_as_they_are_and_copies_the_rest(design_artefacts):
+    """A float64 ndarray (C-ordered, strided, Fortran-ordered, read-only, misaligned) goes to the
+    kernel as it is; a list or float32 is copied in first: the same voltages and state either way."""
     a, b = runtime.load(design_artefacts / "smc_rbf.json"), runtime.load(design_artefacts / "smc_rbf.json")
     t = np.arange(400) * a.dt_s
     ref = runtime.reference_from_positions(np.column_stack([40 + 5 * np.sin(60 * t), 40 + 5 * np.cos(60 * t)]),
@@ -294,17 +294,24 @@ def test_step_takes_c_arrays_as_they_are_and_copies_the_rest(design_artefacts):
     y_b = np.asfortranarray(np.repeat(y, 2, axis=1))        # y_b[k, ::2] is a strided view of y[k]
     for k in range(400):
         v_a = a.step(y[k], ref[k])
-        kind = k % 4
+        kind = k % 5
         if kind == 0:
             args = (y[k].tolist(), ref[k].tolist())
         elif kind == 1:
             args = (y_b[k, ::2], np.asfortranarray(ref[k]))
         elif kind == 2:
             args = (y[k].astype(np.float32).astype(np.float64, order="F")[::1], ref[k].astype(np.float32))
-        else:
+        elif kind == 3:
             ro_y, ro_r = y[k].copy(), ref[k].copy()
             ro_y.flags.writeable = ro_r.flags.writeable = False
             args = (ro_y, ro_r)
+        else:       # float64 at an odd address
+            buf = bytearray(1 + 8 * 8)
+            mis = np.frombuffer(buf, dtype=np.float64, offset=1, count=8)
+            mis[:2] = y[k]
+            mis[2:] = ref[k].ravel()
+            assert mis.ctypes.data % 8 != 0
+            args = (mis[:2], mis[2:].reshape(2, 3))
         v_b = b.step(*args)
         assert v_a is not v_b
         if kind == 2:   # float32 rounding: a different input, only the path is checked
@@ -313,5 +320,14 @@ def test_step_takes_c_arrays_as_they_are_and_copies_the_rest(design_artefacts):
         np.testing.assert_array_equal(v_a, v_b)
     np.testing.assert_array_equal(a.state, b.state)
     assert not np.any(a._y) and not np.any(a._ref)           # C arrays never went through the copy
+    c, d = runtime.load(design_artefacts / "smc_rbf.json"), runtime.load(design_artefacts / "smc_rbf.json")
+    c.start(y[0])
+    d.start(y[0])
+    for k in range(8):      # nor do strided and read-only float64 views
+        ro_r = ref[k].copy()
+        ro_r.flags.writeable = False
+        np.testing.assert_array_equal(c.step(y_b[k, ::2], ro_r if k % 2 else np.asfortranarray(ref[k])),
+                                      d.step(y[k], ref[k]))
+    assert not np.any(c._y) and not np.any(c._ref)
     with pytest.raises(ValueError):
         a.step(np.zeros(3), ref[0])

@@ -102,7 +102,7 @@ def _resum(p, s, L):
     s[SMC_S_RESUM] = RESUM_PERIOD_STEPS
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _smc_axis(p, s, dt, L, y, y_other, xd, xd_dot, xd_ddot, hp, hs, log, i, scratch, window):
     """One axis of the sliding-mode step on its parameter block ``p`` and state ``s``; returns the voltage.
 
