@@ -61,7 +61,7 @@ from piezodesign.kernels.smc import smc_step
 __all__ = ["guarded_step", "runtime_step"]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _smc_axis_state(cp, po, so, i):
     """Offset in the controller state ``cs`` of axis ``i``'s sliding-mode state."""
     L = smc_read_counts(cp, po + CTRL_OWN + SMC_N_CENTRES)
@@ -69,7 +69,7 @@ def _smc_axis_state(cp, po, so, i):
     return so + SMC_S_AXES + i * sb
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _controller_step(kind, cp, cs, t, y, ref, v, log):
     """Step the controller kernel ``kind`` names."""
     if kind == GUARD_KIND_SMC:
@@ -80,7 +80,7 @@ def _controller_step(kind, cp, cs, t, y, ref, v, log):
         feedforward_step(cp, cs, t, y, ref, v, log)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def guarded_step(p, s, t, y_meas, ref, v_out, log):
     """One guarded control period: checks, the controller's step, limits (see the module).
 
