@@ -22,7 +22,7 @@ __all__ = ["play_clamp", "play_operator", "play_bank", "state_size", "hyst_step"
            "hyst_evaluate", "hyst_invert"]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def play_clamp(p, v, r):
     """One sample of a play operator: its output ``p`` moved into ``[v - r, v + r]``.
 
@@ -151,7 +151,7 @@ def _advance(hp, state, v, dt):
     state[last] = v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def hyst_step(hp, state, v, dt):
     """Forward model, one sample.
 
