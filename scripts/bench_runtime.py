@@ -27,7 +27,9 @@ step's 99.9th percentile lands on such samples once that product passes 0.1 %.  
 prints the rate and sizes of the gaps, that prediction and the share of step samples actually
 that slow.
 
-The machine's load shows in the numbers: say so when you report them.
+The step's median is also printed for each tenth of the run: the work is the same in each, so a
+spread between them is the machine changing speed during the run.  The machine's load shows in
+the numbers: say so when you report them.
 """
 
 from __future__ import annotations
@@ -227,7 +229,22 @@ def bench_python(rt, y, ref):
         v[k] = step(y[k], ref[k])
         lat[k] = clock() - t0
     return (float(np.median(lat)) / 1e3, float(np.percentile(lat, 99.9)) / 1e3,
-            float(np.mean(lat > SLOW_US * 1e3)) * 100, v)
+            float(np.mean(lat > SLOW_US * 1e3)) * 100, v, chunk_medians_us(lat))
+
+
+def chunk_medians_us(lat_ns, n_chunks=10):
+    """The median of each of ``n_chunks`` consecutive stretches of the timed samples (us).
+
+    One step's work is the same in every stretch, so a spread between them is the machine
+    changing speed under the run (on this virtual machine the host: a step of about 3.0 us
+    in one stretch and about 4.5 us in the next, in one process with the same arrays).
+    """
+    return [float(np.median(c)) / 1e3 for c in np.array_split(np.asarray(lat_ns), n_chunks)]
+
+
+def _print_chunks(chunks):
+    print(f"{'':45s}median of each tenth of the run: {min(chunks):.2f}-{max(chunks):.2f} us "
+          f"({', '.join(f'{c:.2f}' for c in chunks)})")
 
 
 def bench_plain(art, y, ref, n, v_compiled, tmp):
@@ -328,17 +345,19 @@ def main(argv=None):
         y, ref = _inputs(rt.dt_s, args.steps)
         print(f"{Path(art).name}: {rt.controller.name}, guarded, two axes, {args.steps} samples of the circle"
               f" at {1 / rt.dt_s:g} Hz; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
-        med, p999, slow, v = bench_python(rt, y, ref)
+        med, p999, slow, v, chunks = bench_python(rt, y, ref)
         print(f"runtime.step() from Python, a plain process: median {med:6.2f} us {_mark(med, 'python median')}")
         print(f"{'':45s}p99.9  {p999:6.2f} us {_mark(p999, 'python p99.9')}")
         print(f"{'':45s}samples > {SLOW_US:g} us: {slow:.3f} %")
+        _print_chunks(chunks)
         cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
         with runtime.realtime(cpu=cpu, fifo_priority=args.fifo_priority) as rts:
-            med_rt, p999_rt, slow_rt, v_rt = bench_python(rt, y, ref)
+            med_rt, p999_rt, slow_rt, v_rt, chunks_rt = bench_python(rt, y, ref)
             floor = machine_floor(args.floor_seconds)
         print(f"runtime.step() in runtime.realtime():        median {med_rt:6.2f} us {_mark(med_rt, 'python median')}")
         print(f"{'':45s}p99.9  {p999_rt:6.2f} us {_mark(p999_rt, 'python p99.9')}")
         print(f"{'':45s}samples > {SLOW_US:g} us: {slow_rt:.3f} %")
+        _print_chunks(chunks_rt)
         print(f"  (garbage collector off, cpu {rts.cpu}, SCHED_FIFO {rts.fifo_priority}"
               + (f"; {'; '.join(rts.notes)})" if rts.notes else ")"))
         _print_floor(floor, med_rt, slow_rt, "in runtime.realtime()")
