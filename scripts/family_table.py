@@ -14,9 +14,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from piezodesign.threads import pin_blas_threads
 
-from piezodesign.io import files as fileio
-from piezodesign.study.family import family_table, run_stage
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
+from piezodesign.io import files as fileio  # noqa: E402
+from piezodesign.study.family import family_table, run_stage  # noqa: E402
 
 
 def main():

@@ -17,7 +17,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
+from piezodesign.threads import pin_blas_threads
+
+pin_blas_threads()  # one BLAS thread, before numpy loads: see piezodesign.threads
+
+import numpy as np  # noqa: E402
 
 #: The family: name -> figures.  ``rate_kHz`` control rate, ``fn_Hz`` resonance, ``zeta`` damping
 #: ratio, ``delay`` samples, ``travel_um``, ``v_V`` amplifier range, ``model`` identified kind,
