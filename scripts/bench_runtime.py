@@ -76,7 +76,8 @@ print(json.dumps({"median_us": float(np.median(lat)) / 1e3, "p999_us": float(np.
 """
 
 
-def _inputs(dt_s, n):
+def circle_record(dt_s, n):
+    """``n`` samples of the circle task at ``dt_s``: a measurement that follows it, and the reference rows."""
     from piezodesign.stage.simulate import circle
     t = np.arange(n) * dt_s
     ref, _ = circle().sample(t)
@@ -342,7 +343,7 @@ def main(argv=None):
             assert cli(["design", "-o", str(tmp / "design")]) == 0
             art = tmp / "design" / "smc_rbf.json"
         rt = runtime.load(art)
-        y, ref = _inputs(rt.dt_s, args.steps)
+        y, ref = circle_record(rt.dt_s, args.steps)
         print(f"{Path(art).name}: {rt.controller.name}, guarded, two axes, {args.steps} samples of the circle"
               f" at {1 / rt.dt_s:g} Hz; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
         med, p999, slow, v, chunks = bench_python(rt, y, ref)

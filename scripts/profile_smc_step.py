@@ -41,6 +41,7 @@ pin_blas_threads()
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
+from bench_runtime import circle_record  # noqa: E402  (the same record as the benchmark; scripts/ is on the path)
 from piezodesign import runtime as R  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,15 +66,6 @@ def _baseline_modules(rev):
     sys.path.insert(0, str(folder))
     import importlib
     return sha, {name: importlib.import_module(f"pzbase_{name}") for name in _COPIED}
-
-
-def _inputs(dt_s, n):
-    from piezodesign.stage.simulate import circle
-    t = np.arange(n) * dt_s
-    ref, _ = circle().sample(t)
-    rng = np.random.default_rng(0)
-    y = ref[:, :, 0] + 0.05 * np.sin(40 * t)[:, None] + 0.002 * rng.standard_normal((n, 2))
-    return np.ascontiguousarray(y), np.ascontiguousarray(ref)
 
 
 def _step_loop(kernel):
@@ -161,7 +153,7 @@ def main(argv=None):
              "new": {"guard": k_guard, "smc": k_smc, "hyst": k_hyst, "ctrl": k_ctrl}}
 
     rt = runtime.load(args.artefact)
-    y, ref = _inputs(rt.dt_s, args.steps)
+    y, ref = circle_record(rt.dt_s, args.steps)
     rt.start(y[0])
     P, S0 = rt.params, rt.state
     off = int(P[GUARD_STATE_OFFSET])
