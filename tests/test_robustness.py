@@ -117,9 +117,13 @@ def test_the_local_clusters_workers_reuse_their_memory_case_after_case(nominal, 
     ours = run_study(plan, StudyContext.of(plan, stage, design), tmp_path / "ours", workers=1, batch_size=3,
                      progress=lambda rows: None)
     assert pq.read_table(ours.table_path).equals(pq.read_table(dask_run.table_path))
-    faults = lambda run: float(np.median([x["minor_faults"] for x in run.timings]))  # noqa: E731
-    assert faults(dask_run) > 500                  # the arrays of a 0.6 s case, mapped afresh each time
-    assert faults(ours) < 0.05 * faults(dask_run)
+    faults = {name: [x["minor_faults"] for x in run.timings] for name, run in (("dask", dask_run), ("ours", ours))}
+    # Dask's fixed 128 KiB mmap threshold maps every large array of a case afresh: each case faults
+    # in at least the pages of one (n, 2) float64 record (how many more depends on where the heap
+    # was trimmed, so the SMC+RBF cases vary from case to case and run to run)
+    record_pages = DURATION_S / stage.control_period_s * 2 * 8 / 4096
+    assert min(faults["dask"]) > record_pages, faults
+    assert sum(faults["ours"]) < 0.05 * sum(faults["dask"]), faults
 
 
 def test_cases_are_timed_one_by_one_and_a_members_cases_together_with_redesign(nominal):
