@@ -496,3 +496,28 @@ def test_from_the_span_low_end_the_identified_model_follows_the_stage_and_from_t
     old, new = apart(0.0), apart(lo)
     print(f"model against stage: {old:.3g} um from the rest, {new:.3g} um from the span's low end")
     assert old > 3 * new, (old, new)
+
+
+def test_the_certificate_reads_the_networks_inputs_through_their_low_passes_as_the_law_does(study):
+    """With the weights held at W*, G_hat is W*^T sigma of what the law read: the certificate's inputs give it to
+    1e-9 um; the unfiltered inputs it used before miss it by the lag, which the certificate now adds to delta_eps."""
+    from piezodesign.study.certify import certify_study
+    from piezodesign.study.experiments import controllers_of, run_task
+    held = _with_gains_fast(study, K=(0.0, 0.0, 0.0, 0.0), gamma_bias=0.0)
+    res, _ = run_task(held.stage, controllers_of(held, ["SMC+RBF"])["SMC+RBF"], "sine_y_driven", seed=held.spec.seed,
+                      duration_s=0.3, settle_s=0.1, reference=held.reference("sine_y_driven"))
+    g, W = held.axes[0].smc.gains, held.axes[0].network_fit.weights
+    dt = res.t_s[1] - res.t_s[0]
+    raw = (res.ref_um[:, 0, 2], res.ref_um[:, 0, 1], res.ref_um[:, 0, 0], res.y_meas_um[:, 1])
+    ghat = res.signal("G_hat_x")
+    for label, zin in (("read", g.network_inputs(raw, dt)), ("raw", raw)):
+        out = sum(n.output(z, w) for n, z, w in zip(g.nets, zin, W))
+        gap = float(np.max(np.abs(out - ghat)))
+        print(f"{label} inputs: max |W* sigma - G_hat| = {gap:.3g} um")
+        if label == "read":
+            assert gap < 1e-9
+        else:
+            assert gap > 1e-3          # the y driven by its voltage: the coupling low-pass lags it
+    cert = certify_study(study, ["sine_y_driven"])["sine_y_driven"]["x"]
+    lag = cert.parts["input_lag_um"]
+    assert lag > 1e-3 and cert.delta_eps_estimated_um == pytest.approx(cert.parts["delta_eps_fit_um"] + lag)

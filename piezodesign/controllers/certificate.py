@@ -483,7 +483,7 @@ def json_check(check):
 
 def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_rate_um_per_s, noise_rms_um,
                  p_um, delta_eps_um, required_input_max_um, error_spec_um, gm_min_dB, pm_min_deg,
-                 held_noise_slope=0.0, record_samples=1_000_000):
+                 held_noise_slope=0.0, record_samples=1_000_000, input_lag_um=0.0):
     """State the conditions and the guaranteed ultimate bounds of one axis on one task.
 
     Parameters
@@ -515,6 +515,10 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
         sensor noise reaches the residual input through it, as ``slope n``.
     record_samples : int, optional
         Samples of the run the bounds are stated for (the noise part's peak, :func:`noise_peak_sigmas`).
+    input_lag_um : float, optional
+        Largest change of ``G`` along the task between the inputs the networks read (through
+        their low-passes) and the reference's own (um): added to ``delta_eps_um``, which is
+        the fit's residual at the inputs read.
 
     Returns
     -------
@@ -533,8 +537,10 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
     """
     for name, x in (("reference_rate_um_per_s", reference_rate_um_per_s), ("p_rate_um_per_s", p_rate_um_per_s),
                     ("noise_rms_um", noise_rms_um), ("error_spec_um", error_spec_um),
-                    ("held_noise_slope", held_noise_slope)):
+                    ("held_noise_slope", held_noise_slope), ("input_lag_um", input_lag_um)):
         number(name, x, nonneg=True)
+    delta_fit_um = delta_eps_um
+    delta_eps_um = delta_fit_um + input_lag_um
     dt_rate = reference_rate_um_per_s + p_rate_um_per_s
     n_max = NOISE_PEAK_SIGMAS * noise_rms_um
     dt_s = number("dt_s", dt_s, positive=True)
@@ -543,7 +549,8 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
              "e_per_noise": norms.e_per_noise, "s_per_noise": norms.s_per_noise,
              "eta_s": norms.eta_s, "K_I_per_s": norms.K_I_per_s, "max_pole_radius": norms.max_pole_radius,
              "gain_margin_dB": norms.gain_margin_dB, "phase_margin_deg": norms.phase_margin_deg}
-    parts.update({"sf_per_dw": norms.sf_per_dw, "sf_per_noise": norms.sf_per_noise})
+    parts.update({"sf_per_dw": norms.sf_per_dw, "sf_per_noise": norms.sf_per_noise,
+                  "delta_eps_fit_um": delta_fit_um, "input_lag_um": input_lag_um})
     lam = gains.lambda_per_s
     phi = gains.boundary_layer_um_per_s
     # the residual input's largest change in one period (um): its rate, and the noise through held networks
@@ -590,7 +597,8 @@ def certify_axis(gains, norms, *, axis, task, dt_s, reference_rate_um_per_s, p_r
               "the design's specification"),
         Check(f"{axis}: reaching: eta2 > |P| + delta_eps (um)", gains.eta2_um, p_um + delta_eps_um,
               gains.eta2_um > p_um + delta_eps_um,
-              f"|P| = {p_um:.4g}, delta_eps = {delta_eps_um:.4g}; the paper's reaching condition (Eq. 29): outside"
+              f"|P| = {p_um:.4g}, delta_eps = {delta_eps_um:.4g} (fit {delta_fit_um:.4g} + input lag"
+              f" {input_lag_um:.4g}); the paper's reaching condition (Eq. 29): outside"
               " the layer the switching term overpowers P.  The bounds here do not rest on it: inside the layer"
               " (band < phi) the networks' integral action rejects P, whatever eta2"),
     ]

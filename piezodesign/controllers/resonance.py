@@ -31,7 +31,7 @@ import numpy as np
 from piezodesign.checks import number
 from piezodesign.errors import ConfigError
 
-__all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "design_resonance_filter", "coupling_filter",
+__all__ = ["ResonanceFilter", "IDENTITY", "filter_coefficients", "run_filter", "design_resonance_filter", "coupling_filter",
            "choose_coupling_read",
            "COUPLING_FILTER_FRACTION", "DampingLoop", "NO_DAMPING", "damping_coefficients", "damping_ratios",
            "design_damping_loop"]
@@ -190,6 +190,34 @@ def filter_coefficients(resonance_filter, dt_s):
     tuple of five float
     """
     return IDENTITY if resonance_filter is None else resonance_filter.coefficients(dt_s)
+
+
+def run_filter(resonance_filter, x, dt_s):
+    """A filter run on a sampled signal as the compiled step runs it: from rest at the first sample.
+
+    The same difference equation as :func:`piezodesign.kernels.filters.biquad_step`, on a whole
+    record at once (``scipy.signal.lfilter``), for the analyses that read a logged run.
+
+    Parameters
+    ----------
+    resonance_filter : ResonanceFilter or None
+        The filter; None passes the signal through.
+    x : array_like
+        The signal, one sample per control period.
+    dt_s : float
+        Control period (s).
+
+    Returns
+    -------
+    ndarray
+        The filtered signal (a copy of ``x`` for None).
+    """
+    x = np.array(x, dtype=float)
+    if resonance_filter is None or x.size == 0:
+        return x
+    from scipy.signal import lfilter, lfilter_zi
+    b, a = resonance_filter.discrete(dt_s)
+    return lfilter(b, a, x, zi=lfilter_zi(b, a) * x[0])[0]
 
 
 #: Low-pass corners tried, as fractions of the lowest resonance over the corners.

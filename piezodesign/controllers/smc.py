@@ -46,7 +46,7 @@ from piezodesign.controllers.base import Controller
 from piezodesign.controllers.rbf import SUBNETS, SubNetwork
 from piezodesign.errors import ConfigError
 from piezodesign.kernels.layout import controller_layouts, smc_counts, smc_layouts
-from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients
+from piezodesign.controllers.resonance import ResonanceFilter, filter_coefficients, run_filter
 from piezodesign.kernels.rbf import uniform_spacing
 from piezodesign.kernels.smc import smc_axis_weights, smc_set_axis_weights, smc_step
 
@@ -219,6 +219,28 @@ class SMCGains:
         object.__setattr__(self, "resonance_filter", ResonanceFilter.coerce(self.resonance_filter))
         object.__setattr__(self, "coupling_filter", ResonanceFilter.coerce(self.coupling_filter))
         object.__setattr__(self, "velocity_input_filter", ResonanceFilter.coerce(self.velocity_input_filter))
+
+    def network_inputs(self, zin, dt_s):
+        """The sub-networks' inputs along a record as the compiled step reads them.
+
+        The velocity input through :attr:`velocity_input_filter`, the coupling input through
+        :attr:`coupling_filter` (each from rest at its first sample,
+        :func:`~piezodesign.controllers.resonance.run_filter`); the other two as they are.
+
+        Parameters
+        ----------
+        zin : sequence of four array_like
+            The unfiltered inputs ``(z_m, z_c, z_k, z_co)``, one sample per control period.
+        dt_s : float
+            Control period (s).
+
+        Returns
+        -------
+        tuple of four ndarray
+        """
+        z_m, z_c, z_k, z_co = (np.asarray(z, float) for z in zin)
+        return (z_m, run_filter(self.velocity_input_filter, z_c, dt_s), z_k,
+                run_filter(self.coupling_filter, z_co, dt_s))
 
     @property
     def n_centres(self):

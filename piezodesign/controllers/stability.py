@@ -540,8 +540,8 @@ def loop_state_from_run(result, axis, gains, lyap, *, w_rad_s, zeta, gain=1.0):
     W_um : ndarray
         The input the plant needed at those samples (um).
     """
-    from scipy.signal import lfilter, lfilter_zi
     from piezodesign.controllers.certificate import _plant_zoh
+    from piezodesign.controllers.resonance import run_filter
     name = "xy"[axis]
     d = lyap.delay_samples
     t = result.t_s
@@ -557,7 +557,7 @@ def loop_state_from_run(result, axis, gains, lyap, *, w_rad_s, zeta, gain=1.0):
     filt = gains.resonance_filter
     if filt is not None:
         b, a = filt.discrete(dt)
-        Sf = lfilter(b, a, S, zi=lfilter_zi(b, a) * S[0])[0]
+        Sf = run_filter(filt, S, dt)
     vf = S - lam * em
     Ad, Bd = _plant_zoh(w_rad_s, zeta, dt, gain)
     xi = np.column_stack([e, ed / w_rad_s])

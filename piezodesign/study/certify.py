@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodesign.checks import number
-from piezodesign.controllers.stability import CREEP_FROM_S
+from piezodesign.controllers.stability import CREEP_FROM_S, identified_G
 from piezodesign.controllers.certificate import (certify_axis, finite_or_none, json_check, json_parts, loop_norms,
                                                  required_input_rate)
 from piezodesign.stage.simulate import Reference, simulate
@@ -307,7 +307,12 @@ def certify_study(study, tasks=None):
             zeta = a.dynamics.damping_ratio
             norms = loop_norms(g, w_rad_s=w, zeta=zeta, dt_s=dt, delay_samples=stage.delay_samples,
                                gain=a.smc.gain)
-            held, slope = held_networks(g, a.network_fit.weights, (xddd, xdd, xd, other))
+            # the networks read x_d' and the other axis through their low-passes: eps along the task
+            # is the fit's residual plus what the lag leaves of G (the filtered inputs' G against the true)
+            zin = g.network_inputs((xddd, xdd, xd, other), dt)
+            held, slope = held_networks(g, a.network_fit.weights, zin)
+            G_id = identified_G(w, zeta, a.coupling_model)
+            input_lag_um = float(np.max(np.abs(G_id(xddd, xdd, xd, other) - G_id(*zin))))
             rate = required_input_rate(xd, xdd, xddd, other, dt, w_rad_s=w, zeta=zeta,
                                        coupling_um=a.coupling_model, gain=a.smc.gain, held_um=held)
             m = a.measured
@@ -317,7 +322,7 @@ def certify_study(study, tasks=None):
             out[task]["xy"[i]] = certify_axis(
                 g, norms, axis="xy"[i], task=task, dt_s=dt, reference_rate_um_per_s=rate,
                 p_rate_um_per_s=p_rate, noise_rms_um=m["hold"].noise_rms_um, held_noise_slope=slope,
-                p_um=a.bound.perturbation.total_um, delta_eps_um=a.bound.delta_eps_um,
+                p_um=a.bound.perturbation.total_um, delta_eps_um=a.bound.delta_eps_um, input_lag_um=input_lag_um,
                 required_input_max_um=float(np.max(np.abs(G_d)) / a.smc.gain + a.bound.perturbation.total_um),
                 error_spec_um=spec_um, gm_min_dB=spec.gain_margin_dB, pm_min_deg=spec.phase_margin_deg,
                 record_samples=t.size)
@@ -339,8 +344,9 @@ class AxisObservation:
     p_observed_um : float
         Largest ``|P(t)|``: what drove the plant minus what the law commanded (um).
     delta_eps_observed_um : float
-        Largest ``|eps(t)|``: the true ``G`` minus ``W*^T sigma``, both on the networks'
-        inputs (the reference's with ``reference_inputs``, else the trajectory's) (um).
+        Largest ``|eps(t)|``: the true ``G`` on the reference's (with ``reference_inputs``,
+        else the trajectory's) inputs minus ``W*^T sigma`` on what the networks read of them,
+        through their low-passes (um).
     """
 
     measured_max_error_um: float
@@ -397,7 +403,7 @@ def observe(study, result, axis, settle_s):
     else:
         G_true = (ref[:, 2] - lam * de) / w_t ** 2 + 2 * zeta_t / w_t * xdot + x - coupling
     W = study.axes[axis].network_fit.weights
-    zin = (ref[:, 2], ref[:, 1], ref[:, 0], result.y_meas_um[:, j])
+    zin = g.network_inputs((ref[:, 2], ref[:, 1], ref[:, 0], result.y_meas_um[:, j]), dt)   # as the law read them
     G_star = sum(n.output(z, wk) for n, z, wk in zip(g.nets, zin, W))
     keep = result.t_s >= settle_s
     e = result.error_um[keep, axis]
