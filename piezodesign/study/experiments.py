@@ -37,7 +37,7 @@ from piezodesign.controllers.stability import (check_design, creep_decades, esti
 from piezodesign.study import registry
 
 __all__ = ["Task", "TASKS", "DesignSpec", "identify_hysteresis_on_stage", "identify_dynamics_on_stage",
-           "identify_coupling_on_stage", "identification_span_V", "HEADROOM_SHARE", "paper_reference",
+           "identify_coupling_on_stage", "COUPLING_TERM_T", "identification_span_V", "HEADROOM_SHARE", "paper_reference",
            "fit_study_tasks", "task_fits", "small_signal_gain", "AxisDesign", "StudyDesign", "tune_comparators", "design_study",
            "controllers_of", "run_task", "CONTROLLERS", "stage_and_spec", "DEFAULT_STAGE_SOURCE", "Validation", "validate_study",
            "Comparison", "compare"]
@@ -250,25 +250,37 @@ def _plausible(fit):
     return bool(fit.gain > 0 and fit.natural_freq_Hz >= CHIRP_BAND_HZ[0] and fit.damping_ratio <= 1.0)
 
 
+#: |t| a coupling term above the linear one must reach to be kept (:func:`identify_coupling_on_stage`):
+#: the two-sided 1e-3 point of the normal distribution.  A stage with a linear coupling then keeps a
+#: spurious quadratic term on one record in a thousand; the default stage's quadratic 0.008 on 420 um
+#: of travel stands at |t| in the thousands.
+COUPLING_TERM_T = 3.29
+
+
 def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
     """The ACE ``C_i(x_j)`` of one axis, from an open-loop run: this axis held at 50 V, the
     other driven slowly over 0-100 V and back.
 
-    Fits ``x_i - x_i(0) = L sum_p a_p (x_j / L)^p - L sum_p a_p (x_j(0) / L)^p + b t``
-    (the ``b t`` term takes up this axis' creep at constant voltage).
+    Fits ``x_i = c + L sum_p a_p (x_j / L)^p + b t`` by least squares over the whole record:
+    ``c`` is this axis' own position at the held voltage (a free offset, not the first noisy
+    sample: anchored on that one sample, its 20 nm of noise on ``small_noisy`` came out as a
+    quadratic term of -0.015 where the stage's coupling is linear) and ``b t`` takes up a drift
+    of this axis at constant voltage.  Terms above the linear one are dropped from the highest
+    down while ``|a_p|`` is under :data:`COUPLING_TERM_T` standard errors (from the residual,
+    taken as white), and the rest refitted: a dropped term is returned as 0.
 
     Parameters
     ----------
     stage : Stage
     axis : int
     order : int
-        Polynomial order of the coupling.
+        Highest polynomial order of the coupling.
     seed : int
 
     Returns
     -------
     coefficients : tuple of float
-        ``a_1..a_order``.
+        ``a_1..a_order`` (0 for a term the record does not support).
     rms_um : float
         RMS of the fit residual.
     """
@@ -285,10 +297,21 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
     xi = res.y_meas_um[::10, axis]
     xj = res.y_meas_um[::10, j] / L
     t = res.t_s[::10]
-    A = np.column_stack([L * (xj ** p - xj[0] ** p) for p in range(1, order + 1)] + [t])
-    coef, *_ = np.linalg.lstsq(A, xi - xi[0], rcond=None)
-    rms = float(np.sqrt(np.mean((A @ coef - (xi - xi[0])) ** 2)))
-    return tuple(float(c) for c in coef[:order]), rms
+    kept = order
+    while True:
+        A = np.column_stack([L * xj ** p for p in range(1, kept + 1)] + [t, np.ones_like(t)])
+        coef, *_ = np.linalg.lstsq(A, xi, rcond=None)
+        r = A @ coef - xi
+        if kept <= 1:
+            break
+        dof = max(A.shape[0] - A.shape[1], 1)
+        cov = np.linalg.pinv(A.T @ A) * float(r @ r) / dof
+        se = float(np.sqrt(max(cov[kept - 1, kept - 1], 0.0)))
+        if abs(coef[kept - 1]) >= COUPLING_TERM_T * se:
+            break
+        kept -= 1
+    rms = float(np.sqrt(np.mean(r ** 2)))
+    return tuple(float(c) for c in coef[:kept]) + (0.0,) * (order - kept), rms
 
 
 @dataclass(frozen=True)
