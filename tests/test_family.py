@@ -42,10 +42,6 @@ VALIDATION_FAILURES = {
                       " the Lyapunov check rises on 9683 of 19218 (x) judged samples of the reaching run (V_k+N / V_k"
                       " up to 104; not analysed: the identified damping ratio is 0.0081, the stage's 0.005); the disturbance"
                       " step's |e| reaches 1.01 of the band on x",
-    "small_noisy": "observed delta_eps 0.028 um on x against 0.0117 um estimated: the identified coupling is off by"
-                   " 0.0275 um along the circle (a quadratic term 0.020 where the stage's coupling is linear), an error"
-                   " the estimate does not hold; the Lyapunov check of x judges nothing (no sample outside its level"
-                   " set on any run); the error bound now 0.037 / 0.038 um against the 0.1 um specification",
 }
 
 FILES = sorted(STAGES.glob("*.toml"))

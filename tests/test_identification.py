@@ -1,5 +1,7 @@
 """Identification: the weight QP, the model fits, their checks, and real DBO data."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.optimize import nnls
@@ -340,3 +342,57 @@ def test_detector_excludes_nothing_from_a_clean_record():
                          lag_samples=None, warmup_s="auto", joint=False)
     assert res.excluded == () and res.n_train == len(meas) - LAG_S
     assert any("no start-up transient" in note for note in res.notes)
+
+
+# ---------------------------------------------------------------- axes coupling (identify_coupling_on_stage)
+COUPLING_STAGE = Path(__file__).parent / "stages" / "small_noisy.toml"
+
+#: Where the coupling curves are compared: the other axis within +-3 um of small_noisy's 10 um travel, which
+#: its sweep over the identification span covers (-3.1..3.3 um).
+COUPLING_SWEPT_UM = 3.0
+
+#: How far the identified coupling curve may be from the stage's there (um): a tenth of small_noisy's 20 nm
+#: noise RMS, about 7 standard errors of the linear fit (20 nm of white noise on 16 000 samples of the
+#: sweep: 0.0003 um at 3 um).  The old fit, anchored on the record's first noisy sample, was 0.028 um off
+#: (x, seed 30), 0.0053 um (y, seed 31) and 0.036 um (x, seed 3).
+COUPLING_CURVE_TOL_UM = 0.002
+
+
+def _coupling_curve_error_um(stage, axis, coefficients):
+    x = np.linspace(-COUPLING_SWEPT_UM, COUPLING_SWEPT_UM, 121)
+    s = x / stage.travel_um
+    fitted = stage.travel_um * sum(a * s ** (p + 1) for p, a in enumerate(coefficients))
+    return float(np.max(np.abs(fitted - stage.coupling_um(axis, x))))
+
+
+@pytest.fixture(scope="module")
+def noisy_stage():
+    from piezodesign.io.config import load_stage
+    return load_stage(COUPLING_STAGE)
+
+
+@pytest.mark.parametrize("axis, seed", [(0, 30), (1, 31), (0, 3)])
+def test_a_linear_coupling_under_noise_is_identified_linear(noisy_stage, axis, seed):
+    """small_noisy (linear coupling 0.01, 20 nm noise; seeds 30 and 31 are the design's, 3 gave the old fit's
+    largest quadratic term, 0.026): the quadratic term is not supported and dropped, and the curve is the
+    stage's to within :data:`COUPLING_CURVE_TOL_UM`; the fit residual is the noise."""
+    from piezodesign.study.experiments import identify_coupling_on_stage
+    assert noisy_stage.coupling[axis] == (0.01,)
+    coef, rms_um = identify_coupling_on_stage(noisy_stage, axis, seed=seed)
+    assert len(coef) == 2 and coef[1] == 0.0, coef
+    assert _coupling_curve_error_um(noisy_stage, axis, coef) < COUPLING_CURVE_TOL_UM, coef
+    assert rms_um == pytest.approx(noisy_stage.noise_rms_um, rel=0.05)
+
+
+def test_a_quadratic_coupling_under_noise_keeps_its_quadratic_term(noisy_stage):
+    """The same stage with a quadratic term half the linear one (0.0045 um at 3 um, under the noise RMS, yet
+    about 8 standard errors on the record): the order test keeps it, and the curve is the stage's to within
+    :data:`COUPLING_CURVE_TOL_UM`, which a linear fit of the same record misses."""
+    import dataclasses
+    from piezodesign.study.experiments import identify_coupling_on_stage
+    stage = dataclasses.replace(noisy_stage, coupling=((0.01, 0.005), (0.01, 0.005)))
+    coef, _ = identify_coupling_on_stage(stage, 0, seed=30)
+    assert coef[1] != 0.0 and coef[1] == pytest.approx(0.005, abs=0.002), coef
+    assert _coupling_curve_error_um(stage, 0, coef) < COUPLING_CURVE_TOL_UM, coef
+    lin, _ = identify_coupling_on_stage(stage, 0, order=1, seed=30)
+    assert len(lin) == 1 and _coupling_curve_error_um(stage, 0, lin) > COUPLING_CURVE_TOL_UM, lin
