@@ -252,8 +252,8 @@ def _plausible(fit):
 
 #: |t| a coupling term above the linear one must reach to be kept (:func:`identify_coupling_on_stage`):
 #: the two-sided 1e-3 point of the normal distribution.  A stage with a linear coupling then keeps a
-#: spurious quadratic term on one record in a thousand; the default stage's quadratic 0.008 on 420 um
-#: of travel stands at |t| in the thousands.
+#: spurious quadratic term on one record in a thousand (``small_noisy``'s, 20 nm of noise on 10 um:
+#: |t| 0.1 and 0.2); the default stage's quadratic 0.008 on 420 um of travel stands at |t| 307.
 COUPLING_TERM_T = 3.29
 
 
@@ -264,7 +264,7 @@ def identify_coupling_on_stage(stage, axis=0, *, order=2, seed=5):
     Fits ``x_i = c + L sum_p a_p (x_j / L)^p + b t`` by least squares over the whole record:
     ``c`` is this axis' own position at the held voltage (a free offset, not the first noisy
     sample: anchored on that one sample, its 20 nm of noise on ``small_noisy`` came out as a
-    quadratic term of -0.015 where the stage's coupling is linear) and ``b t`` takes up a drift
+    quadratic term of 0.020 where the stage's coupling is linear) and ``b t`` takes up a drift
     of this axis at constant voltage.  Terms above the linear one are dropped from the highest
     down while ``|a_p|`` is under :data:`COUPLING_TERM_T` standard errors (from the residual,
     taken as white), and the rest refitted: a dropped term is returned as 0.
