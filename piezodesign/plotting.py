@@ -637,7 +637,8 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
     highlight : sequence of bool, optional
         Rows drawn on a light red background (e.g. a failed condition).
     fontsize : float, optional
-        Font size (pt).
+        Font size (pt).  Where the columns at this size are wider than the axes, the headers
+        go on two lines, and if that is not enough the font is made smaller.
     char_width_em : float, optional
         Width of one character in ems, to size the columns from their longest cell.
 
@@ -660,18 +661,29 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
         raise ConfigError(f"every row must have {ncol} cells")
     if align is None:
         align = ["left"] + ["right"] * (ncol - 1)
-    em = fontsize / 72.0 / width_in                   # one em as a fraction of the width
-    widths = np.array([max(len(str(columns[c])) * (char_width_em + 0.08),
-                           max([len(r[c]) for r in rows] or [0]) * char_width_em) + 1.6
-                       for c in range(ncol)]) * em
+    columns = [str(c) for c in columns]
+
+    def sized(headers):
+        em = fontsize / 72.0 / width_in               # one em as a fraction of the width
+        return np.array([max(max(len(line) for line in headers[c].split("\n")) * (char_width_em + 0.08),
+                             max([len(r[c]) for r in rows] or [0]) * char_width_em) + 1.6
+                         for c in range(ncol)]) * em
+    widths = sized(columns)
+    if widths.sum() > 1.0:           # wider than the page: headers on two lines, then a smaller font
+        columns = [_two_lines(c) for c in columns]
+        widths = sized(columns)
     if widths.sum() > 1.0:
+        fontsize /= widths.sum()
         widths /= widths.sum()
     row_h = fontsize * 1.8 / 72.0 / height_in
-    n = len(rows) + 1
-    table = Table(ax, bbox=[0.0, y - n * row_h, float(widths.sum()), n * row_h])
-    for r, cells in enumerate([list(map(str, columns))] + rows):
+    head_h = row_h * (1.0 + 0.75 * max(c.count("\n") for c in columns))
+    total_h = head_h + len(rows) * row_h
+    table = Table(ax, bbox=[0.0, y - total_h, float(widths.sum()), total_h])
+    for r, cells in enumerate([columns] + rows):
+        h = head_h if r == 0 else row_h
+        top = y if r == 0 else y - head_h - (r - 1) * row_h
         for c, text in enumerate(cells):
-            cell = table.add_cell(r, c, width=float(widths[c]), height=row_h, text=text,
+            cell = table.add_cell(r, c, width=float(widths[c]), height=h, text=text,
                                   loc=align[c], edgecolor="0.6")
             cell.visible_edges = "BT" if r == 0 else "B"      # rules only: cells with open edges do not fill
             cell.set_linewidth(0.4)
@@ -680,10 +692,19 @@ def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align
                 cell.get_text().set_weight("bold")
         shade = "0.92" if r == 0 else ("#fbdcdc" if highlight is not None and highlight[r - 1] else None)
         if shade:
-            ax.add_patch(Rectangle((0.0, y - (r + 1) * row_h), float(widths.sum()), row_h, transform=ax.transAxes,
+            ax.add_patch(Rectangle((0.0, top - h), float(widths.sum()), h, transform=ax.transAxes,
                                    facecolor=shade, edgecolor="none", zorder=0.5, gid="table-shade"))
     table.set_zorder(1.0)                                     # above the shading
     table.auto_set_font_size(False)
     table.set_fontsize(fontsize)
     ax.add_table(table)
-    return y - n * row_h
+    return y - total_h
+
+
+def _two_lines(header):
+    """A header broken at the space that leaves its longer line shortest (one word stays one line)."""
+    words = header.split(" ")
+    if len(words) < 2:
+        return header
+    k = min(range(1, len(words)), key=lambda k: max(len(" ".join(words[:k])), len(" ".join(words[k:]))))
+    return " ".join(words[:k]) + "\n" + " ".join(words[k:])

@@ -139,6 +139,31 @@ def test_draw_table_and_text_move_down_the_page():
     fig.draw_without_rendering()
 
 
+def test_a_table_wider_than_the_page_breaks_its_headers_then_shrinks_its_font_so_no_cell_overflows():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    columns = ["task", "axis", "|e| bound (um)", "measured (um)", "ratio", "samples judged",
+               "|P| est. / obs. (um)", "delta_eps est. / obs. (um)", "holds"]
+    row = ["sine_y_driven", "X", "0.315", "0.207", "1.52", "125664", "25.7 / 7.5", "0.567 / 0.0801", "yes"]
+    for width_in, shrunk in ((7.4, False), (5.0, True)):       # two-line headers fit; on a narrower page they do not
+        fig = Figure(figsize=(width_in / 0.9, 4.0))
+        FigureCanvasAgg(fig)
+        ax = fig.add_axes([0.05, 0.0, 0.9, 1.0])
+        ax.set_axis_off()
+        y = plotting.draw_table(ax, 0.9, columns, [row, row], height_in=4.0, width_in=width_in)
+        fig.canvas.draw()                                               # the cells place their text when drawn
+        renderer = fig.canvas.get_renderer()
+        cells = ax.tables[0].get_celld()
+        assert "\n" in cells[0, 7].get_text().get_text() and "\n" not in cells[0, 0].get_text().get_text()
+        assert (cells[0, 0].get_text().get_fontsize() < 8.0) is shrunk
+        for (r, c), cell in cells.items():
+            box, text = cell.get_window_extent(renderer), cell.get_text().get_window_extent(renderer)
+            assert box.x0 - 0.5 <= text.x0 and text.x1 <= box.x1 + 0.5, (width_in, r, c, cell.get_text().get_text())
+            assert box.y0 - 0.5 <= text.y0 and text.y1 <= box.y1 + 0.5, (width_in, r, c, cell.get_text().get_text())
+        shades = [pt for pt in ax.patches if pt.get_gid() == "table-shade"]
+        assert shades[0].get_height() > cells[1, 0].get_height()           # the header row is taller
+        assert y == pytest.approx(0.9 - shades[0].get_height() - 2 * cells[1, 0].get_height())
+
+
 def test_no_pyplot_state_is_created():
     import matplotlib.pyplot as plt
     before = plt.get_fignums()

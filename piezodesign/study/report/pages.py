@@ -449,7 +449,8 @@ def _stability_page(ctx, page):
         failed = sorted({f for per in stability["certificate"].values() for e in per.values() for f in e["failed"]})
         page.text("The bound follows from the sampled loop's peak gains and the residual input's rate (reference and "
                   "|P| estimated from the stage's records); |P| and delta_eps observed along each run from the true "
-                  "stage. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
+                  "stage. A task's estimated delta_eps is the offline fit's plus what the networks' input low-passes "
+                  "(velocity, coupling) lag G by along it. " + ("Failing: " + "; ".join(failed) + ". " if failed else "")
                   + " ".join(f"{a.upper()}: layer from the error specification {r}." for a, r in
                              stability.get("layer", {}).items()), size=7.5)
 
