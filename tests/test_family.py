@@ -33,10 +33,14 @@ VALIDATION_FAILURES = {
                       " it, |S| at 1.15, 0.7 ms in; the amplifier's 1e4 V/s slew limit, which the linear loop does not"
                       " model: without the amplifier's limits the same run stays at 0.86; it validated in session 5 with"
                       " the -1.31 um offset of the old start (0.70), and from that start a +3.3 um offset gives 1.95",
-    "slow_heavy_5k": "the Lyapunov check rises over 5 ms on 25631 of 50453 (x) and 25239 of 50296 (y) judged samples,"
-                     " nearly all on the circle task (not analysed); the observed |P| is now within its estimate"
-                     " (started at the identification span's low end: 6.6 / 7.3 um against 16.6 / 16.7 um; from the"
-                     " old start 25.2 / 24.6 um)",
+    "slow_heavy_5k": "the Lyapunov check rises over 5 ms on 25621 of 50509 (x) and 25311 of 50231 (y) judged samples"
+                     " (circle 25550 of 50210 on x): the law is not the certified loop, whose networks are one integrator"
+                     " counted from the needed input W; the law's networks read the reference, so their output also follows"
+                     " W (m_k = dG_hat + dt K_I S_f: 0.0042 um a period RMS, correlation 0.9985 with dW_k), an input on"
+                     " G_hat - W the certified loop lacks, which its modal P weights 23017 per um (the 3-sample delay chain,"
+                     " poles at |z| 0.005) against ||b_w||_P 8.57: V = (23017 m_k-1)^2 up to 21400 against the level 1901."
+                     " The certified loop driven by the run's own dW and noise judges nothing (V <= 5.0); docs/family.md."
+                     " The observed |P| is within its estimate (6.6 / 7.3 um against 16.5 / 16.5 um)",
     "slow_light_50k": "error bound 4.04 (x) and 4.17 (y) um against the 2 um specification (measured 0.05 um): the"
                       " loop's ||R||_1 is 5 300 um per um, and the reference's rate alone (30 um/s) gives 3.2 um of it;"
                       " the Lyapunov check rises on 9683 of 19218 (x) judged samples of the reaching run (V_k+N / V_k"
