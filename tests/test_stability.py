@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from piezodesign.errors import ConfigError, StabilityConditionError
-from piezodesign.stage.plant import linear_part, p615_like
+from piezodesign.stage.plant import Axis, linear_part, p615_like
 from piezodesign.controllers.rbf import SubNetwork
 from piezodesign.stage.simulate import circle, simulate
 from piezodesign.controllers.smc import SlidingModeController, SMCGains
@@ -162,3 +162,65 @@ def test_lyapunov_check_reports_where_it_fails_when_the_bound_is_violated(slow_s
     assert chk.max_increase == np.diff(V)[rising].max()
     with pytest.raises(ConfigError, match="boundary_um_per_s"):
         lyapunov_check(r, 0)
+
+
+# ---------------------------------------------------------------- the sampled loop's state, read from a run
+W_100 = 2 * np.pi * 100.0
+
+
+@pytest.fixture(scope="module")
+def delayed_smc_run():
+    """slow_heavy_5k's loop on the plant it is certified on: 100 Hz, zeta 0.1, 5 kHz, three samples of delay,
+    a resonance low-pass on S, networks fed by the reference and started at their offline fit; no hysteresis
+    (its linear part, inverted exactly), creep, noise, amplifier or coupling."""
+    from piezodesign.controllers.resonance import ResonanceFilter
+    st = p615_like()
+    axes = tuple(Axis.from_modal(100.0, 0.1, 0.1, linear_part(a.hysteresis), a.name) for a in st.axes)
+    st = dataclasses.replace(st, axes=axes, control_period_s=2e-4, delay_samples=3).without(
+        "creep", "noise", "amplifier", "coupling")
+    nets = (SubNetwork.covering(-60, 60, 120, 2.0), SubNetwork.covering(-60, 60, 120, 2.0),
+            SubNetwork.covering(0, 80, 120, 2.0), SubNetwork.covering(0, 80, 120, 2.0))
+    g = SMCGains(465.0, 1.6e-5, 25.0, (7.2e-4, 3.6e-3, 1.43e-2, 0.0), nets, gamma_bias=0.0165,
+                 boundary_layer_um_per_s=1.56e6, velocity_filter_s=1e-4, reference_inputs=True,
+                 resonance_filter=ResonanceFilter("lowpass", 25.4, 0.7))
+    ws = estimate_delta_eps(nets, identified_G(W_100, 0.1, lambda xo: 0.0 * xo), n_samples=4000).weights
+    c = SlidingModeController([a.hysteresis for a in st.axes], (g, g), st.control_period_s,
+                              initial_weights=(ws, ws), reference_weights=(ws, ws))
+    return g, simulate(st, c, circle(), 0.6)
+
+
+def test_the_run_obeys_the_certified_loop_but_for_the_networks_own_motion(delayed_smc_run):
+    """``loop_state_from_run`` reads the state the certified loop advances: on the plant it is certified on,
+    ``x_{k+1} - A x_k - b_w dW_k`` vanishes on every state (the error and its rate, the delayed commands, the
+    velocity and resonance filters' states: at most 1e-3 of each state's RMS; a command held back one period
+    less gives 2.5x on the rate) but the networks' ``G_hat - W``.  There it is the networks' own output change
+    beyond their integrator, ``m_k = G_hat_{k+1} - G_hat_k + dt K_I S_f,k``: fed by the reference, they follow
+    the needed input (``m - dW`` within a tenth of ``dW``, RMS), an input the certified loop does not
+    carry (slow_heavy_5k's Lyapunov check, docs/family.md)."""
+    from piezodesign.controllers.certificate import loop_lyapunov
+    from piezodesign.controllers.resonance import run_filter
+    from piezodesign.controllers.smc_design import lumped_integral_gain
+    from piezodesign.controllers.stability import loop_state_from_run
+    g, r = delayed_smc_run
+    dt, d = r.t_s[1] - r.t_s[0], 3
+    ly = loop_lyapunov(g, w_rad_s=W_100, zeta=0.1, dt_s=dt, delay_samples=d)
+    assert ly is not None
+    k, x, W = loop_state_from_run(r, 0, g, ly, w_rad_s=W_100, zeta=0.1)
+    A = ly.A * ly.scale[:, None] / ly.scale[None, :]              # physical units
+    bw = np.zeros(x.shape[1])
+    bw[2:2 + d] = -1.0
+    bw[-1] = -1.0
+    dW = np.diff(W)
+    res = x[1:] - x[:-1] @ A.T - np.outer(dW, bw)
+    keep = r.t_s[k[:-1]] > 0.1                                     # after the start's transient
+    rms = np.sqrt(np.mean(x[:-1][keep] ** 2, axis=0))
+    worst = np.max(np.abs(res[keep]), axis=0)
+    assert np.all(worst[:-1] <= 1e-3 * rms[:-1]), dict(zip(ly.state_names, worst / rms))
+    ghat = r.signal("G_hat_x")
+    Sf = run_filter(g.resonance_filter, r.signal("S_x"), dt)
+    m = ghat[k[1:]] - ghat[k[:-1]] + dt * lumped_integral_gain(g) * Sf[k[:-1]]
+    assert np.max(np.abs(res[keep, -1] - m[keep])) < 1e-9
+    m, dW = m[keep], dW[keep]
+    assert np.sqrt(np.mean(m ** 2)) > 0.5 * np.sqrt(np.mean(dW ** 2)) > 0.0
+    assert np.sqrt(np.mean((m - dW) ** 2)) < 0.1 * np.sqrt(np.mean(dW ** 2)), \
+        (np.sqrt(np.mean((m - dW) ** 2)), np.sqrt(np.mean(dW ** 2)))
