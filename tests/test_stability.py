@@ -171,13 +171,13 @@ W_100 = 2 * np.pi * 100.0
 @pytest.fixture(scope="module")
 def delayed_smc_run():
     """slow_heavy_5k's loop on the plant it is certified on: 100 Hz, zeta 0.1, 5 kHz, three samples of delay,
-    a resonance low-pass on S, networks fed by the reference and started at their offline fit; no hysteresis
-    (its linear part, inverted exactly), creep, noise, amplifier or coupling."""
+    a resonance low-pass on S, networks fed by the reference and started at their offline fit, 2 nm of sensor
+    noise; no hysteresis (its linear part, inverted exactly), creep, amplifier or coupling."""
     from piezodesign.controllers.resonance import ResonanceFilter
     st = p615_like()
     axes = tuple(Axis.from_modal(100.0, 0.1, 0.1, linear_part(a.hysteresis), a.name) for a in st.axes)
     st = dataclasses.replace(st, axes=axes, control_period_s=2e-4, delay_samples=3).without(
-        "creep", "noise", "amplifier", "coupling")
+        "creep", "amplifier", "coupling")
     nets = (SubNetwork.covering(-60, 60, 120, 2.0), SubNetwork.covering(-60, 60, 120, 2.0),
             SubNetwork.covering(0, 80, 120, 2.0), SubNetwork.covering(0, 80, 120, 2.0))
     g = SMCGains(465.0, 1.6e-5, 25.0, (7.2e-4, 3.6e-3, 1.43e-2, 0.0), nets, gamma_bias=0.0165,
@@ -191,9 +191,10 @@ def delayed_smc_run():
 
 def test_the_run_obeys_the_certified_loop_but_for_the_networks_own_motion(delayed_smc_run):
     """``loop_state_from_run`` reads the state the certified loop advances: on the plant it is certified on,
-    ``x_{k+1} - A x_k - b_w dW_k`` vanishes on every state (the error and its rate, the delayed commands, the
-    velocity and resonance filters' states: at most 1e-3 of each state's RMS; a command held back one period
-    less gives 2.5x on the rate) but the networks' ``G_hat - W``.  There it is the networks' own output change
+    ``x_{k+1} - A x_k - b_w dW_k - b_n n_k`` vanishes on every state (the error and its rate, the delayed
+    commands, the velocity and resonance filters' states: at most 1e-3 of each state's RMS, 2e-5 measured; a
+    command held back one period less gives 2.5 on the rate, the velocity filter's state read one period late
+    0.5, the resonance filter's second state 0.011) but the networks' ``G_hat - W``.  There it is the networks' own output change
     beyond their integrator, ``m_k = G_hat_{k+1} - G_hat_k + dt K_I S_f,k``: fed by the reference, they follow
     the needed input (``m - dW`` within a tenth of ``dW``, RMS), an input the certified loop does not
     carry (slow_heavy_5k's Lyapunov check, docs/family.md)."""
@@ -210,8 +211,14 @@ def test_the_run_obeys_the_certified_loop_but_for_the_networks_own_motion(delaye
     bw = np.zeros(x.shape[1])
     bw[2:2 + d] = -1.0
     bw[-1] = -1.0
+    # the noise enters the loop as the error does, but for the plant (it acts on the true error): b_n is A's error
+    # column without the plant's rows (with a delay the plant's input does not depend on this period's reading)
+    bn = A[:, 0].copy()
+    bn[:2] = 0.0
+    noise = (r.y_meas_um[:, 0] - r.x_um[:, 0])[k[:-1]]
+    assert np.std(noise) > 1e-3
     dW = np.diff(W)
-    res = x[1:] - x[:-1] @ A.T - np.outer(dW, bw)
+    res = x[1:] - x[:-1] @ A.T - np.outer(dW, bw) - np.outer(noise, bn)
     keep = r.t_s[k[:-1]] > 0.1                                     # after the start's transient
     rms = np.sqrt(np.mean(x[:-1][keep] ** 2, axis=0))
     worst = np.max(np.abs(res[keep]), axis=0)
