@@ -30,9 +30,12 @@ KNOWN_FAILURES = {}
 VALIDATION_FAILURES = {
     "fast_heavy_25k": "the reaching run (from rest to 3 um; started at the identification span's low end, -71.4 V, the"
                       " offset is +3.39 um) leaves the band the certified loop allows: |e| at 1.23 (x) and 1.23 (y) of"
-                      " it, |S| at 1.15, 0.7 ms in; the amplifier's 1e4 V/s slew limit, which the linear loop does not"
-                      " model: without the amplifier's limits the same run stays at 0.86; it validated in session 5 with"
-                      " the -1.31 um offset of the old start (0.70), and from that start a +3.3 um offset gives 1.95",
+                      " it, |S| at 1.15, 0.7 ms in; not the amplifier's slew alone: with the slew lifted (slew_V_per_s"
+                      " 1e15, same start) |e| is at 1.09 / 1.10 and |S| at 1.01 / 1.02 (the slew binds on 37 samples and"
+                      " adds the rest); the 0.86 once quoted without the amplifier's limits was another run"
+                      " (Stage.without('amplifier') widens the range to +-1e9 V and validation_approach_V then starts it"
+                      " from -7.1e8 V: offset +6.65 um); the cause is not found; it validated in session 5 with the"
+                      " -1.31 um offset of the old start (0.70), and from that start a +3.3 um offset gives 1.95",
     "slow_heavy_5k": "the Lyapunov check rises over 5 ms on 25631 of 50453 (x) and 25239 of 50296 (y) judged samples,"
                      " nearly all on the circle task (not analysed); the observed |P| is now within its estimate"
                      " (started at the identification span's low end: 6.6 / 7.3 um against 16.6 / 16.7 um; from the"
