@@ -28,14 +28,21 @@ KNOWN_FAILURES = {}
 #: Stages whose validation fails today, honestly (the certificate cannot be given), with what was measured
 #: (``validate_study`` on the circle, as ``run_stage`` runs it; docs/family.md).
 VALIDATION_FAILURES = {
-    "fast_heavy_25k": "the reaching run (from rest to 3 um; started at the identification span's low end, -71.4 V, the"
-                      " offset is +3.39 um) leaves the band the certified loop allows: |e| at 1.23 (x) and 1.23 (y) of"
-                      " it, |S| at 1.15, 0.7 ms in; not the amplifier's slew alone: with the slew lifted (slew_V_per_s"
-                      " 1e15, same start) |e| is at 1.09 / 1.10 and |S| at 1.01 / 1.02 (the slew binds on 37 samples and"
-                      " adds the rest); the 0.86 once quoted without the amplifier's limits was another run"
-                      " (Stage.without('amplifier') widens the range to +-1e9 V and validation_approach_V then starts it"
-                      " from -7.1e8 V: offset +6.65 um); the cause is not found; it validated in session 5 with the"
-                      " -1.31 um offset of the old start (0.70), and from that start a +3.3 um offset gives 1.95",
+    # the reaching run from rest, with the amplifier holding 0 V through the delay and slewing from there
+    # (session 7): the certified loop is linear and does not slew; with the slew lifted the same runs stay
+    # within their band (measured on each stage's design)
+    "fast_heavy_25k": "the reaching run from rest leaves the band the certified loop allows because the amplifier slews from 0 V (since session 7 the simulator holds 0 V through the delay and slews from there, as an amplifier does; before, the first command reached the stage at once): |e| at 16.3 (x) and 16.5 (y) of the band, |S| at 12.0 / 12.0, the Lyapunov check"
+                      " rises; with the slew lifted (slew_V_per_s 1e15) |e| at 1.13 / 1.13, |S| at 1.07 / 1.07, still"
+                      " outside (cause not found: it was 1.09 / 1.10 from the old start, the run leading the linear"
+                      " prediction by about two samples)",
+    "p615_identified": "the reaching run from rest leaves the band the certified loop allows because the amplifier slews from 0 V (since session 7 the simulator holds 0 V through the delay and slews from there, as an amplifier does; before, the first command reached the stage at once): |e| at 2.50 (x) and 2.88 (y) of the band, |S| at 1.31 / 1.49, the"
+                       " Lyapunov check rises; with the slew lifted |e| at 0.85 / 0.88, |S| at 0.86 / 0.88",
+    "short_bipolar": "the reaching run from rest leaves the band the certified loop allows because the amplifier slews from 0 V (since session 7 the simulator holds 0 V through the delay and slews from there, as an amplifier does; before, the first command reached the stage at once): |e| at 1.38 (x) and 1.52 (y) of the band (|S| at 0.52 / 0.56), the Lyapunov"
+                     " check rises; with the slew lifted |e| at 0.73 / 0.81, |S| at 0.77 / 0.83",
+    "small_noisy": "the reaching run from rest leaves the band the certified loop allows because the amplifier slews from 0 V (since session 7 the simulator holds 0 V through the delay and slews from there, as an amplifier does; before, the first command reached the stage at once): |e| at 2.01 (x) and 2.00 (y) of the band (|S| at 0.79 / 0.77); with the slew"
+                   " lifted |e| at 0.25 / 0.24, |S| at 0.35 / 0.33",
+    "stiff_light": "the reaching run from rest leaves the band the certified loop allows because the amplifier slews from 0 V (since session 7 the simulator holds 0 V through the delay and slews from there, as an amplifier does; before, the first command reached the stage at once): |e| at 1.86 (x) and 2.10 (y) of the band, |S| at 1.50 / 1.41, the Lyapunov"
+                   " check rises; with the slew lifted |e| at 0.82 / 0.85, |S| at 0.85 / 0.87",
     "slow_heavy_5k": "the Lyapunov check rises over 5 ms on 25621 of 50509 (x) and 25311 of 50231 (y) judged samples"
                      " (circle 25550 of 50210 on x): the law is not the certified loop, whose networks are one integrator"
                      " counted from the needed input W; the law's networks read the reference, so their output also follows"

@@ -223,6 +223,22 @@ def test_exact_inverse_tracks_from_rest(stage):
     assert np.max(np.abs(res.error_um[late, 0])) < 0.01      # only the second-order lag is left
 
 
+def test_from_rest_the_amplifier_holds_0_V_through_the_delay_then_slews(stage):
+    """A stage settled at 0 V: the first command reaches the amplifier ``delay`` periods later and it slews
+    there from 0 V; a start on the reference holds the first command (the loop as if it had been running)."""
+    st = dataclasses.replace(stage, delay_samples=2)
+    ff = InverseFeedforward([a.hysteresis for a in st.axes], st.control_period_s)
+    dv = st.slew_V_per_s * st.control_period_s
+    res = simulate(st, ff, sine_with_y_drive(), 0.005, start="rest")
+    va, vc = res.v_applied_V[:, 0], res.v_cmd_V[:, 0]
+    assert vc[0] > 10 * dv                                   # the first command is far from 0 V
+    np.testing.assert_array_equal(va[:2], 0.0)               # two periods of delay: still at rest
+    np.testing.assert_allclose(va[2:6], dv * np.arange(1, 5))    # then at the slew limit
+    assert np.all(np.abs(np.diff(va)) <= dv * (1 + 1e-12))
+    held = simulate(st, ff, sine_with_y_drive(), 0.005)
+    assert held.v_applied_V[0, 0] == pytest.approx(held.v_cmd_V[0, 0])
+
+
 def test_reference_start_is_at_the_reference(stage):
     st = _ideal(stage)
     ff = InverseFeedforward([a.hysteresis for a in st.axes], st.control_period_s)

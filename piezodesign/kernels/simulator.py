@@ -18,7 +18,7 @@ __all__ = ["simulation_loop", "voltage_only_step"]
 # compiled function as an argument ("underlying object has vanished")
 @njit(cache=False)
 def simulation_loop(step, cp, cs, ref, v_override, noise, y_override, y_mask, pert, hp0, hp1, hs0, hs1,
-                    Ad, Bd, X0, u0, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
+                    Ad, Bd, X0, u0, v_start, coup_nl, travel, creep_w, creep_a, delay, v_lo, v_hi, dv_max, dt,
                     out_x, out_y, out_vc, out_va, out_log):
     """Run the closed loop over every period of ``ref``, writing the ``out_*`` arrays.
 
@@ -47,6 +47,10 @@ def simulation_loop(step, cp, cs, ref, v_override, noise, y_override, y_mask, pe
         Initial state.
     u0 : ndarray, shape (2,)
         Initial hysteresis outputs (the creep lags start there).
+    v_start : ndarray, shape (2,)
+        The amplifier's output before the first period (V), what the delay line holds until
+        the first command reaches it; NaN: the first command, as if the loop had been
+        running (a start settled on the reference).
     coup_nl : ndarray, shape (2, P)
         Nonlinear coupling coefficients (powers 2 and up of the other axis / travel).
     travel : float
@@ -100,7 +104,8 @@ def simulation_loop(step, cp, cs, ref, v_override, noise, y_override, y_mask, pe
             return k
         if first:
             for i in range(2):
-                v_amp[i] = min(v_hi, max(v_lo, v_cmd[i]))
+                v0 = v_cmd[i] if np.isnan(v_start[i]) else v_start[i]
+                v_amp[i] = min(v_hi, max(v_lo, v0))
                 for j in range(delay + 1):
                     queue[j, i] = v_amp[i]
             first = False

@@ -411,7 +411,9 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     start : {"reference", "rest"}
         ``"reference"``: the stage starts settled at the reference's first position
         (reached on a slow ramp from 0 V after a full cycle, creep settled), as an
-        experiment starts after moving to its first point; ``"rest"``: settled at 0 V.
+        experiment starts after moving to its first point, the amplifier holding the first
+        command; ``"rest"``: settled at 0 V, the amplifier holding 0 V until the first command
+        comes through the delay.
     sensor_faults : (mask, values), optional
         Sensor faults: two arrays of shape (N, 2), ``N`` the number of periods; where
         ``mask`` is true the controller is given ``values`` (any float, NaN included) in
@@ -470,6 +472,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
             raise ConfigError(f"approach_V must be two finite voltages at or below 0 V, got {approach_V.tolist()}")
     hp = [ax.hysteresis.pack() for ax in stage.axes]
     hs, u0, y0, v_from = [], np.zeros(2), np.zeros(2), np.zeros(2)
+    v_start = np.full(2, np.nan)        # settled on the reference: the amplifier holds the first command
     for i, ax in enumerate(stage.axes):
         h = ax.hysteresis
         va = v_from[i] = 0.0 if approach_V is None or not np.isnan(v_override[0, i]) else float(approach_V[i])
@@ -480,6 +483,8 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
                                                                         np.linspace(va, v0, 2000)]
             state, u0[i] = _advanced(h, path, v0)
             y0[i] = u0[i]
+            if start == "rest" and np.isnan(v_override[0, i]):
+                v_start[i] = v0     # at rest the amplifier holds 0 V until the first command comes through the delay
         else:
             y0[i] = ref[0, i, 0]
             state, u0[i] = h.settled_state(y0[i], v_rest=va)   # a fall from 0 V to va: falling there
@@ -501,7 +506,7 @@ def simulate(stage, controller, reference, duration_s, *, seed=0, start="referen
     log = np.zeros((n, max(len(controller.log_names), 1)))
     done = simulation_loop(controller.kernel, cp, cs, ref, v_override, noise, y_override, y_mask, pert,
                            hp[0], hp[1], hs[0], hs[1],
-                           Ad, Bd, X0, u0, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
+                           Ad, Bd, X0, u0, v_start, coup_nl, stage.travel_um, creep_w, creep_a, int(stage.delay_samples),
                            stage.v_min_V, stage.v_max_V, stage.slew_V_per_s * dt, dt, *out, log)
     controlled = tuple(bool(np.all(np.isnan(v_override[:, i]))) for i in range(2))
     result = SimulationResult(t[:done], *(o[:done] for o in out[:2]), ref[:done],
