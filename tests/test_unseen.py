@@ -225,6 +225,7 @@ UNSEEN_PAGES = ("14. Margins at the corners of the uncertainty set",
 @pytest.mark.slow
 def test_the_pages_are_in_the_pdf_with_their_numbers(built):
     from pypdf import PdfReader
+    from piezodesign.plotting import _two_lines
     r = built.result
     reader = PdfReader(str(r.pdf_path))
     for title, words in zip(UNSEEN_PAGES, (("GM worst", "Ms worst", "corner"), ("rise (s)", "overshoot", "settling"),
@@ -232,8 +233,9 @@ def test_the_pages_are_in_the_pdf_with_their_numbers(built):
         k = r.pages.index(title)
         text = " ".join(reader.pages[k].extract_text().replace("\u2212", "-").split())
         assert title in text
-        for w in words:
-            assert w.replace("(um)", "(\u00b5m)") in text, (title, w)
+        for w in words:      # a table too wide for the page has its headers on two lines (plotting.draw_table)
+            w = w.replace("(um)", "(\u00b5m)")
+            assert w in text or all(line in text for line in _two_lines(w).split("\n")), (title, w)
         printed = [p for p in r.printed if p[0] == title]
         assert len(printed) > 20, title          # its numbers come from the metrics (checked by test_report)
 
