@@ -28,7 +28,7 @@ from piezodesign.io.files import write_atomic
 
 __all__ = ["fig_coupling_effect", "fig_tracking", "fig_voltage", "fig_planar", "fig_bode",
            "fig_identification_input", "fig_hysteresis_fit", "fig_errors", "fig_comparison",
-           "fig_error_overlay", "draw_table", "draw_text", "thin_indices", "save_figure"]
+           "fig_error_overlay", "draw_table", "draw_text", "freeze_layout", "thin_indices", "save_figure"]
 
 UM = "\u00b5m"
 _AXES = "XY"
@@ -613,6 +613,41 @@ def draw_text(ax, y, text, *, fontsize=9.0, height_in, width_chars=100, weight="
                     weight=weight, family=family, color=color)
             y -= line_h
     return y
+
+
+def freeze_layout(fig, decimals=7):
+    """Run a figure's constrained layout once, round every position it chose, and switch it off.
+
+    The layout solver (kiwisolver) can land one ulp apart from one run to the next (its
+    internal order follows memory addresses), which changes the tenth decimal of a
+    coordinate in a PDF, or the sign of a zero ("-0"); rounded to ``decimals`` of the figure
+    size (and -0 made 0), the positions and so the bytes are the same in every run.
+
+    Parameters
+    ----------
+    fig : matplotlib Figure
+        A figure with the constrained layout engine.
+    decimals : int, optional
+        Decimals of the figure fraction kept.
+    """
+    from matplotlib.transforms import Bbox
+    fig.get_layout_engine().execute(fig)          # the layout part of a draw, without drawing
+
+    def walk(f):
+        for ax in f.axes:
+            b = ax.get_position(original=False)
+            ax.set_position(Bbox(np.round(b.get_points(), decimals) + 0.0), which="both")
+        for sf in f.subfigs:
+            pts = np.round(sf.bbox_relative.get_points(), decimals) + 0.0
+            sf.bbox_relative.p0 = pts[0]
+            sf.bbox_relative.p1 = pts[1]
+            walk(sf)
+
+    walk(fig)
+    # no engine at all: "none" leaves a placeholder engine, for which savefig draws the whole
+    # page once more, without rendering, before drawing it into the PDF (a third of its time)
+    fig.set_layout_engine(None)
+    assert fig.get_layout_engine() is None, "rcParams figure.autolayout or constrained_layout.use is on"
 
 
 def draw_table(ax, y, columns, rows, *, height_in, width_in, fontsize=8.0, align=None,

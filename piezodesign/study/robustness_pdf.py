@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from piezodesign.io import files as fileio
-from piezodesign.plotting import UM, draw_table, draw_text
+from piezodesign.plotting import UM, draw_table, draw_text, freeze_layout
 from piezodesign.study.robustness import DEFAULT_TRACK_RMS_UM, summarize
 
 __all__ = ["PAGE_IN", "summary_rows", "fig_distributions", "fig_sensitivity", "fig_gain_regions",
@@ -237,6 +237,7 @@ def _figure_page(pdf, title, draw, height=0.94):
     top, body, _ = fig.subfigures(3, 1, height_ratios=(0.06, height, 1.0 - height))
     top.text(0.02, 0.5, title, fontsize=12, weight="bold", va="center")
     draw(body)
+    freeze_layout(fig)      # the same bytes from every write (plotting.freeze_layout)
     pdf.savefig(fig)
 
 

@@ -14,11 +14,10 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from piezodesign import __version__
 from piezodesign.errors import DataError
 from piezodesign.io import files as fileio
+from piezodesign.plotting import freeze_layout
 from piezodesign.study.report.claims import summarise
 from piezodesign.study.report.compute import source_date
 from piezodesign.study.report.layout import Page
@@ -165,7 +164,7 @@ def render_report(data, pdf_path, metrics_path, *, progress=None):
                     page.finish(k, len(pages), footer)
                     if page.overflow:
                         overflow.append(title)
-                    _freeze_layout(page.fig)
+                    freeze_layout(page.fig)
                     pdf.savefig(page.fig)
         if overflow:
             metrics["report"]["layout_overflow"] = overflow
@@ -184,34 +183,6 @@ def render_report(data, pdf_path, metrics_path, *, progress=None):
         raise
     return ReportResult(pdf_path, metrics_path, tuple(titles), metrics, tuple(numbers.printed),
                         tuple(data.timings) + tuple(progress.timings[len(data.timings):]))
-
-
-def _freeze_layout(fig, decimals=7):
-    """Run the constrained layout once, round every position it chose, and switch it off.
-
-    The layout solver (kiwisolver) can land one ulp apart from one process to the next
-    (its internal order follows memory addresses), which changes the tenth decimal of a
-    coordinate in the PDF; rounded to ``decimals`` of the figure size, the positions and
-    so the bytes are the same in every run.
-    """
-    from matplotlib.transforms import Bbox
-    fig.get_layout_engine().execute(fig)          # the layout part of a draw, without drawing
-
-    def walk(f):
-        for ax in f.axes:
-            b = ax.get_position(original=False)
-            ax.set_position(Bbox(np.round(b.get_points(), decimals)), which="both")
-        for sf in f.subfigs:
-            pts = np.round(sf.bbox_relative.get_points(), decimals)
-            sf.bbox_relative.p0 = pts[0]
-            sf.bbox_relative.p1 = pts[1]
-            walk(sf)
-
-    walk(fig)
-    # no engine at all: "none" leaves a placeholder engine, for which savefig draws the whole
-    # page once more, without rendering, before drawing it into the PDF (a third of its time)
-    fig.set_layout_engine(None)
-    assert fig.get_layout_engine() is None, "rcParams figure.autolayout or constrained_layout.use is on"
 
 
 def _rc():
